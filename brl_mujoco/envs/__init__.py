@@ -1,0 +1,1 @@
+"""Environments: MJCF domains, task specs, the cost task, Gymnasium and vector adapters."""

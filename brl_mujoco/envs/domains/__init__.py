@@ -1,0 +1,31 @@
+"""The MuJoCo systems ("domains"), one module each, as in the dm_control suite.
+
+Every domain module defines:
+
+- ``MODEL``: the MJCF file name in `assets/`;
+- ``FEATURES``: the state features it can observe, name -> `Feature` (unit, meaning);
+- ``ACTION_DIM``: the length of an actuator-command vector (written to ``data.ctrl``);
+- ``Physics``: a `BrlPhysics` subclass with named accessors;
+- ``features(qpos, qvel)``: feature values from batched physics state, shape (..., n_features);
+- ``state_from_features(values)``: (qpos, qvel) from batched feature values (all features).
+- ``substep(model, data)`` (optional): work to do before every physics step, written to act
+  on a model holding one system or several replicas of it (the vector environment's).
+"""
+
+from __future__ import annotations
+
+import importlib
+from types import ModuleType
+
+DOMAINS = ("mountain_car", "pendulum", "cartpole")
+
+
+def get_domain(name: str) -> ModuleType:
+    """The domain module called `name`.
+
+    Raises:
+        KeyError: no such domain; the message lists the known ones.
+    """
+    if name not in DOMAINS:
+        raise KeyError(f"unknown domain {name!r}; known domains: {list(DOMAINS)}")
+    return importlib.import_module(f"{__name__}.{name}")

@@ -1,0 +1,99 @@
+"""CLS2 mountain car: a point mass on the hill H(s) under gravity, pushed along the track.
+
+H(s) = s^2 + s for s < 0 and s / sqrt(1 + 5 s^2) for s >= 0 (BENCHMARKS.md section 1). The
+car has slide joints x (the position s) and z (the height); the equality `hill` holds z on
+H(x). MuJoCo's joint equality is a fixed quartic, and H is neither polynomial nor smooth at
+0, so `substep` re-centres the constraint on the car's current position before every physics
+step (Taylor expansion to third order, exact on the left branch) and sets the push actuator's
+gear to 1/cos(slope): a horizontal force F/cos(a) has tangential component F, and the
+constraint takes the normal part.
+"""
+
+from __future__ import annotations
+
+import mujoco
+import numpy as np
+
+from brl_mujoco.envs.domains.base import BrlPhysics, Feature
+
+MODEL = "mountain_car.xml"
+ACTION_DIM = 1
+FEATURES = {
+    "position": Feature("m", "position s along the ground (x coordinate of the car)"),
+    "velocity": Feature("m/s", "ds/dt, horizontal velocity of the car"),
+}
+
+
+def hill(s: np.ndarray) -> np.ndarray:
+    """H(s)."""
+    s = np.asarray(s, dtype=float)
+    return np.where(s < 0, s * s + s, s / np.sqrt(1 + 5 * s * s))
+
+
+def hill_derivatives(s: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """H, H', H'', H''' at s (the right-hand branch's derivatives in closed form)."""
+    s = np.asarray(s, dtype=float)
+    q = 1 + 5 * s * s
+    left = s < 0
+    h0 = np.where(left, s * s + s, s / np.sqrt(q))
+    h1 = np.where(left, 2 * s + 1, q**-1.5)
+    h2 = np.where(left, 2.0, -15 * s * q**-2.5)
+    h3 = np.where(left, 0.0, (300 * s * s - 15) * q**-3.5)
+    return h0, h1, h2, h3
+
+
+def _derivatives_scalar(s: float) -> tuple[float, float, float, float]:
+    """`hill_derivatives` for one float: the single environment's hot path (no numpy calls)."""
+    if s < 0:
+        return s * s + s, 2 * s + 1, 2.0, 0.0
+    q = 1 + 5 * s * s
+    r = q**-0.5
+    return s * r, r**3, -15 * s * r**5, (300 * s * s - 15) * r**7
+
+
+def _recentred(x, h0, h1, h2, h3):
+    """Coefficients in powers of x (up to x^3) of the cubic Taylor polynomial of H around x."""
+    c2, c3 = h2 / 2, h3 / 6
+    return (h0 - h1 * x + c2 * x * x - c3 * x * x * x, h1 - 2 * c2 * x + 3 * c3 * x * x, c2 - 3 * c3 * x, c3)
+
+
+def substep(model: mujoco.MjModel, data: mujoco.MjData) -> None:
+    """Re-centre every replica's hill constraint and push gear on its car's position."""
+    eq, gear = model.eq_data, model.actuator_gear
+    if model.neq == 1:
+        x = float(data.qpos[0])
+        h0, h1, h2, h3 = _derivatives_scalar(x)
+        eq[0, :4] = _recentred(x, h0, h1, h2, h3)
+        gear[0, 0] = (1 + h1 * h1) ** 0.5
+        return
+    x = data.qpos[0::2]
+    h0, h1, h2, h3 = hill_derivatives(x)
+    eq[:, :4] = np.stack(_recentred(x, h0, h1, h2, h3), axis=-1)
+    gear[:, 0] = np.sqrt(1 + h1 * h1)
+
+
+class Physics(BrlPhysics):
+    """Mountain-car physics with named accessors."""
+
+    SUBSTEP = staticmethod(substep)
+
+    def position(self) -> float:
+        return float(self.named.data.qpos["x"][0])
+
+    def velocity(self) -> float:
+        return float(self.named.data.qvel["x"][0])
+
+    def height(self) -> float:
+        return float(self.named.data.qpos["z"][0])
+
+
+def features(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+    """(position, velocity) from qpos = (x, z), qvel = (dx, dz), batched on leading axes."""
+    return np.stack([qpos[..., 0], qvel[..., 0]], axis=-1)
+
+
+def state_from_features(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """(qpos, qvel) on the hill for (position, velocity) rows."""
+    s, v = values[..., 0], values[..., 1]
+    _, h1, _, _ = hill_derivatives(s)
+    return np.stack([s, hill(s)], axis=-1), np.stack([v, h1 * v], axis=-1)

@@ -1,0 +1,181 @@
+"""The generic CLS2-style cost task, a dm_control `base.Task` built from a `TaskSpec`.
+
+One transition (s, a, s') costs, by where s' lies (CLS2's convention, checked in this order):
+``failure`` if s' left the working set (X-, terminal), ``goal`` if s' is in the goal set X+
+(terminal where the spec says so), ``step`` otherwise. dm_control reports rewards, so the
+task's reward is ``-cost``; the Gymnasium adapter gives both.
+
+The sets, costs, observation and noise are computed here once per step from batched arrays
+(`Outcome.of`), so the single environment and the vector environment share one definition.
+"""
+
+from __future__ import annotations
+
+import collections
+from dataclasses import dataclass
+from types import ModuleType
+
+import numpy as np
+from dm_control import mujoco as dm_mujoco
+from dm_control.rl import control
+from dm_control.suite import base
+
+from brl_mujoco.envs.domains import get_domain
+from brl_mujoco.envs.domains.base import wrap_angle
+from brl_mujoco.envs.spec import TaskSpec
+from brl_mujoco.paths import asset_path
+
+__all__ = ["CostTask", "Outcome", "TaskFeatures", "make_environment"]
+
+NONE, GOAL, FAILURE = 0, 1, 2  # which set a transition entered
+ENTERED = (None, "goal", "failure")
+
+
+class TaskFeatures:
+    """Maps between a domain's physics state and a task's state features, batched."""
+
+    def __init__(self, spec: TaskSpec, domain: ModuleType):
+        names = list(domain.FEATURES)
+        self.spec, self.domain = spec, domain
+        self.index = np.array([names.index(f) for f in spec.features])
+        self.periodic = np.array([domain.FEATURES[f].periodic for f in spec.features])
+        self.n_domain = len(names)
+
+    def from_physics(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
+        """Task features (float64, periodic ones wrapped) from batched qpos, qvel."""
+        return self.domain.features(qpos, qvel)[..., self.index]
+
+    def to_physics(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(qpos, qvel) for batched task states; domain features the task omits are 0."""
+        full = np.zeros(states.shape[:-1] + (self.n_domain,))
+        full[..., self.index] = states
+        return self.domain.state_from_features(full)
+
+    def wrap(self, states: np.ndarray) -> np.ndarray:
+        return np.where(self.periodic, wrap_angle(states), states)
+
+
+@dataclass(frozen=True)
+class Outcome:
+    """The sets entered and costs of a batch of transitions ending in `states`."""
+
+    entered: np.ndarray  # NONE / GOAL / FAILURE per transition
+    cost: np.ndarray
+    terminal: np.ndarray
+
+    @classmethod
+    def of(cls, spec: TaskSpec, states: np.ndarray, diverged: np.ndarray | bool = False) -> Outcome:
+        failure = ~spec.working.contains(states) | diverged
+        goal = ~failure & spec.goal.contains(states)
+        entered = np.where(failure, FAILURE, np.where(goal, GOAL, NONE))
+        cost = np.where(failure, spec.failure_cost, np.where(goal, spec.goal_cost, spec.step_cost))
+        terminal = failure | (goal & spec.goal_terminal)
+        return cls(entered, cost, terminal)
+
+
+class CostTask(base.Task):
+    """A CLS2-style task: discrete actions, goal/failure/working boxes, step and terminal costs.
+
+    The task draws randomness (start states, noise) from `rng`, a `numpy.random.Generator`
+    that the Gymnasium adapter replaces on `reset(seed=...)`. `initial_state`, when set,
+    is used by the next episode instead of a draw from the start distribution (once).
+    """
+
+    def __init__(self, spec: TaskSpec, stochastic: bool = False, random: int | None = None):
+        if stochastic and spec.noise is None:
+            raise ValueError(f"task {spec.name!r} ({spec.path}) defines no [stochastic] noise")
+        super().__init__(random=random)
+        self.spec = spec
+        self.stochastic = stochastic
+        self.features = TaskFeatures(spec, get_domain(spec.domain))
+        self.rng = np.random.default_rng(random)
+        self.initial_state: np.ndarray | None = None
+        self.state = np.zeros(spec.n_features)
+        self.outcome = Outcome.of(spec, self.state)
+        self.diverged = False
+        self.physics_warnings: tuple[str, ...] = ()
+
+    def initialize_episode(self, physics: dm_mujoco.Physics) -> None:
+        if self.initial_state is not None:
+            state, self.initial_state = self.initial_state, None
+        else:
+            state = self.rng.uniform(self.spec.start.low, self.spec.start.high)
+        self._set_state(physics, state)
+        self.diverged = False
+        self.physics_warnings = ()
+
+    def _set_state(self, physics: dm_mujoco.Physics, state: np.ndarray) -> None:
+        qpos, qvel = self.features.to_physics(np.asarray(state, dtype=float))
+        physics.data.qpos[:] = qpos
+        physics.data.qvel[:] = qvel
+        physics.forward()
+        self.state = self.features.from_physics(physics.data.qpos, physics.data.qvel)
+        self.outcome = Outcome.of(self.spec, self.state)
+
+    def before_step(self, action: int, physics: dm_mujoco.Physics) -> None:
+        """Apply discrete `action` (an index into the spec's action set, checked by the caller)."""
+        command = self.spec.actions[action]
+        if self.stochastic:
+            half = self.spec.noise.action_noise
+            command = command + self.rng.uniform(-half, half)
+        physics.data.ctrl[:] = command
+
+    def after_step(self, physics: dm_mujoco.Physics) -> None:
+        data = physics.data
+        self.physics_warnings = physics.last_warnings
+        previous = self.state
+        state = self.features.from_physics(data.qpos, data.qvel)
+        if self.stochastic and self.spec.noise.state_noise.any():
+            state = self.features.wrap(state + self.rng.normal(0.0, self.spec.noise.state_noise))
+            self._set_state_quiet(physics, state)
+        self.diverged = bool(self.physics_warnings) or not np.all(np.isfinite(state))
+        # A diverged step keeps the last sound state: MuJoCo resets or NaNs the data.
+        self.state = previous if self.diverged else state
+        self.outcome = Outcome.of(self.spec, state if not self.diverged else previous, self.diverged)
+
+    def _set_state_quiet(self, physics: dm_mujoco.Physics, state: np.ndarray) -> None:
+        qpos, qvel = self.features.to_physics(state)
+        physics.data.qpos[:] = qpos
+        physics.data.qvel[:] = qvel
+
+    def get_observation(self, physics: dm_mujoco.Physics) -> collections.OrderedDict:
+        return collections.OrderedDict(state=self.state.copy())
+
+    def get_reward(self, physics: dm_mujoco.Physics) -> float:
+        return -float(self.outcome.cost)
+
+    def get_termination(self, physics: dm_mujoco.Physics) -> float | None:
+        return 0.0 if self.outcome.terminal else None
+
+    def observation_spec(self, physics: dm_mujoco.Physics):
+        from dm_env import specs
+
+        s = self.spec
+        return collections.OrderedDict(
+            state=specs.BoundedArray((s.n_features,), np.float64, s.observation_low, s.observation_high, "state")
+        )
+
+    def action_spec(self, physics: dm_mujoco.Physics):
+        from dm_env import specs
+
+        return specs.DiscreteArray(self.spec.n_actions, name="action")
+
+
+def make_environment(spec: TaskSpec, stochastic: bool = False, seed: int | None = None) -> control.Environment:
+    """The dm_control `Environment` of a task spec."""
+    domain = get_domain(spec.domain)
+    physics = domain.Physics.from_xml_path(str(asset_path(domain.MODEL)))
+    task = CostTask(spec, stochastic=stochastic, random=seed)
+    n_sub_steps = round(spec.control_period / physics.model.opt.timestep)
+    if abs(n_sub_steps * physics.model.opt.timestep - spec.control_period) > 1e-9:
+        raise ValueError(
+            f"{spec.path}: control_period {spec.control_period} is not a whole number of "
+            f"{domain.MODEL} timesteps ({physics.model.opt.timestep})"
+        )
+    # dm_control ends an episode once step_count >= time_limit / control_timestep; half a step
+    # of margin makes that exactly `horizon` steps despite float rounding.
+    control_timestep = n_sub_steps * physics.model.opt.timestep
+    return control.Environment(
+        physics, task, time_limit=(spec.horizon - 0.5) * control_timestep,
+        n_sub_steps=n_sub_steps, legacy_step=False,
+    )  # fmt: skip

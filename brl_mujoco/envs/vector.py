@@ -1,0 +1,283 @@
+"""Native vector environment: N copies of a task stepped at MuJoCo speed.
+
+The N systems are laid side by side in a few MuJoCo models ("chunks", one per worker
+thread), each holding its share of the copies as independent replicas (renamed copies of
+the domain's bodies, joints, equalities and actuators; decoration stripped). One
+`mujoco.mj_step` advances a whole chunk, chunks run in threads (MuJoCo releases the GIL
+while it steps), and the task logic (features, sets, costs, noise, resets) runs on numpy
+arrays over all N at once. A chunk rather than one `MjData` per environment is what lets
+domains with per-substep work (the mountain car's hill constraint) stay vectorised; the
+replicas share nothing, so each copy's trajectory is that of the single environment.
+
+Randomness is per environment: `reset(seed=s)` gives environment i the generator
+``numpy.random.default_rng(s + i)`` (Gymnasium's `SyncVectorEnv` seeds its copies with
+``s + i`` too). Autoreset follows Gymnasium's modes (`NEXT_STEP` by default, `SAME_STEP`).
+"""
+
+from __future__ import annotations
+
+import os
+import xml.etree.ElementTree as ET
+from concurrent.futures import ThreadPoolExecutor
+from functools import cache
+from typing import Any
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from gymnasium.vector import AutoresetMode
+
+from brl_mujoco.envs.domains import get_domain
+from brl_mujoco.envs.gym_adapter import check_initial_state
+from brl_mujoco.envs.registry import get_spec
+from brl_mujoco.envs.task import Outcome, TaskFeatures
+from brl_mujoco.paths import asset_path
+
+__all__ = ["BrlVectorEnv", "replicated_model_xml"]
+
+# Attributes that name (or refer by name to) model elements, prefixed per replica.
+_NAME_ATTRS = ("name", "joint", "joint1", "joint2", "body", "body1", "body2", "site", "target",
+               "tendon", "tendon1", "tendon2", "geom", "geom1", "geom2", "childclass", "class")  # fmt: skip
+_SECTIONS = ("tendon", "equality", "actuator", "contact")
+
+
+@cache
+def replicated_model_xml(model_file: str, n: int, spacing: float = 5.0) -> str:
+    """MJCF text of `n` independent replicas of `model_file`'s bodies, spaced along y.
+
+    Kept: compiler, option, defaults, every body of the worldbody with its subtree, and the
+    tendon, equality, actuator and contact sections; each element is renamed ``env<i>/...``.
+    Dropped: assets, materials, lights, cameras and worldbody-level geoms (decoration).
+    """
+    root = ET.parse(asset_path(model_file)).getroot()
+    out = ET.Element("mujoco", model=f"{root.get('model')}_x{n}")
+    for tag in ("compiler", "option", "size", "default"):
+        out.extend(root.findall(tag))
+    world = ET.SubElement(out, "worldbody")
+    sections = {tag: root.find(tag) for tag in _SECTIONS}
+    targets = {tag: ET.SubElement(out, tag) for tag, el in sections.items() if el is not None}
+
+    def renamed(element: ET.Element, prefix: str) -> ET.Element:
+        copy = ET.fromstring(ET.tostring(element))
+        for e in copy.iter():
+            e.attrib.pop("material", None)
+            for attr in _NAME_ATTRS:
+                if attr in e.attrib and attr not in ("class", "childclass"):
+                    e.set(attr, prefix + e.get(attr))
+        return copy
+
+    bodies = root.find("worldbody").findall("body")
+    for i in range(n):
+        frame = ET.SubElement(world, "frame", pos=f"0 {spacing * i} 0")
+        frame.extend(renamed(b, f"env{i}/") for b in bodies)
+        for tag, target in targets.items():
+            target.extend(renamed(el, f"env{i}/") for el in sections[tag])
+    return ET.tostring(out, encoding="unicode")
+
+
+class _Chunk:
+    """One MuJoCo model holding `n` replicas, with views of its state per replica."""
+
+    def __init__(self, model_file: str, n: int, substep):
+        self.model = mujoco.MjModel.from_xml_string(replicated_model_xml(model_file, n))
+        # A diverging replica must not reset its neighbours: keep NaNs, flag them per replica.
+        self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
+        self.data = mujoco.MjData(self.model)
+        self.n, self.substep = n, substep
+        self.qpos = self.data.qpos.reshape(n, -1)
+        self.qvel = self.data.qvel.reshape(n, -1)
+        self.ctrl = self.data.ctrl.reshape(n, -1)
+
+    def step(self, nstep: int) -> None:
+        if self.substep is None:
+            mujoco.mj_step(self.model, self.data, nstep)
+        else:
+            for _ in range(nstep):
+                self.substep(self.model, self.data)
+                mujoco.mj_step(self.model, self.data)
+
+    def set_state(self, rows: np.ndarray, qpos: np.ndarray, qvel: np.ndarray) -> None:
+        self.qpos[rows] = qpos
+        self.qvel[rows] = qvel
+        self.data.qacc_warmstart[:] = 0.0
+        self.data.act[:] = 0.0
+
+
+class BrlVectorEnv(gym.vector.VectorEnv):
+    """`num_envs` copies of a brl_mujoco task, stepped together.
+
+    Made by ``gymnasium.make_vec(id, num_envs=N, vectorization_mode="vector_entry_point")``.
+    Observations, rewards, terminations and truncations are as in `BrlEnv`, batched; ``info``
+    holds ``cost``, ``entered`` (0 none, 1 goal, 2 failure) and ``diverged`` arrays (with
+    Gymnasium's ``_key`` masks). `reset(options={"initial_state": states})` starts every
+    environment from the given (N, n_features) states (the evaluation protocol's way in);
+    ``options={"reset_mask": mask}`` resets only some.
+
+    Args:
+        task: task name or id. num_envs: number of copies. stochastic: the noisy twin.
+        autoreset_mode: Gymnasium's `AutoresetMode.NEXT_STEP` (default) or `SAME_STEP`.
+        n_threads: worker threads (and chunks); default: the CPU count, at most `num_envs`.
+        **overrides: spec overrides, as for `brl_mujoco.load`.
+    """
+
+    def __init__(self, task: str, num_envs: int = 1, stochastic: bool = False,
+                 autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
+                 n_threads: int | None = None, render_mode: str | None = None, **overrides: Any):  # fmt: skip
+        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
+            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        autoreset_mode = AutoresetMode(autoreset_mode)
+        if autoreset_mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
+            raise ValueError(f"autoreset_mode must be NEXT_STEP or SAME_STEP, got {autoreset_mode}")
+        if render_mode is not None:
+            raise ValueError("the vector environment does not render; use BrlEnv or record.py")
+        self.spec_ = spec = get_spec(task, **overrides)
+        if stochastic and spec.noise is None:
+            raise ValueError(f"task {spec.name!r} defines no [stochastic] noise")
+        self.stochastic = stochastic
+        self.num_envs = num_envs
+        self.metadata = {"autoreset_mode": autoreset_mode, "render_modes": []}
+        self.render_mode = None
+        domain = get_domain(spec.domain)
+        self.features = TaskFeatures(spec, domain)
+
+        n_threads = min(n_threads or os.cpu_count() or 1, num_envs)
+        sizes = [len(a) for a in np.array_split(np.arange(num_envs), n_threads)]
+        substep = getattr(domain, "substep", None)
+        self._chunks = [_Chunk(domain.MODEL, n, substep) for n in sizes]
+        self._bounds = np.cumsum([0] + sizes)
+        timestep = self._chunks[0].model.opt.timestep
+        self._n_sub_steps = round(spec.control_period / timestep)
+        self._pool = ThreadPoolExecutor(n_threads) if n_threads > 1 else None
+
+        self.single_observation_space = gym.spaces.Box(
+            spec.observation_low.astype(np.float32), spec.observation_high.astype(np.float32), dtype=np.float32
+        )
+        self.single_action_space = gym.spaces.Discrete(spec.n_actions)
+        self.observation_space = gym.vector.utils.batch_space(self.single_observation_space, num_envs)
+        self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
+        self._low, self._high = self.single_observation_space.low, self.single_observation_space.high
+
+        self._rngs = [np.random.default_rng() for _ in range(num_envs)]
+        self._states = np.zeros((num_envs, spec.n_features))
+        self._steps = np.zeros(num_envs, dtype=np.int64)
+        self._needs_reset = np.zeros(num_envs, dtype=bool)
+
+    @property
+    def task_spec(self):
+        """The validated task spec every copy runs."""
+        return self.spec_
+
+    # -- physics state in and out, over all chunks -------------------------------------------
+    def _write_states(self, rows: np.ndarray, states: np.ndarray) -> None:
+        qpos, qvel = self.features.to_physics(states)
+        for c, start, stop in zip(self._chunks, self._bounds[:-1], self._bounds[1:]):
+            sel = (rows >= start) & (rows < stop)
+            if sel.any():
+                c.set_state(rows[sel] - start, qpos[sel], qvel[sel])
+
+    def _read_states(self) -> np.ndarray:
+        return np.concatenate([self.features.from_physics(c.qpos, c.qvel) for c in self._chunks])
+
+    def _observe(self, states: np.ndarray) -> np.ndarray:
+        return np.clip(states.astype(np.float32), self._low, self._high)
+
+    # -- Gymnasium API ----------------------------------------------------------------------
+    def reset(self, *, seed: int | list[int | None] | None = None, options: dict[str, Any] | None = None):
+        options = dict(options or {})
+        unknown = set(options) - {"initial_state", "reset_mask"}
+        if unknown:
+            raise ValueError(f"unknown reset option(s) {sorted(unknown)}; allowed: ['initial_state', 'reset_mask']")
+        mask = np.asarray(options.get("reset_mask", np.ones(self.num_envs, dtype=bool)))
+        if mask.shape != (self.num_envs,) or mask.dtype != bool:
+            raise ValueError(f"reset_mask must be a bool array of shape ({self.num_envs},), got {mask!r}")
+        if seed is not None:
+            seeds = [seed + i for i in range(self.num_envs)] if isinstance(seed, int) else list(seed)
+            if len(seeds) != self.num_envs:
+                raise ValueError(f"seed must be an int or {self.num_envs} seeds, got {len(seeds)}")
+            for i in np.flatnonzero(mask):
+                self._rngs[i] = np.random.default_rng(seeds[i])
+        rows = np.flatnonzero(mask)
+        if "initial_state" in options:
+            states = np.asarray(options["initial_state"], dtype=float)
+            if states.shape != (self.num_envs, self.spec_.n_features):
+                raise ValueError(f"initial_state must have shape ({self.num_envs}, {self.spec_.n_features}) "
+                                 f"for features ({', '.join(self.spec_.features)}), got {states.shape}")  # fmt: skip
+            states = np.stack([check_initial_state(self.spec_, s) for s in states[rows]]) if len(rows) else states[rows]
+        else:
+            s = self.spec_.start
+            states = np.stack([self._rngs[i].uniform(s.low, s.high) for i in rows]) if len(rows) else np.empty((0, self.spec_.n_features))
+        self._write_states(rows, states)
+        self._states[rows] = self._read_states()[rows]
+        self._steps[rows] = 0
+        self._needs_reset[rows] = False
+        return self._observe(self._states), {}
+
+    def step(self, actions: Any):
+        actions = np.asarray(actions)
+        n_actions = self.spec_.n_actions
+        if actions.shape != (self.num_envs,) or actions.dtype.kind not in "iu":
+            raise TypeError(f"actions must be an integer array of shape ({self.num_envs},) with values in "
+                            f"0..{n_actions - 1}, got {actions.dtype} array of shape {actions.shape}")  # fmt: skip
+        if actions.min() < 0 or actions.max() >= n_actions:
+            raise ValueError(f"actions must lie in 0..{n_actions - 1}, got values {np.unique(actions)}")
+
+        # NEXT_STEP: envs that ended last step reset now and ignore their action (their copy
+        # is stepped with the others and put back).
+        resetting = self._needs_reset.copy()
+        reset_rows = np.flatnonzero(resetting)
+        if len(reset_rows):
+            self.reset(options={"reset_mask": resetting})
+            reset_states = self._states[reset_rows].copy()
+
+        commands = self.spec_.actions[actions]
+        if self.stochastic:
+            half = self.spec_.noise.action_noise
+            commands = commands + np.stack([r.uniform(-half, half) for r in self._rngs])
+        for c, start, stop in zip(self._chunks, self._bounds[:-1], self._bounds[1:]):
+            c.ctrl[:] = commands[start:stop]
+        warnings_before = [c.data.warning.number.sum() for c in self._chunks]
+        if self._pool is None:
+            self._chunks[0].step(self._n_sub_steps)
+        else:
+            list(self._pool.map(lambda c: c.step(self._n_sub_steps), self._chunks))
+
+        states = self._read_states()
+        noise = self.spec_.noise
+        if self.stochastic and noise.state_noise.any():
+            states = self.features.wrap(states + np.stack([r.normal(0.0, noise.state_noise) for r in self._rngs]))
+            self._write_states(np.arange(self.num_envs), states)
+        diverged = ~np.all(np.isfinite(states), axis=1)
+        for c, start, stop, before in zip(self._chunks, self._bounds[:-1], self._bounds[1:], warnings_before):
+            if c.data.warning.number.sum() > before:  # MuJoCo's warnings are per model: flag its copies
+                diverged[start:stop] = True
+        states = np.where(diverged[:, None], self._states, states)
+        if len(reset_rows):
+            self._write_states(reset_rows, reset_states)
+            states[reset_rows], diverged[reset_rows] = reset_states, False
+        outcome = Outcome.of(self.spec_, states, diverged)
+        self._steps += 1
+        self._states = states
+        terminated = outcome.terminal.copy()
+        truncated = (self._steps >= self.spec_.horizon) & ~terminated
+        rewards = -outcome.cost
+        info = {"cost": outcome.cost, "entered": outcome.entered, "diverged": diverged}
+        if len(reset_rows):
+            self._steps[reset_rows] = 0
+            terminated[reset_rows] = truncated[reset_rows] = False
+            rewards[reset_rows] = 0.0
+        obs = self._observe(self._states)
+        done = terminated | truncated
+        if self.metadata["autoreset_mode"] == AutoresetMode.SAME_STEP:
+            if done.any():
+                info["final_obs"] = np.where(done[:, None], obs, np.nan)
+                self.reset(options={"reset_mask": done})
+                obs = self._observe(self._states)
+        else:
+            self._needs_reset = done
+        info.update({f"_{k}": np.ones(self.num_envs, dtype=bool) for k in ("cost", "entered", "diverged")})
+        return obs, rewards, terminated, truncated, info
+
+    def close_extras(self, **kwargs: Any) -> None:
+        if self._pool is not None:
+            self._pool.shutdown()
+
