@@ -43,17 +43,25 @@ _SECTIONS = ("tendon", "equality", "actuator", "contact")
 
 @cache
 def replicated_model_xml(model_file: str, n: int, spacing: float = 5.0) -> str:
-    """MJCF text of `n` independent replicas of `model_file`'s bodies, spaced along y.
+    """MJCF text of `n` independent replicas of `model_file`'s bodies, `spacing` m apart in y.
 
     Kept: compiler, option, defaults, every body of the worldbody with its subtree, and the
-    tendon, equality, actuator and contact sections; each element is renamed ``env<i>/...``.
-    Dropped: assets, materials, lights, cameras and worldbody-level geoms (decoration).
+    tendon, equality, actuator and contact sections, each element renamed ``env<i>/...``;
+    worldbody planes (a floor) once, shared by all replicas. Dropped: assets, materials,
+    lights, cameras and other worldbody-level geoms (decoration). A domain whose copies
+    could meet sets ``REPLICA_SPACING`` larger than the region they move in.
     """
     root = ET.parse(asset_path(model_file)).getroot()
     out = ET.Element("mujoco", model=f"{root.get('model')}_x{n}")
     for tag in ("compiler", "option", "size", "default"):
         out.extend(root.findall(tag))
     world = ET.SubElement(out, "worldbody")
+    for geom in root.find("worldbody").findall("geom"):
+        if geom.get("type") == "plane":
+            plane = ET.fromstring(ET.tostring(geom))
+            plane.attrib.pop("material", None)
+            plane.set("size", "0 0 1")  # infinite: it must reach every replica
+            world.append(plane)
     sections = {tag: root.find(tag) for tag in _SECTIONS}
     targets = {tag: ET.SubElement(out, tag) for tag, el in sections.items() if el is not None}
 
@@ -78,8 +86,8 @@ def replicated_model_xml(model_file: str, n: int, spacing: float = 5.0) -> str:
 class _Chunk:
     """One MuJoCo model holding `n` replicas, with views of its state per replica."""
 
-    def __init__(self, model_file: str, n: int, substep):
-        self.model = mujoco.MjModel.from_xml_string(replicated_model_xml(model_file, n))
+    def __init__(self, model_file: str, n: int, substep, spacing: float):
+        self.model = mujoco.MjModel.from_xml_string(replicated_model_xml(model_file, n, spacing))
         # A diverging replica must not reset its neighbours: keep NaNs, flag them per replica.
         self.model.opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_AUTORESET
         self.data = mujoco.MjData(self.model)
@@ -143,7 +151,8 @@ class BrlVectorEnv(gym.vector.VectorEnv):
         n_threads = min(n_threads or os.cpu_count() or 1, num_envs)
         sizes = [len(a) for a in np.array_split(np.arange(num_envs), n_threads)]
         substep = getattr(domain, "substep", None)
-        self._chunks = [_Chunk(domain.MODEL, n, substep) for n in sizes]
+        spacing = getattr(domain, "REPLICA_SPACING", 5.0)
+        self._chunks = [_Chunk(domain.MODEL, n, substep, spacing) for n in sizes]
         self._bounds = np.cumsum([0] + sizes)
         timestep = self._chunks[0].model.opt.timestep
         self._n_sub_steps = round(spec.control_period / timestep)
