@@ -68,7 +68,8 @@ def describe(spec: TaskSpec, stochastic: bool = False) -> str:
     if stochastic:
         n = spec.noise
         noise = (f"\n    Noise (stochastic twin): uniform in +-{n.action_noise.tolist()} added to the commands; "
-                 f"Gaussian state noise std {dict(zip(spec.features, n.state_noise.tolist()))}.\n")  # fmt: skip
+                 f"Gaussian state noise std {dict(zip(spec.features, n.state_noise.tolist()))}; "
+                 f"Gaussian observation noise std {dict(zip(spec.features, n.observation_noise.tolist()))}.\n")  # fmt: skip
     return f"""{spec.env_id(stochastic)}: {spec.summary}
 
     Domain `{spec.domain}` (assets/{domain.MODEL}); control period {spec.control_period} s.

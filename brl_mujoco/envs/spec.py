@@ -38,6 +38,7 @@ Layout of a spec (every key is documented in the shipped files under `tasks/`)::
     [stochastic]                  # the <name>Stochastic twin
     action_noise = 1.0            # uniform in [-a, a] added to each command
     state_noise = { position = 0.01 }  # Gaussian std added to the next state
+    observation_noise = { position = 0.01 }  # Gaussian std on what is observed only
 """
 
 from __future__ import annotations
@@ -92,10 +93,12 @@ class EvaluationSpec:
 
 @dataclass(frozen=True)
 class NoiseSpec:
-    """The stochastic twin's noise: uniform on the commands, Gaussian on the next state."""
+    """The stochastic twin's noise: uniform on the commands, Gaussian on the next state and
+    Gaussian on the observation alone (a sensor's noise: the sets and costs see the true state)."""
 
     action_noise: np.ndarray  # half-width per actuator command
     state_noise: np.ndarray  # std per feature
+    observation_noise: np.ndarray  # std per feature
 
 
 @dataclass(frozen=True)
@@ -298,20 +301,22 @@ def load_spec(path: str | Path) -> TaskSpec:
     noise = None
     if "stochastic" in data:
         table = r.table(data, "stochastic")
+        allowed = ["action_noise", "observation_noise", "state_noise"]
         for key in table:
-            if key not in ("action_noise", "state_noise"):
-                raise r.fail(f"stochastic.{key}", "unknown key; allowed: ['action_noise', 'state_noise']")
+            if key not in allowed:
+                raise r.fail(f"stochastic.{key}", f"unknown key; allowed: {allowed}")
         a = r.number(table, "action_noise", "stochastic.action_noise", default=0.0)
-        if a < 0:
-            raise r.fail("stochastic.action_noise", f"must be >= 0, got {a}")
-        state_noise = np.zeros(len(features))
-        for key, std in r.table(table, "state_noise", required=False).items():
-            if key not in features:
-                raise r.fail(f"stochastic.state_noise.{key}", f"unknown state feature; allowed: {list(features)}")
-            state_noise[features.index(key)] = r.number({"v": std}, "v", f"stochastic.state_noise.{key}")
-        if np.any(state_noise < 0) or (a == 0 and not state_noise.any()):
+        stds = {}
+        for kind in ("state_noise", "observation_noise"):
+            stds[kind] = np.zeros(len(features))
+            for key, std in r.table(table, kind, required=False).items():
+                if key not in features:
+                    raise r.fail(f"stochastic.{kind}.{key}", f"unknown state feature; allowed: {list(features)}")
+                stds[kind][features.index(key)] = r.number({"v": std}, "v", f"stochastic.{kind}.{key}")
+        levels = np.concatenate([[a], stds["state_noise"], stds["observation_noise"]])
+        if np.any(levels < 0) or not levels.any():
             raise r.fail("stochastic", "noise levels must be >= 0 and not all zero")
-        noise = NoiseSpec(np.full(domain.ACTION_DIM, a), state_noise)
+        noise = NoiseSpec(np.full(domain.ACTION_DIM, a), stds["state_noise"], stds["observation_noise"])
 
     return TaskSpec(
         path=path, name=name, version=r.integer(data, "version", "version", minimum=0),

@@ -87,7 +87,12 @@ class CostTask(base.Task):
         super().__init__(random=random)
         self.spec = spec
         self.stochastic = stochastic
-        self.features = TaskFeatures(spec, get_domain(spec.domain))
+        domain = get_domain(spec.domain)
+        self.features = TaskFeatures(spec, domain)
+        # Domains whose actuators are not driven by the commands directly (the soccer robot's
+        # velocity-command layer) provide a stateful CommandLayer, run once per control step.
+        layer = getattr(domain, "CommandLayer", None)
+        self.command_layer = layer(1) if layer is not None else None
         self.rng = np.random.default_rng(random)
         self.initial_state: np.ndarray | None = None
         self.state = np.zeros(spec.n_features)
@@ -101,6 +106,8 @@ class CostTask(base.Task):
         else:
             state = self.rng.uniform(self.spec.start.low, self.spec.start.high)
         self._set_state(physics, state)
+        if self.command_layer is not None:
+            self.command_layer.reset(np.array([0]))
         self.diverged = False
         self.physics_warnings = ()
 
@@ -118,6 +125,9 @@ class CostTask(base.Task):
         if self.stochastic:
             half = self.spec.noise.action_noise
             command = command + self.rng.uniform(-half, half)
+        if self.command_layer is not None:
+            data = physics.data
+            command = self.command_layer(command[None], data.qpos[None], data.qvel[None])[0]
         physics.data.ctrl[:] = command
 
     def after_step(self, physics: dm_mujoco.Physics) -> None:
@@ -139,7 +149,10 @@ class CostTask(base.Task):
         physics.data.qvel[:] = qvel
 
     def get_observation(self, physics: dm_mujoco.Physics) -> collections.OrderedDict:
-        return collections.OrderedDict(state=self.state.copy())
+        state = self.state.copy()
+        if self.stochastic and self.spec.noise.observation_noise.any():
+            state = self.features.wrap(state + self.rng.normal(0.0, self.spec.noise.observation_noise))
+        return collections.OrderedDict(state=state)
 
     def get_reward(self, physics: dm_mujoco.Physics) -> float:
         return -float(self.outcome.cost)

@@ -166,6 +166,8 @@ class BrlVectorEnv(gym.vector.VectorEnv):
         self.action_space = gym.vector.utils.batch_space(self.single_action_space, num_envs)
         self._low, self._high = self.single_observation_space.low, self.single_observation_space.high
 
+        layer = getattr(domain, "CommandLayer", None)
+        self._command_layer = layer(num_envs) if layer is not None else None
         self._rngs = [np.random.default_rng() for _ in range(num_envs)]
         self._states = np.zeros((num_envs, spec.n_features))
         self._steps = np.zeros(num_envs, dtype=np.int64)
@@ -188,6 +190,9 @@ class BrlVectorEnv(gym.vector.VectorEnv):
         return np.concatenate([self.features.from_physics(c.qpos, c.qvel) for c in self._chunks])
 
     def _observe(self, states: np.ndarray) -> np.ndarray:
+        noise = self.spec_.noise
+        if self.stochastic and noise.observation_noise.any():
+            states = self.features.wrap(states + np.stack([r.normal(0.0, noise.observation_noise) for r in self._rngs]))
         return np.clip(states.astype(np.float32), self._low, self._high)
 
     # -- Gymnasium API ----------------------------------------------------------------------
@@ -216,6 +221,8 @@ class BrlVectorEnv(gym.vector.VectorEnv):
             s = self.spec_.start
             states = np.stack([self._rngs[i].uniform(s.low, s.high) for i in rows]) if len(rows) else np.empty((0, self.spec_.n_features))
         self._write_states(rows, states)
+        if self._command_layer is not None:
+            self._command_layer.reset(rows)
         self._states[rows] = self._read_states()[rows]
         self._steps[rows] = 0
         self._needs_reset[rows] = False
@@ -242,6 +249,10 @@ class BrlVectorEnv(gym.vector.VectorEnv):
         if self.stochastic:
             half = self.spec_.noise.action_noise
             commands = commands + np.stack([r.uniform(-half, half) for r in self._rngs])
+        if self._command_layer is not None:
+            qpos = np.concatenate([c.qpos for c in self._chunks])
+            qvel = np.concatenate([c.qvel for c in self._chunks])
+            commands = self._command_layer(commands, qpos, qvel)
         for c, start, stop in zip(self._chunks, self._bounds[:-1], self._bounds[1:]):
             c.ctrl[:] = commands[start:stop]
         warnings_before = [c.data.warning.number.sum() for c in self._chunks]

@@ -10,6 +10,11 @@ Every domain module defines:
 - ``state_from_features(values)``: (qpos, qvel) from batched feature values (all features).
 - ``substep(model, data)`` (optional): work to do before every physics step, written to act
   on a model holding one system or several replicas of it (the vector environment's).
+- ``CommandLayer`` (optional): a class, ``CommandLayer(n)`` for n systems, turning the task's
+  command vectors into actuator controls once per control step, with state kept per system:
+  ``layer.reset(rows)`` at episode starts, ``layer(commands (n, ACTION_DIM), qpos (n, nq),
+  qvel (n, nv)) -> ctrl (n, nu)``. Without it the commands are the controls.
+- ``REPLICA_SPACING`` (optional): metres between copies in the vector environment's models.
 """
 
 from __future__ import annotations
