@@ -4,16 +4,19 @@ Coordinates: x is the position s along the ground, z the height. The car has two
 joints (x, z) and the joint equality `hill` keeps z = H(x). H is piecewise (s^2 + s left of
 0, s / sqrt(1 + 5 s^2) right of it), which no fixed MuJoCo polynomial can express, so the
 domain module re-centres the constraint polynomial on the car's position before every
-physics step (its Taylor expansion to third order) and sets the push actuator's gear to
+physics step (its Taylor expansion to third order, raised by the curvature term that MuJoCo's
+constraint dynamics leave out) and sets the push actuator's gear to
 1/cos(slope), so that the tangential component of the horizontal push equals the command F.
 The hill drawn here is decoration: it has no contacts.
 -->
 <mujoco model="mountain_car">
   <include file="common/materials.xml"/>
   <compiler angle="radian"/>
-  <!-- RK4 at 2 ms (25 substeps per 0.05 s control period) with a stiff constraint: see
-       tests/test_dynamics.py for the error against the accurately integrated CLS2 equation. -->
-  <option timestep="0.002" integrator="RK4" gravity="0 0 -9.81">
+  <!-- RK4 at 1 ms (50 substeps per 0.05 s control period) with a stiff constraint: the error
+       against the accurately integrated CLS2 equation shrinks linearly with the timestep (the
+       frozen-per-step constraint and gear); at 1 ms it is within the bounds tests/test_dynamics.py
+       checks (position 1e-2, velocity 5e-2 over 60 steps of random pushes). -->
+  <option timestep="0.001" integrator="RK4" gravity="0 0 -9.81">
     <flag contact="disable" refsafe="disable"/>
   </option>
   <worldbody>
@@ -76,7 +79,7 @@ The hill drawn here is decoration: it has no contacts.
     </body>
   </worldbody>
   <equality>
-    <joint name="hill" joint1="z" joint2="x" polycoef="0 1 1 0 0" solref="0.004 1" solimp="0.9999 0.9999 0.001"/>
+    <joint name="hill" joint1="z" joint2="x" polycoef="0 1 1 0 0" solref="0.002 1" solimp="0.9999 0.9999 0.001"/>
   </equality>
   <actuator>
     <motor name="push" joint="x" gear="1" ctrllimited="false"/>
