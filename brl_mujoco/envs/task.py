@@ -40,14 +40,17 @@ class TaskFeatures:
         self.index = np.array([names.index(f) for f in spec.features])
         self.periodic = np.array([domain.FEATURES[f].periodic for f in spec.features])
         self.n_domain = len(names)
+        # Values of the features a task omits: 0 unless the domain says otherwise (DEFAULTS).
+        defaults = getattr(domain, "DEFAULTS", {})
+        self.defaults = np.array([float(defaults.get(f, 0.0)) for f in names])
 
     def from_physics(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
         """Task features (float64, periodic ones wrapped) from batched qpos, qvel."""
         return self.domain.features(qpos, qvel)[..., self.index]
 
     def to_physics(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """(qpos, qvel) for batched task states; domain features the task omits are 0."""
-        full = np.zeros(states.shape[:-1] + (self.n_domain,))
+        """(qpos, qvel) for batched task states; domain features the task omits take the defaults."""
+        full = np.broadcast_to(self.defaults, states.shape[:-1] + (self.n_domain,)).copy()
         full[..., self.index] = states
         return self.domain.state_from_features(full)
 

@@ -15,6 +15,7 @@ Every domain module defines:
   ``layer.reset(rows)`` at episode starts, ``layer(commands (n, ACTION_DIM), qpos (n, nq),
   qvel (n, nv)) -> ctrl (n, nu)``. Without it the commands are the controls.
 - ``REPLICA_SPACING`` (optional): metres between copies in the vector environment's models.
+- ``DEFAULTS`` (optional): feature name -> value for the features a task omits (else 0).
 """
 
 from __future__ import annotations
@@ -22,7 +23,7 @@ from __future__ import annotations
 import importlib
 from types import ModuleType
 
-DOMAINS = ("mountain_car", "pendulum", "cartpole")
+DOMAINS = ("mountain_car", "pendulum", "cartpole", "soccer")
 
 
 def get_domain(name: str) -> ModuleType:
