@@ -1,0 +1,218 @@
+"""NeuralQRegressor: the scikit-learn contract, fitting quality, the NFQ heuristics, save/load.
+
+The networks are single-threaded (``n_threads=1``): on small batches torch's thread pool
+only adds overhead, and it keeps timings steady on a shared machine.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+
+import numpy as np
+import pytest
+import torch
+from sklearn.base import clone
+from sklearn.exceptions import NotFittedError
+from sklearn.utils.estimator_checks import parametrize_with_checks
+
+from brl_mujoco.learn.neural import NeuralQRegressor
+
+
+def smooth_function(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
+    """``sin(x0) + x1^2`` on uniform points of [-2, 2]^2."""
+    X = np.random.default_rng(seed).uniform(-2, 2, size=(n, 2))
+    return X, np.sin(X[:, 0]) + X[:, 1] ** 2
+
+
+def rmse(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.sqrt(np.mean((a - b) ** 2)))
+
+
+# Small nets and few epochs keep the ~60 checks at about a second per configuration; the
+# second configuration covers min-max inputs, sigmoid hidden units and a sigmoid output.
+@parametrize_with_checks(
+    [
+        NeuralQRegressor(hidden_layer_sizes=(8,), n_epochs=30, n_threads=1),
+        NeuralQRegressor(
+            hidden_layer_sizes=(8, 8),
+            activation="sigmoid",
+            output_activation="sigmoid",
+            input_scaling="minmax",
+            n_epochs=50,
+            n_threads=1,
+        ),
+    ]
+)
+def test_sklearn_estimator_contract(estimator, check):
+    check(estimator)
+
+
+# Held-out RMSE measured over seeds 0-4 (targets span about [-1, 4]): tanh 0.020-0.039,
+# sigmoid 0.028-0.037, relu 0.043-0.062; the bounds leave room for seed 0 on other BLAS builds.
+@pytest.mark.parametrize(("activation", "bound"), [("tanh", 0.05), ("sigmoid", 0.06), ("relu", 0.1)])
+def test_fits_smooth_2d_function(activation, bound):
+    X, y = smooth_function(500, seed=0)
+    X_test, y_test = smooth_function(2000, seed=1)
+    model = NeuralQRegressor(activation=activation, n_epochs=300, random_state=0, n_threads=1).fit(X, y)
+    assert rmse(model.predict(X_test), y_test) < bound
+    assert model.loss_curve_.shape == (300,)
+    assert model.loss_curve_[-1] < 1e-2 * model.loss_curve_[0]
+
+
+def test_same_seed_same_predictions_and_no_global_rng_use():
+    X, y = smooth_function(200, seed=0)
+    torch_rng = torch.get_rng_state()
+    threads = torch.get_num_threads()
+    a = NeuralQRegressor(n_epochs=50, random_state=3, n_threads=1).fit(X, y).predict(X)
+    b = NeuralQRegressor(n_epochs=50, random_state=3, n_threads=1).fit(X, y).predict(X)
+    c = NeuralQRegressor(n_epochs=50, random_state=4, n_threads=1).fit(X, y).predict(X)
+    np.testing.assert_array_equal(a, b)
+    assert not np.array_equal(a, c)
+    # The weights come from a local generator, and the thread setting is restored after fit.
+    assert torch.equal(torch.get_rng_state(), torch_rng)
+    assert torch.get_num_threads() == threads
+
+
+def test_hint_to_goal_pulls_goal_predictions_to_hint_target():
+    # Data never reaches the goal strip x0 > 0.85, where a net extrapolates y = 2 + x0 ~ 2.9;
+    # the hint patterns there say the cost to go is 0.
+    rng = np.random.default_rng(0)
+    X = np.column_stack([rng.uniform(-1, 0.8, 500), rng.uniform(-1, 1, 500)])
+    y = 2 + X[:, 0]
+    goal = np.column_stack([rng.uniform(0.85, 1, 50), rng.uniform(-1, 1, 50)])
+    plain = NeuralQRegressor(n_epochs=200, random_state=0, n_threads=1).fit(X, y)
+    hinted = NeuralQRegressor(n_epochs=200, random_state=0, n_threads=1, hint_to_goal=goal, hint_target=0.0).fit(X, y)
+    assert np.abs(plain.predict(goal)).mean() > 2.0
+    assert np.abs(hinted.predict(goal)).mean() < 0.2
+    assert rmse(hinted.predict(X), y) < 0.05  # the real data is still fit
+    # Dynamic scaling spans the hint target as well as the data.
+    assert hinted.target_scale_ * 0.0 + hinted.target_offset_ == pytest.approx(-1.0)
+
+
+def test_dynamic_output_scaling_is_target_scale_free():
+    X, f = smooth_function(500, seed=0)
+    X_test, f_test = smooth_function(2000, seed=1)
+    low, high = f.min(), f.max()
+    unit, unit_test = (f - low) / (high - low), (f_test - low) / (high - low)
+    relative = {}
+    for size in (50.0, 0.5):
+        model = NeuralQRegressor(random_state=0, n_threads=1, dynamic_output_scaling=True).fit(X, size * unit)
+        relative[size] = rmse(model.predict(X_test), size * unit_test) / size
+        # Each fit maps the targets' own range onto the linear output's [-1, 1].
+        scaled = model.target_scale_ * size * unit + model.target_offset_
+        np.testing.assert_allclose([scaled.min(), scaled.max()], [-1.0, 1.0], atol=1e-12)
+    assert relative[50.0] < 0.01 and relative[0.5] < 0.01
+    assert relative[50.0] == pytest.approx(relative[0.5], rel=0.1)
+
+
+def test_static_target_range_maps_onto_output_range():
+    X, y = smooth_function(100, seed=0)
+    model = NeuralQRegressor(
+        n_epochs=5, dynamic_output_scaling=False, target_range=(0.0, 10.0), output_activation="sigmoid"
+    ).fit(X, y)
+    assert model.target_offset_ == pytest.approx(0.1)
+    assert model.target_scale_ * 10.0 + model.target_offset_ == pytest.approx(0.9)
+    raw = NeuralQRegressor(n_epochs=5, dynamic_output_scaling=False).fit(X, y)
+    assert (raw.target_scale_, raw.target_offset_) == (1.0, 0.0)
+
+
+def test_warm_start_continues_from_previous_weights():
+    X, y = smooth_function(300, seed=0)
+    model = NeuralQRegressor(n_epochs=100, random_state=0, n_threads=1, warm_start=True).fit(X, y)
+    first_weights = model.network_
+    first_final_loss = model.loss_curve_[-1]
+    model.fit(X, y)
+    assert model.network_ is first_weights
+    assert model.loss_curve_[0] == pytest.approx(first_final_loss, rel=0.5)
+    fresh = clone(model).set_params(warm_start=False).fit(X, y)
+    assert fresh.loss_curve_[0] > 10 * model.loss_curve_[0]
+    with pytest.raises(ValueError, match="features"):
+        model.fit(np.hstack([X, X]), y)
+
+
+@pytest.mark.parametrize(
+    ("X_fit", "y_fit", "X_predict"),
+    [
+        pytest.param(np.array([[np.nan, 1.0]] + [[0.0, 1.0]] * 9), np.ones(10), None, id="nan-X"),
+        pytest.param(np.ones((10, 2)), np.r_[np.nan, np.ones(9)], None, id="nan-y"),
+        pytest.param(np.ones((10, 2)), np.ones(10), np.ones((3, 3)), id="wrong-n-features"),
+        pytest.param(np.ones((10, 2)), np.ones(10), np.ones(2), id="1d-X-predict"),
+        pytest.param(np.ones(10), np.ones(10), None, id="1d-X-fit"),
+        pytest.param(np.ones((10, 2)), np.ones(9), None, id="inconsistent-lengths"),
+    ],
+)
+def test_bad_input_raises_value_error(X_fit, y_fit, X_predict):
+    model = NeuralQRegressor(n_epochs=2, n_threads=1)
+    with pytest.raises(ValueError):
+        model.fit(X_fit, y_fit)
+        model.predict(X_predict)
+
+
+@pytest.mark.parametrize(
+    "params",
+    [
+        {"activation": "softplus"},
+        {"output_activation": "tanh"},
+        {"hidden_layer_sizes": (20, 0)},
+        {"n_epochs": 0},
+        {"step_min": 1.0, "step_init": 0.1},
+        {"input_scaling": "robust"},
+        {"target_range": (1.0, 1.0)},
+        {"hint_to_goal": np.zeros((3, 5))},
+        {"hint_to_goal": np.array([[np.nan, 0.0]])},
+        {"hint_weight": -1.0},
+        {"dtype": "float16"},
+        {"n_threads": 0},
+    ],
+    ids=lambda p: next(iter(p)),
+)
+def test_bad_hyperparameters_raise_at_fit_not_init(params):
+    model = NeuralQRegressor(**{"n_epochs": 2, **params})  # scikit-learn: no validation in __init__
+    with pytest.raises(ValueError):
+        model.fit(np.random.default_rng(0).normal(size=(10, 2)), np.arange(10.0))
+
+
+def test_predict_before_fit_raises_not_fitted():
+    with pytest.raises(NotFittedError):
+        NeuralQRegressor().predict(np.ones((2, 2)))
+    with pytest.raises(NotFittedError):
+        NeuralQRegressor().to_state()
+
+
+@pytest.mark.parametrize("dtype", ["float64", "float32"])
+def test_state_round_trip_through_json_and_npz_reproduces_predictions(dtype):
+    X, y = smooth_function(200, seed=0)
+    goal = np.array([[1.5, 0.0], [1.8, 0.1]])
+    model = NeuralQRegressor(
+        hidden_layer_sizes=(7, 5), n_epochs=40, random_state=2, hint_to_goal=goal, dtype=dtype, n_threads=1
+    ).fit(X, y)
+    config, tensors = model.to_state()
+
+    # What the saved-policy code does: JSON for the config, an array file for the tensors.
+    config = json.loads(json.dumps(config))
+    buffer = io.BytesIO()
+    np.savez(buffer, **tensors)
+    buffer.seek(0)
+    with np.load(buffer, allow_pickle=False) as archive:
+        loaded = NeuralQRegressor.from_state(config, dict(archive))
+
+    X_test, _ = smooth_function(500, seed=1)
+    np.testing.assert_array_equal(loaded.predict(X_test), model.predict(X_test))
+    params, loaded_params = model.get_params(), loaded.get_params()
+    np.testing.assert_array_equal(loaded_params.pop("hint_to_goal"), params.pop("hint_to_goal"))
+    assert loaded_params == params
+    # The rebuilt estimator is an ordinary one: it clones and refits like the original.
+    np.testing.assert_array_equal(clone(loaded).fit(X, y).predict(X_test), model.predict(X_test))
+
+
+def test_from_state_rejects_foreign_config():
+    with pytest.raises(ValueError, match="NeuralQRegressor"):
+        NeuralQRegressor.from_state({"format": "something else", "version": 1}, {})
+
+
+def test_to_state_needs_json_able_random_state():
+    X, y = smooth_function(50, seed=0)
+    model = NeuralQRegressor(n_epochs=2, random_state=np.random.RandomState(0)).fit(X, y)
+    with pytest.raises(ValueError, match="random_state"):
+        model.to_state()
