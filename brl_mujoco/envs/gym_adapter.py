@@ -1,8 +1,10 @@
 """Gymnasium adapter over our dm_control environments (our own, not Shimmy).
 
-The adapter adds as little as possible to `control.Environment.step`: the task has already
-computed the state features, costs and the set entered, so a step is one dm_control step
-plus the conversion to Gymnasium's tuple. Every id's documentation page is `BrlEnv.__doc__`
+The adapter adds as little as possible: it runs the dm_control task's own step methods
+(`before_step`, the physics substeps, `after_step`) on the environment's physics, without
+`control.Environment.step`'s TimeStep and observation-dict wrapping, so a Gymnasium step
+costs no more than a dm_control one. The task has already computed the state features,
+costs and the set entered; what is left is the conversion to Gymnasium's tuple. Every id's documentation page is `BrlEnv.__doc__`
 completed with the task's own table (see `describe`).
 """
 
@@ -14,7 +16,7 @@ import gymnasium as gym
 import numpy as np
 
 from brl_mujoco.envs.spec import TaskSpec
-from brl_mujoco.envs.task import ENTERED, CostTask, make_environment
+from brl_mujoco.envs.task import ENTERED, FAILURE, CostTask, make_environment
 
 __all__ = ["BrlEnv", "check_action", "check_initial_state", "describe"]
 
@@ -134,6 +136,10 @@ class BrlEnv(gym.Env[np.ndarray, np.int64]):
             s.observation_low.astype(np.float32), s.observation_high.astype(np.float32), dtype=np.float32
         )
         self._low, self._high = self.observation_space.low, self.observation_space.high
+        self._physics = self._env.physics
+        self._n_sub_steps = self._task.n_sub_steps
+        self._noisy_obs = stochastic and bool(s.noise.observation_noise.any())
+        self._steps = 0
         self.render_mode, self._width, self._height = render_mode, width, height
         self.metadata = {**self.metadata, "render_fps": round(1 / s.control_period)}
         self.__doc__ = f"{type(self).__doc__}\n{describe(s, stochastic)}"
@@ -148,8 +154,9 @@ class BrlEnv(gym.Env[np.ndarray, np.int64]):
         """The dm_control `Physics` (named accessors: ``physics.named.data.qpos[...]``)."""
         return self._env.physics
 
-    def _observe(self, state: np.ndarray) -> np.ndarray:
-        return np.clip(state.astype(np.float32), self._low, self._high)
+    def _observe(self, state: np.ndarray, clip: bool = True) -> np.ndarray:
+        obs = state.astype(np.float32)
+        return np.clip(obs, self._low, self._high) if clip else obs
 
     def reset(self, *, seed: int | None = None, options: dict[str, Any] | None = None):
         super().reset(seed=seed)
@@ -160,19 +167,26 @@ class BrlEnv(gym.Env[np.ndarray, np.int64]):
                 raise ValueError(f"unknown reset option(s) {sorted(unknown)}; allowed: ['initial_state']")
             self._task.initial_state = check_initial_state(self.spec_, options["initial_state"])
         ts = self._env.reset()
+        self._steps = 0
         return self._observe(ts.observation["state"]), {}
 
     def step(self, action: Any) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
-        ts = self._env.step(check_action(action, self.spec_.n_actions))
-        task = self._task
-        terminated = bool(task.outcome.terminal)
-        info = {
-            "cost": float(task.outcome.cost),
-            "entered": ENTERED[int(task.outcome.entered)],
-            "physics_warnings": task.physics_warnings,
-            "diverged": task.diverged,
-        }
-        return self._observe(ts.observation["state"]), ts.reward, terminated, ts.last() and not terminated, info
+        task, physics = self._task, self._physics
+        task.before_step(check_action(action, self.spec_.n_actions), physics)
+        physics.step(self._n_sub_steps)
+        task.after_step(physics)
+        self._steps += 1
+        outcome = task.outcome
+        terminated = bool(outcome.terminal)
+        entered = int(outcome.entered)
+        cost = float(outcome.cost)
+        info = {"cost": cost, "entered": ENTERED[entered], "physics_warnings": task.physics_warnings,
+                "diverged": task.diverged}  # fmt: skip
+        # Only a state outside the working set (or a noisy reading) can leave the bounds.
+        state = task.get_observation(physics)["state"] if self._noisy_obs else task.state
+        obs = self._observe(state, clip=entered == FAILURE or self._noisy_obs)
+        truncated = not terminated and self._steps >= self.spec_.horizon
+        return obs, -cost, terminated, truncated, info
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:

@@ -98,6 +98,7 @@ class CostTask(base.Task):
         self.command_layer = layer(1) if layer is not None else None
         self.rng = np.random.default_rng(random)
         self.initial_state: np.ndarray | None = None
+        self.n_sub_steps = 1  # physics steps per control step, set by make_environment
         self.state = np.zeros(spec.n_features)
         self.outcome = Outcome.of(spec, self.state)
         self.diverged = False
@@ -182,7 +183,7 @@ def make_environment(spec: TaskSpec, stochastic: bool = False, seed: int | None 
     domain = get_domain(spec.domain)
     physics = domain.Physics.from_xml_path(str(asset_path(domain.MODEL)))
     task = CostTask(spec, stochastic=stochastic, random=seed)
-    n_sub_steps = round(spec.control_period / physics.model.opt.timestep)
+    task.n_sub_steps = n_sub_steps = round(spec.control_period / physics.model.opt.timestep)
     if abs(n_sub_steps * physics.model.opt.timestep - spec.control_period) > 1e-9:
         raise ValueError(
             f"{spec.path}: control_period {spec.control_period} is not a whole number of "

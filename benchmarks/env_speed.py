@@ -1,0 +1,114 @@
+"""Environment speed, per task, measured in one run (prints JSON).
+
+For each classic task: raw `mj_step` cost of one control step (n substeps on the task's own
+model), our dm_control `Environment.step`, our Gymnasium `step`, the same dm_control task
+through Shimmy's `DmControlCompatibilityV0`, and the vector environment at 64 and 1000
+copies against `mujoco.rollout` on the same model (the same number of substeps per control
+step, its thread pool on every core). Ratios are what to read: the machines are noisy.
+
+Targets (issue 2): gym / dm_control <= 1.05, gym / shimmy <= 0.8, vector / rollout >= 0.5 at
+1000 copies. Usage: ``python benchmarks/env_speed.py [--steps N] [--quick]``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import gymnasium as gym
+import mujoco
+import numpy as np
+from mujoco import rollout
+
+import brl_mujoco
+from brl_mujoco.envs.domains import get_domain
+from brl_mujoco.paths import asset_path
+
+CLASSIC = ["brl/MountainCar-v0", "brl/PendulumSwingup-v0", "brl/CartPoleBalance-v0", "brl/CartPoleSwingup-v0"]
+
+
+def best_of(fn, repeats: int = 3) -> float:
+    """Best wall time of `repeats` calls (the least disturbed by other load)."""
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t)
+    return min(times)
+
+
+def per_step(step, reset, n: int, n_actions: int):
+    actions = np.random.default_rng(0).integers(0, n_actions, n)
+
+    def run():
+        reset()
+        for a in actions:
+            if step(int(a)):
+                reset()
+
+    return best_of(run) / n
+
+
+def measure(env_id: str, n: int, vector_sizes: tuple[int, ...]) -> dict:
+    spec = brl_mujoco.get_spec(env_id)
+    model = mujoco.MjModel.from_xml_path(str(asset_path(get_domain(spec.domain).MODEL)))
+    n_sub = round(spec.control_period / model.opt.timestep)
+    data = mujoco.MjData(model)
+    raw = best_of(lambda: [mujoco.mj_step(model, data, n_sub) for _ in range(n)]) / n
+
+    dm_env = brl_mujoco.load(env_id, seed=0)
+    dm = per_step(lambda a: dm_env.step(a).last(), dm_env.reset, n, spec.n_actions)
+
+    env = gym.make(env_id).unwrapped
+    ours = per_step(lambda a: (lambda r: r[2] or r[3])(env.step(a)), lambda: env.reset(seed=0), n, spec.n_actions)
+
+    from shimmy.dm_control_compatibility import DmControlCompatibilityV0
+
+    shimmy_env = DmControlCompatibilityV0(brl_mujoco.load(env_id, seed=0))
+    shimmy = per_step(lambda a: (lambda r: r[2] or r[3])(shimmy_env.step(a)), lambda: shimmy_env.reset(seed=0), n, spec.n_actions)
+
+    vector = {}
+    for size in vector_sizes:
+        venv = gym.make_vec(env_id, num_envs=size, vectorization_mode="vector_entry_point")
+        venv.reset(seed=0)
+        acts = np.random.default_rng(0).integers(0, spec.n_actions, (20, size))
+        ours_sps = 20 * size / best_of(lambda: [venv.step(a) for a in acts])
+        threads = os.cpu_count() or 1
+        datas = [mujoco.MjData(model) for _ in range(threads)]
+        state = np.zeros((size, mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS)))
+        mujoco.mj_getState(model, data, state[0], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+        state[:] = state[0]
+        ctrl = np.zeros((size, n_sub, model.nu))
+        with rollout.Rollout(nthread=threads) as pool:
+            rollout_sps = 20 * size / best_of(lambda: [pool.rollout(model, datas, state, ctrl) for _ in range(20)])
+        vector[str(size)] = {
+            "vector_steps_per_s": round(ours_sps), "rollout_steps_per_s": round(rollout_sps),
+            "vector_over_rollout": round(ours_sps / rollout_sps, 3),
+        }  # fmt: skip
+    return {
+        "substeps_per_control_step": n_sub,
+        "raw_mj_step_us": round(raw * 1e6, 1),
+        "dm_control_step_us": round(dm * 1e6, 1),
+        "gymnasium_step_us": round(ours * 1e6, 1),
+        "shimmy_step_us": round(shimmy * 1e6, 1),
+        "gym_over_dm_control": round(ours / dm, 3),
+        "gym_over_shimmy": round(ours / shimmy, 3),
+        "vector": vector,
+    }
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--steps", type=int, default=2000, help="control steps per single-env measurement")
+    parser.add_argument("--quick", action="store_true", help="fewer steps, vector sizes 64 only")
+    args = parser.parse_args()
+    n = 300 if args.quick else args.steps
+    sizes = (64,) if args.quick else (64, 1000)
+    results = {env_id: measure(env_id, n, sizes) for env_id in CLASSIC}
+    print(json.dumps({"benchmark": "env_speed", "cpus": os.cpu_count(), "tasks": results}, indent=2))
+
+
+if __name__ == "__main__":
+    main()

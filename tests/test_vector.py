@@ -1,0 +1,112 @@
+"""The native vector environment: same physics as the single env, seeding, autoreset."""
+
+from __future__ import annotations
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from gymnasium.vector import AutoresetMode
+
+CLASSIC = ["brl/MountainCar-v0", "brl/PendulumSwingup-v0", "brl/CartPoleBalance-v0", "brl/CartPoleSwingup-v0"]
+
+
+def make(env_id, n, **kw):
+    return gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", **kw)
+
+
+@pytest.mark.parametrize("env_id", CLASSIC)
+def test_vector_copies_follow_the_single_environment_exactly(env_id):
+    n = 5
+    venv = make(env_id, n)
+    spec = venv.unwrapped.task_spec
+    starts = spec.evaluation.start_states[:n]
+    obs, _ = venv.reset(options={"initial_state": starts})
+    actions = np.random.default_rng(1).integers(0, spec.n_actions, (30, n))
+    vector = [obs]
+    for a in actions:
+        obs, _, terminated, truncated, _ = venv.step(a)
+        vector.append(obs)
+        if (terminated | truncated).any():
+            break
+    vector = np.array(vector)
+    env = gym.make(env_id).unwrapped
+    for i in range(n):
+        single = [env.reset(options={"initial_state": starts[i]})[0]]
+        single += [env.step(int(a))[0] for a in actions[: len(vector) - 1, i]]
+        np.testing.assert_array_equal(np.array(single), vector[:, i])
+
+
+def test_threads_and_chunks_do_not_change_results():
+    runs = []
+    for threads in (1, 2, 3):
+        venv = make("brl/CartPoleSwingupStochastic-v0", 7, n_threads=threads)
+        obs, _ = venv.reset(seed=4)
+        out = [obs]
+        for k in range(20):
+            out.append(venv.step(np.full(7, k % 3))[0])
+        runs.append(np.array(out))
+    np.testing.assert_array_equal(runs[0], runs[1])
+    np.testing.assert_array_equal(runs[0], runs[2])
+
+
+def test_per_environment_seeding():
+    venv = make("brl/PendulumSwingup-v0", 4)
+    a, _ = venv.reset(seed=10)
+    b, _ = venv.reset(seed=10)
+    np.testing.assert_array_equal(a, b)
+    assert len(np.unique(a, axis=0)) == 4
+    single = gym.make("brl/PendulumSwingup-v0")  # copy i uses seed + i, like SyncVectorEnv
+    np.testing.assert_array_equal(single.reset(seed=12)[0], a[2])
+
+
+def test_next_step_autoreset():
+    venv = make("brl/MountainCar-v0", 2)
+    venv.reset(options={"initial_state": [[0.69, 1.0], [-0.5, 0.0]]})
+    obs, reward, terminated, truncated, info = venv.step(np.array([1, 1]))
+    assert terminated.tolist() == [True, False] and info["entered"].tolist() == [1, 0]
+    obs, reward, terminated, truncated, _ = venv.step(np.array([1, 1]))
+    # Copy 0 was reset on this step: a fresh start from the training distribution, no reward.
+    assert reward[0] == 0.0 and not terminated[0] and -0.75 <= obs[0, 0] <= -0.25
+    assert reward[1] == -0.01
+
+
+def test_same_step_autoreset_returns_final_obs():
+    venv = make("brl/MountainCar-v0", 2, autoreset_mode=AutoresetMode.SAME_STEP)
+    venv.reset(seed=0, options={"initial_state": [[0.69, 1.0], [-0.5, 0.0]]})
+    obs, reward, terminated, _, info = venv.step(np.array([1, 1]))
+    assert terminated[0] and info["final_obs"][0, 0] >= 0.7 and obs[0, 0] < 0
+    assert np.isnan(info["final_obs"][1]).all()
+
+
+def test_truncation_at_horizon():
+    venv = make("brl/CartPoleSwingup-v0", 3, horizon=10)
+    venv.reset(seed=0)
+    for k in range(10):
+        _, _, terminated, truncated, _ = venv.step(np.ones(3, dtype=int))
+    assert truncated.all() and not terminated.any()
+
+
+@pytest.mark.parametrize(
+    "actions, error", [(np.array([0, 2, 0]), ValueError), (np.array([0.0, 1.0, 0.0]), TypeError), (np.array([0, 1]), TypeError)]
+)
+def test_bad_actions(actions, error):
+    venv = make("brl/MountainCar-v0", 3)
+    venv.reset(seed=0)
+    with pytest.raises(error, match=r"0\.\.1"):
+        venv.step(actions)
+
+
+def test_bad_initial_states():
+    venv = make("brl/MountainCar-v0", 2)
+    with pytest.raises(ValueError, match=r"shape \(2, 2\)"):
+        venv.reset(options={"initial_state": [[0.0, 0.0]]})
+    with pytest.raises(ValueError, match="outside the working set"):
+        venv.reset(options={"initial_state": [[0.0, 0.0], [-2.0, 0.0]]})
+
+
+def test_diverging_copy_is_flagged():
+    venv = make("brl/CartPoleSwingup-v0", 4, n_threads=2)
+    venv.reset(seed=0)
+    venv.unwrapped._chunks[1].qvel[0] = np.nan  # copy 2 (first of the second chunk) breaks down
+    obs, reward, terminated, _, info = venv.step(np.zeros(4, dtype=int))
+    assert info["diverged"][2] and terminated[2] and np.all(np.isfinite(obs))
