@@ -31,7 +31,7 @@
       <geom contype="0" conaffinity="0" group="1" mass="0"/>
     </default>
     <default class="robot_collision">
-      <geom contype="1" conaffinity="0" group="3"/>
+      <geom contype="1" conaffinity="0" group="3" priority="1" condim="3" friction="0.5 0.005 0.0001"/>
     </default>
     <default class="wheel">
       <velocity kv="1.25" gear="20 0 0 0 0 0" forcerange="-4 4"/>

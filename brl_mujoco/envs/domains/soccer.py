@@ -52,6 +52,7 @@ DEFAULTS = {"ball_x": 20.0}
 
 # Geometry shared with the MJCF (keep in sync with assets/soccer_robot.xml).
 BALL_RADIUS = 0.11
+BALL_REST_HEIGHT = BALL_RADIUS - 5e-4  # its resting penetration into the floor: the contact is on from the start
 ROBOT_RADIUS = 0.24
 GRAB_X = ROBOT_RADIUS + BALL_RADIUS  # ball centre ahead of the robot centre when held
 WHEEL_RADIUS = 0.05
@@ -94,10 +95,10 @@ def features(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
 
 
 def _lever_angles(ball_x: np.ndarray, ball_y: np.ndarray) -> np.ndarray:
-    """Lever angles (..., 2) at which each roller just touches a ball at (ball_x, ball_y) on the floor.
+    """Lever angles (..., 2) at which each roller just presses on a ball at (ball_x, ball_y) on the floor.
 
     0 (the stop) where the ball does not reach the roller there; otherwise the smallest lift
-    that clears it (roller centre 0.14 m from the ball centre), within the joint range.
+    that leaves 1 mm of overlap (roller centre 0.139 m from the ball centre), within the joint range.
     """
     out = []
     for side in (1.0, -1.0):
@@ -105,7 +106,9 @@ def _lever_angles(ball_x: np.ndarray, ball_y: np.ndarray) -> np.ndarray:
         dy = ball_y - side * _LEVER_Y
         dz = BALL_RADIUS - _LEVER_PIVOT[2]
         ax, az = _LEVER_ARM[0], _LEVER_ARM[2]
-        reach = BALL_RADIUS + _ROLLER_RADIUS
+        # 1 mm of overlap: an exact touch would leave the contact to rounding (on in one model
+        # and off in another), and a held ball presses into its rollers anyway.
+        reach = BALL_RADIUS + _ROLLER_RADIUS - 1e-3
         # Roller centre at angle q: pivot + (ax cos q + az sin q, 0, -ax sin q + az cos q); the
         # lateral offset dy is fixed, so touching means a planar distance sqrt(reach^2 - dy^2).
         planar2 = reach**2 - dy**2
@@ -137,7 +140,7 @@ def state_from_features(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     qpos[..., _QX], qpos[..., _QY], qpos[..., _QYAW] = px, py, theta
     levers = _lever_angles(bx, by)
     qpos[..., _Q_LEVER_L], qpos[..., _Q_LEVER_R] = levers[..., 0], levers[..., 1]
-    qpos[..., 7], qpos[..., 8], qpos[..., 9] = px + bwx, py + bwy, BALL_RADIUS
+    qpos[..., 7], qpos[..., 8], qpos[..., 9] = px + bwx, py + bwy, BALL_REST_HEIGHT
     qpos[..., 10] = 1.0  # identity quaternion: the spin below is then in world axes
     qvel[..., _QX], qvel[..., _QY], qvel[..., _QYAW] = vxw, vyw, omega
     ball_vx, ball_vy = vxw + bvwx, vyw + bvwy
