@@ -1,0 +1,600 @@
+"""Gaussian-process building blocks: a kernel spec language, CLS2's kernel and local GPs.
+
+- `parse_kernel` turns a small, safe spec (a string or a dict) into a scikit-learn kernel, so
+  task files, configs and the CLI can name a kernel without code.
+- `cls2_kernel` is the kernel of CLS2's GP controller (Matern-5/2 plus noise, fixed
+  hyperparameters).
+- `LocalGPRegressor` is the thesis's Local Gaussian Process Recursive Clustering (Cunha 2015,
+  Alg. 8): the inputs are split recursively into regions of bounded size, one exact GP is fitted
+  per region, and predictions blend the nearest regions. Fit and predict then cost O(n) instead of
+  the exact GP's O(n^3) time and O(n^2) memory, which is what lets GP-FQI run on tens of
+  thousands of transitions.
+"""
+
+from __future__ import annotations
+
+import ast
+import inspect
+import math
+import numbers
+from typing import Any
+
+import numpy as np
+from sklearn.base import BaseEstimator, RegressorMixin, clone
+from sklearn.gaussian_process import GaussianProcessRegressor
+from sklearn.gaussian_process.kernels import (
+    RBF,
+    ConstantKernel,
+    Kernel,
+    Matern,
+    RationalQuadratic,
+    WhiteKernel,
+)
+from sklearn.utils import check_random_state
+from sklearn.utils.validation import check_is_fitted, validate_data
+
+__all__ = ["ALLOWED_KERNELS", "LocalGPRegressor", "cls2_kernel", "parse_kernel"]
+
+#: Kernel names a spec may use. ``C`` is scikit-learn's own short alias of `ConstantKernel`.
+ALLOWED_KERNELS: dict[str, type[Kernel]] = {
+    "RBF": RBF,
+    "Matern": Matern,
+    "RationalQuadratic": RationalQuadratic,
+    "ConstantKernel": ConstantKernel,
+    "C": ConstantKernel,
+    "WhiteKernel": WhiteKernel,
+}
+
+# CLS2's GP controller hyperparameters, GPML order: log length-scale, log signal std, log noise std.
+CLS2_LOG_HYPERPARAMETERS: tuple[float, float, float] = (0.7, 0.9, 0.05)
+
+
+# --------------------------------------------------------------------------- kernel specs
+
+
+class _SpecError(ValueError):
+    """Internal: a spec problem located at a 1-based column (or term path) of the spec."""
+
+    def __init__(self, where: str, problem: str) -> None:
+        super().__init__(problem)
+        self.where = where
+        self.problem = problem
+
+
+def _allowed_text() -> str:
+    return ", ".join(ALLOWED_KERNELS)
+
+
+def _spec_error(spec: str | dict, where: str, problem: str) -> ValueError:
+    return ValueError(f"invalid kernel spec {spec!r}: {problem} ({where}); allowed kernels: {_allowed_text()}")
+
+
+def _check_value(name: str, value: Any, where: str) -> Any:
+    """Validate one kernel argument: a positive number, a list of them, a bounds pair or 'fixed'."""
+    if name.endswith("_bounds"):
+        if value == "fixed":
+            return value
+        if (
+            isinstance(value, tuple | list)
+            and len(value) == 2
+            and all(_is_positive_number(v) for v in value)
+            and value[0] <= value[1]
+        ):
+            return tuple(float(v) for v in value)
+        raise _SpecError(where, f"argument {name!r} must be 'fixed' or a pair (low, high) with 0 < low <= high")
+    if _is_positive_number(value):
+        return float(value)
+    if isinstance(value, tuple | list) and value and all(_is_positive_number(v) for v in value):
+        return [float(v) for v in value]  # anisotropic length scales
+    raise _SpecError(where, f"argument {name!r} must be a positive finite number (or a list of them), got {value!r}")
+
+
+def _is_positive_number(value: Any) -> bool:
+    return (
+        isinstance(value, numbers.Real)
+        and not isinstance(value, bool)
+        and math.isfinite(float(value))
+        and float(value) > 0
+    )
+
+
+def _make_kernel(name: str, args: list[Any], kwargs: dict[str, Any], where: str) -> Kernel:
+    """Build one named base kernel after checking the name and the arguments against its signature."""
+    cls = ALLOWED_KERNELS.get(name)
+    if cls is None:
+        raise _SpecError(where, f"unknown kernel {name!r}")
+    params = [p for p in inspect.signature(cls.__init__).parameters if p != "self"]
+    if len(args) > len(params):
+        raise _SpecError(where, f"{name} takes at most {len(params)} positional arguments, got {len(args)}")
+    values: dict[str, Any] = {}
+    for param, value in zip(params, args, strict=False):
+        values[param] = value
+    for key, value in kwargs.items():
+        if key not in params:
+            raise _SpecError(where, f"unknown argument {key!r} for {name}; allowed: {', '.join(params)}")
+        if key in values:
+            raise _SpecError(where, f"argument {key!r} given twice for {name}")
+        values[key] = value
+    return cls(**{key: _check_value(key, value, where) for key, value in values.items()})
+
+
+def _eval_node(node: ast.AST) -> Kernel | float:
+    """Evaluate a parsed spec expression: numbers, allowed kernel calls, ``+``, ``*`` and parentheses."""
+    where = f"column {getattr(node, 'col_offset', 0) + 1}"
+    if isinstance(node, ast.BinOp) and isinstance(node.op, ast.Add | ast.Mult):
+        left, right = _eval_node(node.left), _eval_node(node.right)
+        if not isinstance(left, Kernel) and not isinstance(right, Kernel):
+            raise _SpecError(where, "an operation between two numbers is not a kernel")
+        # A bare number in a sum or product is a constant kernel, as in scikit-learn's own operators.
+        left = left if isinstance(left, Kernel) else ConstantKernel(left)
+        right = right if isinstance(right, Kernel) else ConstantKernel(right)
+        return left + right if isinstance(node.op, ast.Add) else left * right
+    if isinstance(node, ast.Constant) and _is_positive_number(node.value):
+        return float(node.value)
+    if isinstance(node, ast.Call):
+        if not isinstance(node.func, ast.Name):
+            raise _SpecError(where, f"expected a kernel name, got {ast.unparse(node.func)!r}")
+        try:
+            # literal_eval evaluates literals only (numbers, strings, tuples, lists): never code.
+            args = [ast.literal_eval(arg) for arg in node.args]
+            kwargs = {}
+            for keyword in node.keywords:
+                if keyword.arg is None:
+                    raise _SpecError(where, "'**' arguments are not allowed")
+                kwargs[keyword.arg] = ast.literal_eval(keyword.value)
+        except (ValueError, TypeError, SyntaxError) as exc:
+            if isinstance(exc, _SpecError):
+                raise
+            raise _SpecError(where, f"arguments of {node.func.id} must be literals") from None
+        return _make_kernel(node.func.id, args, kwargs, where)
+    if isinstance(node, ast.Name):
+        raise _SpecError(where, f"{node.id!r} must be called, e.g. {node.id}()")
+    raise _SpecError(where, f"unsupported expression {ast.unparse(node)!r}; use numbers, kernel calls, '+' and '*'")
+
+
+def _from_dict(spec: Any, path: str) -> Kernel:
+    """Build a kernel from the dict form; ``path`` names the term (e.g. ``sum[1].product[0]``)."""
+    if isinstance(spec, str):
+        kernel = _eval_node(_parse_string(spec, path))
+        return kernel if isinstance(kernel, Kernel) else ConstantKernel(kernel)
+    if not isinstance(spec, dict):
+        raise _SpecError(f"term {path}", f"expected a dict or a string, got {type(spec).__name__}")
+    for combiner in ("sum", "product"):
+        if combiner in spec:
+            terms = spec[combiner]
+            if len(spec) != 1 or not isinstance(terms, list) or len(terms) < 2:
+                raise _SpecError(f"term {path}", f"{combiner!r} must be the only key and hold a list of >= 2 terms")
+            kernels = [_from_dict(term, f"{path}.{combiner}[{i}]") for i, term in enumerate(terms)]
+            result = kernels[0]
+            for kernel in kernels[1:]:
+                result = result + kernel if combiner == "sum" else result * kernel
+            return result
+    if "kernel" not in spec:
+        raise _SpecError(f"term {path}", "a dict term needs a 'kernel' key (or 'sum' / 'product')")
+    params = {key: value for key, value in spec.items() if key != "kernel"}
+    return _make_kernel(str(spec["kernel"]), [], params, f"term {path}")
+
+
+def _parse_string(text: str, where: str = "") -> ast.expr:
+    try:
+        return ast.parse(text.strip(), mode="eval").body
+    except SyntaxError as exc:
+        prefix = f"{where}, " if where else ""
+        raise _SpecError(f"{prefix}column {exc.offset}", f"syntax error: {exc.msg}") from None
+
+
+def parse_kernel(spec: str | dict) -> Kernel:
+    """Build a scikit-learn kernel from a small, safe spec language.
+
+    String form: a Python-like expression of numbers and kernel calls joined by ``+`` and ``*``
+    with parentheses, e.g. ``"1.0 * Matern(length_scale=2.0, nu=2.5) + WhiteKernel(0.05)"``.
+    Allowed kernels are those of `ALLOWED_KERNELS` (RBF, Matern, RationalQuadratic,
+    ConstantKernel or its alias C, WhiteKernel). Arguments are positional or keyword, as in the
+    scikit-learn constructors, and must be literals: positive finite numbers, lists of them
+    (anisotropic length scales), or for ``*_bounds`` a pair ``(low, high)`` or ``"fixed"``. A bare
+    number in a sum or product is a `ConstantKernel`, as in scikit-learn. The string is parsed
+    with `ast` and only these node types are accepted: nothing is ever evaluated as code.
+
+    Dict form (for JSON/TOML configs): ``{"kernel": "Matern", "length_scale": 2.0, "nu": 2.5}``
+    for one kernel, ``{"sum": [term, term, ...]}`` and ``{"product": [term, ...]}`` to combine
+    terms, where each term is again a dict or a string spec.
+
+    Args:
+        spec: The kernel spec, a string or a dict.
+
+    Returns:
+        A new, unfitted scikit-learn kernel.
+
+    Raises:
+        ValueError: The spec does not parse, names an unknown kernel or argument, or gives an
+            argument an invalid value. The message names the spec, the column (string form) or
+            term path (dict form) and the allowed kernels.
+    """
+    try:
+        if isinstance(spec, str):
+            kernel = _eval_node(_parse_string(spec))
+            if not isinstance(kernel, Kernel):
+                kernel = ConstantKernel(kernel)
+            return kernel
+        if isinstance(spec, dict):
+            return _from_dict(spec, "root")
+    except _SpecError as exc:
+        raise _spec_error(spec, exc.where, exc.problem) from None
+    except RecursionError:
+        raise _spec_error(spec, "whole spec", "nested too deeply") from None
+    raise ValueError(f"invalid kernel spec {spec!r}: expected a str or a dict; allowed kernels: {_allowed_text()}")
+
+
+def cls2_kernel(n_features: int) -> Kernel:
+    """The kernel of CLS2's GP controller: Matern-5/2 times a signal variance, plus noise.
+
+    CLS2 stores GPML-style log-hyperparameters (0.7, 0.9, 0.05) = (log length-scale, log signal
+    std, log noise std). Mapped to scikit-learn, with every hyperparameter fixed (bounds
+    ``"fixed"``, so no optimiser moves them):
+
+    - ``Matern(length_scale=e^0.7 ~ 2.014, nu=2.5)``, isotropic (one length-scale, repeated for each
+      of the ``n_features`` inputs so a mismatched input width fails loudly);
+    - ``ConstantKernel((e^0.9)^2 = e^1.8 ~ 6.050)``, the signal variance;
+    - ``WhiteKernel((e^0.05)^2 = e^0.1 ~ 1.105)``, the noise variance.
+
+    Args:
+        n_features: Number of GP inputs (state features plus action encoding, if any).
+
+    Returns:
+        ``ConstantKernel * Matern + WhiteKernel`` with fixed hyperparameters.
+
+    Raises:
+        ValueError: ``n_features`` is not a positive integer.
+    """
+    if isinstance(n_features, bool) or not isinstance(n_features, numbers.Integral) or n_features < 1:
+        raise ValueError(f"n_features must be a positive integer, got {n_features!r}")
+    log_ell, log_sf, log_sn = CLS2_LOG_HYPERPARAMETERS
+    matern = Matern(length_scale=np.full(int(n_features), math.exp(log_ell)), length_scale_bounds="fixed", nu=2.5)
+    signal = ConstantKernel(math.exp(2 * log_sf), constant_value_bounds="fixed")
+    noise = WhiteKernel(math.exp(2 * log_sn), noise_level_bounds="fixed")
+    return signal * matern + noise
+
+
+# --------------------------------------------------------------------------- local GPs
+
+
+def _principal_axis(points: np.ndarray) -> np.ndarray:
+    # The first right-singular vector of the centred points; d is small, so the SVD is cheap.
+    _, _, vt = np.linalg.svd(points - points.mean(axis=0), full_matrices=False)
+    return vt[0]
+
+
+def _rank_cut(index: np.ndarray, projection: np.ndarray, n_left: int) -> tuple[np.ndarray, np.ndarray]:
+    # Cut by rank, not by threshold: the sizes are exact even with tied or duplicate points.
+    order = np.argsort(projection, kind="stable")
+    return index[order[:n_left]], index[order[n_left:]]
+
+
+def _two_means(points: np.ndarray, rng: np.random.RandomState, max_iter: int = 30) -> tuple[np.ndarray, np.ndarray]:
+    """2-means of ``points`` (k-means++ seeding, Lloyd iterations): the two centres and the labels.
+
+    Hand-written rather than `sklearn.cluster.KMeans`: the recursion makes hundreds of small
+    splits, where KMeans' per-call overhead would dominate the cost of the whole fit.
+    """
+    first = points[rng.randint(len(points))]
+    d2 = np.sum((points - first) ** 2, axis=1)
+    total = d2.sum()
+    if total <= 0:  # all points identical: nothing to cluster
+        return np.stack([first, first]), np.zeros(len(points), dtype=bool)
+    centres = np.stack([first, points[rng.choice(len(points), p=d2 / total)]])
+    labels = np.zeros(len(points), dtype=bool)
+    for iteration in range(max_iter):
+        # Nearer centre by comparing squared distances, reduced to one dot product per point.
+        new_labels = points @ (centres[1] - centres[0]) > 0.5 * (centres[1] @ centres[1] - centres[0] @ centres[0])
+        if iteration > 0 and np.array_equal(new_labels, labels):
+            break
+        labels = new_labels
+        if labels.all() or not labels.any():
+            break
+        centres = np.stack([points[~labels].mean(axis=0), points[labels].mean(axis=0)])
+    return centres, labels
+
+
+_TWO_MEANS_SUBSET = 2048
+
+
+def _split_region(
+    X: np.ndarray, index: np.ndarray, max_size: int, split: str, balanced: bool, rng: np.random.RandomState
+) -> tuple[np.ndarray, np.ndarray]:
+    """Split one region in two (the rules are in `LocalGPRegressor`'s docstring)."""
+    points = X[index]
+    n = len(index)
+    if balanced:
+        # Leaf budget: the region needs ceil(n / max_size) leaves; give each side a whole share of
+        # them, so every leaf ends with about n / ceil(n / max_size) points whatever n is.
+        n_leaves = -(-n // max_size)
+        n_left = n * (n_leaves // 2) // n_leaves
+    else:
+        n_left = n // 2
+    if split == "kmeans":
+        # 2-means on a random subset: the centres of a big region are well fixed by a few thousand
+        # points, and this keeps each level of the recursion O(n) with a small constant.
+        subset = points[rng.choice(n, size=_TWO_MEANS_SUBSET, replace=False)] if n > _TWO_MEANS_SUBSET else points
+        centres, _ = _two_means(subset, rng)
+        labels = points @ (centres[1] - centres[0]) > 0.5 * (centres[1] @ centres[1] - centres[0] @ centres[0])
+        if balanced:
+            # Keep 2-means' cut orientation (normal to the centres' axis), move the cut to the budget.
+            return _rank_cut(index, points @ (centres[1] - centres[0]), n_left)
+        # A side with fewer than 2 points gives a GP with no covariance structure: cut at the median.
+        if min(labels.sum(), n - labels.sum()) >= 2:
+            return index[~labels], index[labels]
+    return _rank_cut(index, points @ _principal_axis(points), n_left)
+
+
+class LocalGPRegressor(RegressorMixin, BaseEstimator):
+    """Local Gaussian processes by recursive clustering (Cunha 2015, Alg. 8).
+
+    Fit: starting from the whole batch, every region with more than ``max_region_size`` points is
+    split in two, recursively, until every region holds at most ``max_region_size`` points; the
+    centre of a region is the mean of its points, and one
+    `sklearn.gaussian_process.GaussianProcessRegressor` is fitted per region. A split is a
+    hyperplane cut whose orientation comes from ``split``:
+
+    - ``"kmeans"``: normal to the axis through the two centres of a 2-means clustering of the
+      region (k-means++ seeding from ``random_state``; regions over 2,048 points are clustered on
+      a random subset of 2,048 of them), as in the thesis;
+    - ``"pca"``: normal to the region's principal axis (deterministic).
+
+    and whose position comes from ``balanced``:
+
+    - ``True`` (default): the cut leaves each side a whole share of the region's leaf budget
+      ``L = ceil(n_region / max_region_size)`` (``floor(L/2)`` and ``ceil(L/2)`` leaves), so
+      every region ends with about ``n / ceil(n / max_region_size)`` points, within
+      ``(max_region_size / 2, max_region_size]``. Why: a region's cost grows with the square of
+      its size per point, and unbalanced trees make the leaf size, hence the cost per point, jump
+      with n (plain 2-means on 10k vs 50k uniform points gives leaves of ~310 vs ~390 points).
+    - ``False``: the plain 2-means boundary (thesis Alg. 8; falls back to the median cut where a
+      side would get fewer than 2 points) or, for ``"pca"``, the median. Regions then follow the
+      data's clusters, at the price of sizes that vary with the data.
+
+    Overlap (``overlap=True``, on by default): a GP fitted on its region alone extrapolates near
+    the region's border, and its border is exactly where queries blend it with a neighbour, so
+    each regional GP is also trained on the outside points that would consult it: the training
+    points whose ``n_neighbors_regions`` nearest centres include this region (at most
+    ``2 * max_region_size`` of them, the nearest to the centre; typically about one region's
+    worth). Every GP thus sees at most ``3 * max_region_size`` points. On a smooth 4-D function with 5,000 points this cuts the
+    disagreement with the exact GP about threefold (``benchmarks/gp_scaling.py``). Fit costs
+    O(n * max_region_size^2) time and O(n * max_region_size) memory: linear in n, plus the
+    O(n * n_regions) centre distances of the overlap and the O(n log n) recursion of the splits,
+    both cheap next to the GP fits at benchmark sizes.
+
+    Hyperparameters: with ``shared_hyperparameters=False`` every regional GP optimises its own
+    kernel hyperparameters by marginal likelihood (``optimizer``); with ``True`` they are
+    optimised once on a random subset of ``max_region_size`` points and then held fixed for all
+    regions. With ``optimizer=None`` or a kernel whose hyperparameters are all fixed (as
+    `cls2_kernel`), the kernel is used as given everywhere.
+
+    Predict: for each query x, take the ``k = min(n_neighbors_regions, n_regions)`` regions whose
+    centres c_j are nearest in Euclidean distance d_j = ||x - c_j||. If there is a (k+1)-th nearest
+    centre, the weights are ``w_j ∝ 1/d_j^2 - 1/d_{k+1}^2`` (inverse squared distance, shifted so a
+    region's weight falls to zero exactly where it leaves the k nearest: the prediction stays
+    continuous as the set of neighbours changes); otherwise ``w_j ∝ 1/d_j^2``. Weights are
+    normalised to sum to one (a query on a centre takes that region alone; exact ties share
+    equally). The mean is the mixture mean ``mu = sum_j w_j mu_j`` and the std the mixture std,
+    ``sigma^2 = sum_j w_j (sigma_j^2 + mu_j^2) - mu^2``, so disagreement between regions adds
+    uncertainty. Each region predicts all of its queries in one vectorised call, so prediction
+    costs O(n_queries * k * max_region_size^2) plus O(n_queries * n_regions) for the distances.
+
+    Args:
+        kernel: Kernel for the regional GPs (cloned per region, never modified); None uses
+            scikit-learn's default ``ConstantKernel(1.0) * RBF(1.0)``, whose hyperparameters the
+            optimiser fits. `parse_kernel` and `cls2_kernel` build kernels.
+        max_region_size: Largest number of training points in a region (>= 2).
+        n_neighbors_regions: Number of nearest regions blended per prediction (>= 1).
+        split: Orientation of the cuts: ``"kmeans"`` (2-means, thesis Alg. 8) or ``"pca"``
+            (principal axis).
+        balanced: Place cuts by leaf budget (near-equal region sizes) rather than at the plain
+            2-means boundary or median.
+        optimizer: Marginal-likelihood optimiser passed to each GP, ``"fmin_l_bfgs_b"`` or None
+            to keep the kernel's hyperparameters.
+        n_restarts_optimizer: Optimiser restarts per GP (see `GaussianProcessRegressor`).
+        shared_hyperparameters: Optimise hyperparameters once and share them (see above).
+        overlap: Train each regional GP on its region plus the overlap halo (see above); False
+            gives the plain partition of Alg. 8, one GP per region on exactly its own points.
+        alpha: Value added to the kernel diagonal of each GP (jitter or known noise variance).
+        normalize_y: Whether each regional GP standardises its own targets.
+        random_state: Seed or `numpy.random.RandomState` for 2-means seeding, the shared
+            hyperparameter subset and optimiser restarts.
+
+    Attributes:
+        estimators_: The fitted regional `GaussianProcessRegressor` objects.
+        region_centers_: Array (n_regions, n_features), the mean of each region's inputs.
+        region_sizes_: Array (n_regions,), the number of training points of each region.
+        labels_: Array (n_samples,), the region of each training point.
+        kernel_: The shared fitted kernel (``shared_hyperparameters=True``), else None.
+        n_features_in_: Number of input features seen in `fit`.
+    """
+
+    def __init__(
+        self,
+        kernel: Kernel | None = None,
+        max_region_size: int = 500,
+        n_neighbors_regions: int = 2,
+        split: str = "kmeans",
+        balanced: bool = True,
+        optimizer: str | None = "fmin_l_bfgs_b",
+        n_restarts_optimizer: int = 0,
+        shared_hyperparameters: bool = False,
+        overlap: bool = True,
+        alpha: float = 1e-10,
+        normalize_y: bool = True,
+        random_state: int | np.random.RandomState | None = None,
+    ) -> None:
+        self.kernel = kernel
+        self.max_region_size = max_region_size
+        self.n_neighbors_regions = n_neighbors_regions
+        self.split = split
+        self.balanced = balanced
+        self.optimizer = optimizer
+        self.n_restarts_optimizer = n_restarts_optimizer
+        self.shared_hyperparameters = shared_hyperparameters
+        self.overlap = overlap
+        self.alpha = alpha
+        self.normalize_y = normalize_y
+        self.random_state = random_state
+
+    def _check_params(self) -> None:
+        def is_int(value: Any, low: int) -> bool:
+            return isinstance(value, numbers.Integral) and not isinstance(value, bool) and value >= low
+
+        if not is_int(self.max_region_size, 2):
+            raise ValueError(f"max_region_size must be an integer >= 2, got {self.max_region_size!r}")
+        if not is_int(self.n_neighbors_regions, 1):
+            raise ValueError(f"n_neighbors_regions must be an integer >= 1, got {self.n_neighbors_regions!r}")
+        if self.split not in ("kmeans", "pca"):
+            raise ValueError(f"split must be 'kmeans' or 'pca', got {self.split!r}")
+        if self.kernel is not None and not isinstance(self.kernel, Kernel):
+            raise ValueError(f"kernel must be a scikit-learn Kernel or None, got {self.kernel!r}; see parse_kernel")
+
+    def _regions(self, X: np.ndarray, rng: np.random.RandomState) -> list[np.ndarray]:
+        """Recursively split the sample indices until every region is small enough (depth-first)."""
+        pending = [np.arange(len(X))]
+        regions: list[np.ndarray] = []
+        while pending:
+            index = pending.pop()
+            if len(index) <= self.max_region_size:
+                regions.append(np.sort(index))
+                continue
+            left, right = _split_region(X, index, self.max_region_size, self.split, self.balanced, rng)
+            pending.extend((right, left))
+        return regions
+
+    def fit(self, X: Any, y: Any) -> LocalGPRegressor:
+        """Cluster the inputs into regions and fit one GP per region.
+
+        Args:
+            X: Training inputs, shape (n_samples, n_features).
+            y: Training targets, shape (n_samples,).
+
+        Returns:
+            self.
+
+        Raises:
+            ValueError: Invalid hyperparameters, inputs with NaN/inf, or fewer than 2 samples.
+        """
+        self._check_params()
+        X, y = validate_data(self, X, y, y_numeric=True, dtype=np.float64)
+        if X.shape[0] < 2:
+            raise ValueError(
+                f"LocalGPRegressor needs at least 2 samples to fit a Gaussian process, got {X.shape[0]} sample(s)"
+            )
+        rng = check_random_state(self.random_state)
+        regions = self._regions(X, rng)
+
+        kernel = self.kernel
+        optimizer = self.optimizer
+        self.kernel_ = None
+        if self.shared_hyperparameters:
+            subset = rng.choice(len(X), size=min(len(X), self.max_region_size), replace=False)
+            shared = self._make_gp(kernel, optimizer, rng).fit(X[subset], y[subset])
+            self.kernel_ = shared.kernel_
+            kernel, optimizer = self.kernel_, None
+
+        self.region_centers_ = np.stack([X[index].mean(axis=0) for index in regions])
+        self.region_sizes_ = np.array([len(index) for index in regions], dtype=np.int64)
+        training_sets = self._with_overlap(X, regions) if self.overlap else regions
+        self.estimators_ = [self._make_gp(kernel, optimizer, rng).fit(X[index], y[index]) for index in training_sets]
+        self.labels_ = np.empty(len(X), dtype=np.int64)
+        for label, index in enumerate(regions):
+            self.labels_[index] = label
+        return self
+
+    def _with_overlap(self, X: np.ndarray, regions: list[np.ndarray]) -> list[np.ndarray]:
+        """Each region's points plus the outside points that would consult it (see the class docstring)."""
+        nearest = np.concatenate(
+            [self._neighbour_weights(X[start : start + 8192])[0] for start in range(0, len(X), 8192)]
+        )
+        flat_region = nearest.ravel()
+        order = np.argsort(flat_region, kind="stable")
+        bounds = np.searchsorted(flat_region[order], np.arange(len(regions) + 1))
+        training_sets = []
+        for label, index in enumerate(regions):
+            candidates = order[bounds[label] : bounds[label + 1]] // nearest.shape[1]
+            extra = np.setdiff1d(candidates, index)  # sorted, so the result is deterministic
+            # Bound the halo (typically ~1x, at most ~1.4x the region size on uniform data) so the
+            # cost stays bounded; keep the outside points nearest to this region's centre.
+            if len(extra) > 2 * self.max_region_size:
+                d2 = np.sum((X[extra] - self.region_centers_[label]) ** 2, axis=1)
+                extra = np.sort(extra[np.argsort(d2, kind="stable")[: 2 * self.max_region_size]])
+            training_sets.append(np.union1d(index, extra))
+        return training_sets
+
+    def _make_gp(self, kernel: Kernel | None, optimizer: str | None, rng: np.random.RandomState) -> Any:
+        return GaussianProcessRegressor(
+            kernel=None if kernel is None else clone(kernel),
+            alpha=self.alpha,
+            optimizer=optimizer,
+            n_restarts_optimizer=self.n_restarts_optimizer,
+            normalize_y=self.normalize_y,
+            random_state=rng.randint(np.iinfo(np.int32).max),
+        )
+
+    def _neighbour_weights(self, X: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The k nearest regions of each query and their normalised weights (rule in the class docstring)."""
+        centres = self.region_centers_
+        n_regions = len(centres)
+        k = min(self.n_neighbors_regions, n_regions)
+        d2 = np.sum(X**2, axis=1)[:, None] - 2.0 * X @ centres.T + np.sum(centres**2, axis=1)[None, :]
+        np.maximum(d2, 0.0, out=d2)
+        kk = min(k + 1, n_regions)
+        nearest = np.argpartition(d2, kk - 1, axis=1)[:, :kk]
+        nearest_d2 = np.take_along_axis(d2, nearest, axis=1)
+        order = np.argsort(nearest_d2, axis=1, kind="stable")
+        nearest = np.take_along_axis(nearest, order, axis=1)
+        nearest_d2 = np.take_along_axis(nearest_d2, order, axis=1)
+
+        # Floor relative to the farthest neighbour: a query on a centre gets a dominant but finite weight.
+        floor = np.maximum(1e-12 * nearest_d2[:, -1:], 1e-200)
+        inverse = 1.0 / np.maximum(nearest_d2, floor)
+        weights = inverse[:, :k] - inverse[:, k : k + 1] if kk > k else inverse
+        nearest = nearest[:, :k]
+        total = weights.sum(axis=1, keepdims=True)
+        # All k neighbours tied with the (k+1)-th: no distance preference, so share equally.
+        weights = np.where(total > 0, weights / np.where(total > 0, total, 1.0), 1.0 / k)
+        return nearest, weights
+
+    def predict(self, X: Any, return_std: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+        """Predict by blending the nearest regional GPs (rule in the class docstring).
+
+        Args:
+            X: Query inputs, shape (n_queries, n_features).
+            return_std: Also return the predictive standard deviation.
+
+        Returns:
+            The predictive mean, shape (n_queries,), and with ``return_std`` the std as well.
+        """
+        check_is_fitted(self)
+        X = validate_data(self, X, reset=False, dtype=np.float64)
+        n = len(X)
+        # Chunked so the query-to-centre distance matrix stays small for huge query sets.
+        chunks = [self._neighbour_weights(X[start : start + 8192]) for start in range(0, n, 8192)]
+        nearest = np.concatenate([chunk[0] for chunk in chunks])
+        weights = np.concatenate([chunk[1] for chunk in chunks])
+        k = nearest.shape[1]
+        flat_region = nearest.ravel()
+        # Group (query, neighbour) slots by region so each GP predicts all of its queries at once.
+        order = np.argsort(flat_region, kind="stable")
+        bounds = np.searchsorted(flat_region[order], np.arange(len(self.estimators_) + 1))
+        mu = np.empty(n * k)
+        sd = np.empty(n * k) if return_std else None
+        for region, gp in enumerate(self.estimators_):
+            slots = order[bounds[region] : bounds[region + 1]]
+            if len(slots) == 0:
+                continue
+            queries = X[slots // k]
+            if return_std:
+                mu[slots], sd[slots] = gp.predict(queries, return_std=True)
+            else:
+                mu[slots] = gp.predict(queries)
+        mu = mu.reshape(n, k)
+        mean = np.sum(weights * mu, axis=1)
+        if not return_std:
+            return mean
+        # Mixture variance written as a sum of non-negative terms (no cancellation of large moments).
+        var = np.sum(weights * (sd.reshape(n, k) ** 2 + (mu - mean[:, None]) ** 2), axis=1)
+        return mean, np.sqrt(var)

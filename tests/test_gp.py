@@ -1,0 +1,231 @@
+"""Tests of the GP building blocks: kernel specs, CLS2's kernel and LocalGPRegressor."""
+
+import math
+
+import numpy as np
+import pytest
+from sklearn.gaussian_process import GaussianProcessRegressor
+from sklearn.gaussian_process.kernels import RBF, ConstantKernel, Matern, RationalQuadratic, WhiteKernel
+from sklearn.utils.estimator_checks import parametrize_with_checks
+from threadpoolctl import threadpool_limits
+
+from brl_mujoco.learn.gp import LocalGPRegressor, cls2_kernel, parse_kernel
+
+FIXED_KERNEL = (
+    "C(1.0, 'fixed') * Matern(length_scale=1.5, length_scale_bounds='fixed', nu=2.5) + WhiteKernel(0.01, 'fixed')"
+)
+
+
+@pytest.fixture(autouse=True)
+def _single_blas_thread():
+    # Regional GPs factor small matrices, where BLAS threads cost more than they give; on a busy
+    # CI machine oversubscribed OpenBLAS threads made these tests ~20x slower.
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
+
+
+def smooth_4d(X: np.ndarray) -> np.ndarray:
+    return np.sin(X[:, 0]) + np.cos(0.7 * X[:, 1]) * np.sin(0.5 * X[:, 2]) + 0.1 * X[:, 3] ** 2
+
+
+def dataset(n: int, seed: int = 0, noise: float = 0.1) -> tuple[np.ndarray, np.ndarray]:
+    rng = np.random.default_rng(seed)
+    X = rng.uniform(-3, 3, size=(n, 4))
+    return X, smooth_4d(X) + noise * rng.standard_normal(n)
+
+
+# ------------------------------------------------------------------ estimator contract
+
+
+@parametrize_with_checks(
+    [
+        LocalGPRegressor(max_region_size=40, optimizer=None, random_state=0),
+        LocalGPRegressor(max_region_size=40, split="pca", shared_hyperparameters=True, overlap=False, random_state=0),
+    ]
+)
+@pytest.mark.filterwarnings("ignore::sklearn.exceptions.ConvergenceWarning")
+def test_sklearn_estimator_contract(estimator, check):
+    check(estimator)
+
+
+# ------------------------------------------------------------------ LocalGPRegressor
+
+
+def test_agrees_with_exact_gp_on_2k_points():
+    # Fixed hyperparameters on both sides so only the localisation differs. Measured: ~0.02-0.03;
+    # the bound leaves headroom for BLAS and platform differences.
+    X, y = dataset(2000)
+    X_test, _ = dataset(500, seed=1)
+    kernel = parse_kernel(FIXED_KERNEL)
+    exact = GaussianProcessRegressor(kernel, optimizer=None, normalize_y=True).fit(X, y).predict(X_test)
+    local = LocalGPRegressor(kernel, max_region_size=250, optimizer=None, random_state=0).fit(X, y)
+    relative_rmse = np.sqrt(np.mean((local.predict(X_test) - exact) ** 2)) / np.std(exact)
+    assert relative_rmse < 0.06
+
+
+@pytest.mark.parametrize("balanced", [True, False])
+@pytest.mark.parametrize("split", ["kmeans", "pca"])
+def test_region_sizes_bounded(split, balanced):
+    X, y = dataset(1500)
+    kernel = parse_kernel(FIXED_KERNEL)
+    model = LocalGPRegressor(kernel, max_region_size=100, split=split, balanced=balanced, optimizer=None).fit(X, y)
+    assert model.region_sizes_.max() <= 100
+    if balanced:  # leaf budget: ceil(1500 / 100) = 15 regions of exactly 100
+        np.testing.assert_array_equal(model.region_sizes_, np.full(15, 100))
+    assert model.region_sizes_.sum() == len(X)
+    assert len(model.estimators_) == len(model.region_sizes_) == len(model.region_centers_)
+    # Every training point belongs to exactly one region; the overlap halo adds at most 2 x max_region_size.
+    np.testing.assert_array_equal(np.bincount(model.labels_), model.region_sizes_)
+    assert max(len(gp.X_train_) for gp in model.estimators_) <= 300
+
+
+def test_duplicate_points_still_split():
+    X = np.zeros((50, 2))
+    y = np.arange(50.0)
+    model = LocalGPRegressor(max_region_size=10, optimizer=None, alpha=1e-2, random_state=0).fit(X, y)
+    assert model.region_sizes_.max() <= 10
+
+
+def test_std_positive_and_larger_far_from_data():
+    X, y = dataset(600)
+    model = LocalGPRegressor(parse_kernel(FIXED_KERNEL), max_region_size=100, optimizer=None, random_state=0)
+    model.fit(X, y)
+    _, std_near = model.predict(X[:50], return_std=True)
+    _, std_far = model.predict(np.full((5, 4), 20.0), return_std=True)
+    assert np.all(std_near > 0)
+    assert std_far.min() > 3 * std_near.max()
+
+
+def test_deterministic_under_random_state():
+    X, y = dataset(800)
+    X_test, _ = dataset(100, seed=3)
+
+    def fitted(seed, **params):
+        return LocalGPRegressor(parse_kernel(FIXED_KERNEL), max_region_size=100, random_state=seed, **params).fit(X, y)
+
+    a, b = fitted(7), fitted(7)
+    np.testing.assert_array_equal(a.labels_, b.labels_)
+    np.testing.assert_array_equal(a.predict(X_test, return_std=True), b.predict(X_test, return_std=True))
+    assert not np.array_equal(a.labels_, fitted(8).labels_)  # the seed does drive the 2-means splits
+    # Optimiser restarts draw their seeds from random_state too.
+    kernel = ConstantKernel(1.0) * RBF(1.0) + WhiteKernel(0.1)
+    a = LocalGPRegressor(kernel, max_region_size=60, n_restarts_optimizer=1, random_state=3).fit(X[:200], y[:200])
+    b = LocalGPRegressor(kernel, max_region_size=60, n_restarts_optimizer=1, random_state=3).fit(X[:200], y[:200])
+    np.testing.assert_array_equal(a.predict(X_test), b.predict(X_test))
+
+
+def test_prediction_continuous_across_region_borders():
+    # The shifted inverse-distance weights make a region's weight vanish as it leaves the k nearest,
+    # so the prediction has no jumps: refining the step around the steepest coarse step shrinks
+    # the change in proportion (a jump would not shrink at all).
+    X, y = dataset(1000)
+    model = LocalGPRegressor(parse_kernel(FIXED_KERNEL), max_region_size=100, optimizer=None, random_state=0)
+    model.fit(X, y)
+    start, end = np.array([-2.5, -2.0, -1.5, -1.0]), np.array([2.5, 2.0, 1.5, 1.0])
+    for output in (0, 1):  # mean, then std
+        t = np.linspace(0, 1, 2001)[:, None]
+        coarse = np.abs(np.diff(model.predict(start + t * (end - start), return_std=True)[output]))
+        i = int(np.argmax(coarse))
+        t_fine = np.linspace(t[i, 0], t[i + 1, 0], 1001)[:, None]
+        fine = np.abs(np.diff(model.predict(start + t_fine * (end - start), return_std=True)[output]))
+        assert fine.max() < 0.05 * coarse[i]
+
+
+def test_hyperparameters_optimised_per_region_or_shared():
+    X, y = dataset(400)
+    kernel = ConstantKernel(1.0) * RBF(1.0) + WhiteKernel(0.1)
+    per_region = LocalGPRegressor(kernel, max_region_size=100, random_state=0).fit(X, y)
+    shared = LocalGPRegressor(kernel, max_region_size=100, shared_hyperparameters=True, random_state=0).fit(X, y)
+    assert per_region.kernel_ is None
+    assert len({repr(gp.kernel_) for gp in per_region.estimators_}) > 1
+    assert {repr(gp.kernel_) for gp in shared.estimators_} == {repr(shared.kernel_)}
+    assert kernel.get_params()["k2__noise_level"] == 0.1  # the given kernel is cloned, never modified
+
+
+@pytest.mark.parametrize("n", [0, 1])
+def test_too_small_batch_raises(n):
+    X, y = dataset(5)
+    with pytest.raises(ValueError, match="sample"):
+        LocalGPRegressor().fit(X[:n], y[:n])
+
+
+def test_nan_input_raises():
+    X, y = dataset(20)
+    X[3, 1] = np.nan
+    with pytest.raises(ValueError, match="NaN"):
+        LocalGPRegressor().fit(X, y)
+
+
+@pytest.mark.parametrize(
+    "params", [{"max_region_size": 1}, {"n_neighbors_regions": 0}, {"split": "random"}, {"kernel": "RBF()"}]
+)
+def test_bad_hyperparameters_raise(params):
+    X, y = dataset(20)
+    with pytest.raises(ValueError):
+        LocalGPRegressor(**params).fit(X, y)
+
+
+# ------------------------------------------------------------------ kernels
+
+
+def test_cls2_kernel_maps_gpml_log_hyperparameters():
+    kernel = cls2_kernel(3)
+    params = kernel.get_params()
+    np.testing.assert_allclose(params["k1__k2__length_scale"], np.full(3, math.exp(0.7)))
+    assert params["k1__k2__nu"] == 2.5
+    assert params["k1__k1__constant_value"] == pytest.approx(math.exp(0.9) ** 2)
+    assert params["k2__noise_level"] == pytest.approx(math.exp(0.05) ** 2)
+    assert all(h.fixed for h in kernel.hyperparameters)
+    with pytest.raises(ValueError, match="n_features"):
+        cls2_kernel(0)
+
+
+@pytest.mark.parametrize(
+    ("spec", "expected"),
+    [
+        (
+            "1.0 * Matern(length_scale=2.0, nu=2.5) + WhiteKernel(0.05)",
+            ConstantKernel(1.0) * Matern(length_scale=2.0, nu=2.5) + WhiteKernel(0.05),
+        ),
+        ("RBF()", RBF()),
+        ("RBF([1.0, 2.0], 'fixed')", RBF([1.0, 2.0], "fixed")),
+        (
+            "C(2.0) * (RBF(1.0) + RationalQuadratic(alpha=0.5))",
+            ConstantKernel(2.0) * (RBF(1.0) + RationalQuadratic(alpha=0.5)),
+        ),
+        ("WhiteKernel(noise_level=0.1, noise_level_bounds=(1e-5, 1.0))", WhiteKernel(0.1, (1e-5, 1.0))),
+        ({"kernel": "Matern", "length_scale": 2.0, "nu": 1.5}, Matern(length_scale=2.0, nu=1.5)),
+        (
+            {"sum": [{"product": ["ConstantKernel(3.0)", {"kernel": "RBF"}]}, "WhiteKernel(0.2)"]},
+            ConstantKernel(3.0) * RBF() + WhiteKernel(0.2),
+        ),
+    ],
+)
+def test_parse_kernel_accepts(spec, expected):
+    assert repr(parse_kernel(spec)) == repr(expected)
+
+
+@pytest.mark.parametrize(
+    ("spec", "fragment"),
+    [
+        ("Matern(length_scale=2.0, nu=2.5", "syntax error"),
+        ("Foo(1.0)", "unknown kernel 'Foo'"),
+        ("RBF(1.0) + DotProduct()", "column 12"),
+        ("Matern(nu=2.5, width=3)", "unknown argument 'width'"),
+        ("RBF(length_scale=-1.0)", "positive"),
+        ("RBF(length_scale=__import__('os'))", "literals"),
+        ("__import__('os').system('true')", "kernel name"),
+        ("RBF(1.0) - WhiteKernel()", "unsupported"),
+        ("1.0 * 2.0", "two numbers"),
+        ("RBF", "must be called"),
+        ("RBF(1.0, (2.0, 1.0))", "low <= high"),
+        ({"kernel": "Foo"}, "term root"),
+        ({"sum": [{"kernel": "RBF"}, {"kernel": "RBF", "nu": 2.5}]}, "term root.sum[1]"),
+        (42, "expected a str or a dict"),
+    ],
+)
+def test_parse_kernel_refuses(spec, fragment):
+    with pytest.raises(ValueError, match="allowed kernels: RBF, Matern") as info:
+        parse_kernel(spec)
+    assert fragment in str(info.value)
+    assert repr(spec) in str(info.value)
