@@ -12,11 +12,10 @@ The hill drawn here is decoration: it has no contacts.
 <mujoco model="mountain_car">
   <include file="common/materials.xml"/>
   <compiler angle="radian"/>
-  <!-- RK4 at 1 ms (50 substeps per 0.05 s control period) with a stiff constraint: the error
-       against the accurately integrated CLS2 equation shrinks linearly with the timestep (the
-       frozen-per-step constraint and gear); at 1 ms it is within the bounds tests/test_dynamics.py
-       checks (position 1e-2, velocity 5e-2 over 60 steps of random pushes). -->
-  <option timestep="0.001" integrator="RK4" gravity="0 0 -9.81">
+  <!-- RK4 at 5 ms (10 substeps per 0.05 s control period, as CLS2) with a stiff constraint:
+       against the accurately integrated CLS2 equation the error is about 1e-4 in position and
+       3e-3 in velocity over 60 steps of random pushes (tests/test_dynamics.py). -->
+  <option timestep="0.005" integrator="RK4" gravity="0 0 -9.81">
     <flag contact="disable" refsafe="disable"/>
   </option>
   <worldbody>
@@ -79,7 +78,7 @@ The hill drawn here is decoration: it has no contacts.
     </body>
   </worldbody>
   <equality>
-    <joint name="hill" joint1="z" joint2="x" polycoef="0 1 1 0 0" solref="0.002 1" solimp="0.9999 0.9999 0.001"/>
+    <joint name="hill" joint1="z" joint2="x" polycoef="0 1 1 0 0" solref="0.01 1" solimp="0.9999 0.9999 0.001"/>
   </equality>
   <actuator>
     <motor name="push" joint="x" gear="1" ctrllimited="false"/>

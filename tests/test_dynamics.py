@@ -78,8 +78,9 @@ def test_hill_derivatives_match_finite_differences():
 
 
 def test_mountain_car_matches_cls2_equation():
-    """20 random starts, 60 steps of random +-4 N: position error <= 1e-2, velocity <= 5e-2
-    (the issue's bounds; CLS2's own 10-substep RK4 is off by about 5e-3 and 2e-2 there)."""
+    """20 random starts, 60 steps of random +-4 N. The issue's bounds are position 1e-2 and
+    velocity 5e-2 (CLS2's own 10-substep RK4 is off by about 5e-3 and 2e-2 there); we hold
+    1e-3 and 1e-2 (measured: about 1.2e-4 and 2.7e-3)."""
     rng = np.random.default_rng(2015)
     worst_pos = worst_vel = 0.0
     for _ in range(20):
@@ -93,8 +94,8 @@ def test_mountain_car_matches_cls2_equation():
         worst_vel = max(worst_vel, np.abs(states[:, 2] - ref[:n, 1]).max())
         # The car stays on the hill: the (stabilised, not exact) constraint holds z near H(s).
         assert np.abs(states[:, 1] - hill(states[:, 0])).max() < 5e-4
-    assert worst_pos <= 1e-2, worst_pos
-    assert worst_vel <= 5e-2, worst_vel
+    assert worst_pos <= 1e-3, worst_pos
+    assert worst_vel <= 1e-2, worst_vel
 
 
 def test_mountain_car_energy_is_conserved_without_push():
@@ -111,7 +112,7 @@ def test_mountain_car_energy_is_conserved_without_push():
     e0, drop = energy(), G * (hill(-0.9) - hill(-0.5))  # the swing's energy above the valley floor
     p.data.ctrl[:] = 0.0
     for _ in range(100):
-        p.step(25)
+        p.step(10)
         assert abs(energy() - e0) < 2e-3 * drop
 
 

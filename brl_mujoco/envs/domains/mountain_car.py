@@ -62,24 +62,39 @@ def _recentred(x, h0, h1, h2, h3):
     return (h0 - h1 * x + c2 * x * x - c3 * x * x * x, h1 - 2 * c2 * x + 3 * c3 * x * x, c2 - 3 * c3 * x, c3)
 
 
+def _midpoint(x, v, force, h, derivatives):
+    """The state half a step ahead, predicted with the CLS2 acceleration.
+
+    The gear and the curvature term are frozen over a physics step; evaluating them at the
+    step's predicted midpoint (not its start) makes that error second order, which is what
+    lets a 5 ms RK4 step match the accurately integrated equation (tests/test_dynamics.py).
+    """
+    _, h1, h2, _ = derivatives(x)
+    e = 1 + h1 * h1
+    a = -v * v * h1 * h2 / e + force / e**0.5 - 9.81 * h1 / e
+    return x + 0.5 * h * v, v + 0.5 * h * a
+
+
 def substep(model: mujoco.MjModel, data: mujoco.MjData) -> None:
     """Re-centre every replica's hill constraint and push gear on its car's position."""
-    eq, gear = model.eq_data, model.actuator_gear
+    eq, gear, h = model.eq_data, model.actuator_gear, model.opt.timestep
     # Constraint stiffness of MuJoCo's reference acceleration for solref (timeconst, 1) and
     # solimp with d = dmax: k = d / (dmax^2 timeconst^2) = 1 / (dmax timeconst^2).
     stiffness = 1.0 / (model.eq_solimp[:, 1] * model.eq_solref[:, 0] ** 2)
     if model.neq == 1:
         x, v = float(data.qpos[0]), float(data.qvel[0])
-        h0, h1, h2, h3 = _derivatives_scalar(x)
-        c0, c1, c2, c3 = _recentred(x, h0, h1, h2, h3)
-        eq[0, :4] = (c0 + h2 * v * v / float(stiffness[0]), c1, c2, c3)
-        gear[0, 0] = (1 + h1 * h1) ** 0.5
+        xm, vm = _midpoint(x, v, float(data.ctrl[0]), h, _derivatives_scalar)
+        c0, c1, c2, c3 = _recentred(x, *_derivatives_scalar(x))
+        _, h1m, h2m, _ = _derivatives_scalar(xm)
+        eq[0, :4] = (c0 + h2m * vm * vm / float(stiffness[0]), c1, c2, c3)
+        gear[0, 0] = (1 + h1m * h1m) ** 0.5
         return
     x, v = data.qpos[0::2], data.qvel[0::2]
-    h0, h1, h2, h3 = hill_derivatives(x)
-    c0, c1, c2, c3 = _recentred(x, h0, h1, h2, h3)
-    eq[:, :4] = np.stack([c0 + h2 * v * v / stiffness, c1, c2, c3], axis=-1)
-    gear[:, 0] = np.sqrt(1 + h1 * h1)
+    xm, vm = _midpoint(x, v, data.ctrl, h, hill_derivatives)
+    c0, c1, c2, c3 = _recentred(x, *hill_derivatives(x))
+    _, h1m, h2m, _ = hill_derivatives(xm)
+    eq[:, :4] = np.stack([c0 + h2m * vm * vm / stiffness, c1, c2, c3], axis=-1)
+    gear[:, 0] = np.sqrt(1 + h1m * h1m)
 
 
 class Physics(BrlPhysics):
