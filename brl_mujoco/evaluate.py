@@ -1,0 +1,98 @@
+"""Greedy evaluation on a task's fixed evaluation start states (BENCHMARKS.md section 3).
+
+All start states run at once in the native vector environment, with one batched policy
+call per step. Test costs are CLS2's: ``step_cost`` (1) for every step outside X+ and
+``failure_cost`` (1000) for an episode that ends in X-, so the mean reads as mean steps to
+the goal. Success means the episode reached X+ and, for a task whose goal is not terminal
+(cart-pole), was still in X+ at its last step.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+
+import gymnasium as gym
+import numpy as np
+
+from brl_mujoco.envs.registry import get_spec
+from brl_mujoco.envs.task import FAILURE, GOAL
+
+__all__ = ["EvaluationResult", "Evaluator"]
+
+
+@dataclass(frozen=True)
+class EvaluationResult:
+    """Per-start outcomes and their summary."""
+
+    test_cost: np.ndarray  # per start state
+    success: np.ndarray  # bool per start state
+    failure: np.ndarray  # bool per start state
+    steps: np.ndarray  # control steps until the episode ended
+
+    @property
+    def mean_test_cost(self) -> float:
+        return float(self.test_cost.mean())
+
+    @property
+    def success_rate(self) -> float:
+        return float(self.success.mean())
+
+    @property
+    def failure_rate(self) -> float:
+        return float(self.failure.mean())
+
+    @property
+    def solved(self) -> bool:
+        """X+ reached from every evaluation start."""
+        return bool(self.success.all())
+
+    def summary(self) -> dict[str, float]:
+        return {"mean_test_cost": self.mean_test_cost, "success_rate": self.success_rate,
+                "failure_rate": self.failure_rate, "mean_steps": float(self.steps.mean())}  # fmt: skip
+
+
+class Evaluator:
+    """Evaluates policies on a task's fixed start states; keeps its vector env between calls.
+
+    Args:
+        task: task name or id (a ``...Stochastic`` id evaluates the noisy twin).
+        start_states: (n, n_features); default: the spec's evaluation start states.
+        horizon: steps per test episode; default: the spec's evaluation horizon.
+        seed: seed of the noise in a stochastic twin.
+    """
+
+    def __init__(self, task: str, start_states: np.ndarray | None = None, horizon: int | None = None,
+                 seed: int = 0):  # fmt: skip
+        spec = get_spec(task)
+        self.spec = spec
+        self.start_states = spec.evaluation.start_states if start_states is None else np.asarray(start_states, float)
+        self.horizon = spec.evaluation.horizon if horizon is None else horizon
+        self.seed = seed
+        self.env = gym.make_vec(task, num_envs=len(self.start_states), vectorization_mode="vector_entry_point",
+                                horizon=self.horizon)  # fmt: skip
+
+    def __call__(self, policy: Callable[[np.ndarray], np.ndarray]) -> EvaluationResult:
+        """Run `policy(obs (n, d)) -> actions (n,)` from every start state until each episode ends."""
+        spec, n = self.spec, len(self.start_states)
+        obs, _ = self.env.reset(seed=self.seed, options={"initial_state": self.start_states})
+        active = np.ones(n, dtype=bool)
+        cost = np.zeros(n)
+        steps = np.zeros(n, dtype=np.int64)
+        success = np.zeros(n, dtype=bool)
+        failure = np.zeros(n, dtype=bool)
+        while active.any():
+            actions = np.asarray(policy(obs), dtype=np.int64)
+            obs, _, terminated, truncated, info = self.env.step(actions)
+            entered = info["entered"]
+            cost += np.where(active & (entered != GOAL), spec.evaluation.step_cost, 0.0)
+            steps += active
+            ended = active & (terminated | truncated)
+            failure |= ended & (entered == FAILURE)
+            success |= ended & (entered == GOAL)
+            active &= ~ended
+        cost = np.where(failure, spec.evaluation.failure_cost, cost)
+        return EvaluationResult(cost, success, failure, steps)
+
+    def close(self) -> None:
+        self.env.close()
