@@ -18,12 +18,15 @@ keeps episodes contiguous and in time order (`brl_mujoco.data.Batch`).
   recorded action a_t+1 and continuing the same way, i.e. a (sampled) value of *some* action
   at s_t+1; the Bellman optimality backup takes the best over actions at s_t+1, so taking the
   better of the bootstrapped estimate and this observed return stays an estimate of
-  best_a Q*(s_t+1, a) while letting a cost reached at the end of an episode reach its start
-  in one iteration (Monte Carlo speed, TD bootstrapping, and off-policy: nothing assumes the
-  behaviour policy was greedy). In deterministic tasks the observed return is achievable, so
-  it can only correct over-estimates (for costs) of a poorly fitted Q; in stochastic tasks the
-  best of a noisy return and an estimate is optimistically biased, which is the price paid
-  for the speed (measured in benchmarks/learners.py on the stochastic twins).
+  best_a Q*(s_t+1, a) while letting a good outcome reached at the end of an episode (the
+  goal) reach its start in one iteration (Monte Carlo speed, TD bootstrapping, and
+  off-policy: nothing assumes the behaviour policy was greedy). In deterministic tasks the
+  observed return is achievable, so it only corrects over-estimates (for costs) of the
+  fitted Q — which is what a Q fitted on episodes that never reached the goal holds when the
+  goal is first reached; from an optimistic Q (e.g. 0 for costs) it reduces to Q-learning,
+  and penalties propagate by bootstrapping as in Q-learning. In stochastic tasks the best of
+  a noisy return and an estimate is optimistically biased, the price paid for the speed
+  (measured in benchmarks/learners.py on the stochastic twins).
 - `n_step(n)`: y_t = sum_{k<m} gamma^k c_t+k + gamma^m best_a Q(s_t+m, a), m = min(n, steps
   left in the episode); no bootstrap when the episode ends in a terminal within the window.
   Uncorrected (off-policy bias for exploratory actions), as commonly used.

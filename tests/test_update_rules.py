@@ -1,0 +1,148 @@
+"""Update rules on hand-made episodes with targets worked out by hand, and FQI's wiring."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from sklearn.dummy import DummyRegressor
+from sklearn.tree import DecisionTreeRegressor
+
+from brl_mujoco.data import Batch
+from brl_mujoco.learn import FittedQIteration, make_update_rule, n_step, q_batch, q_learning, watkins_q_lambda
+
+GAMMA = 0.5
+
+
+def episode_a() -> tuple[Batch, np.ndarray]:
+    """Three steps ending in a terminal: costs 0.1, 0.2, 0.3; actions 0, 1, 1."""
+    obs = np.arange(4, dtype=np.float32)[:, None]
+    batch = Batch.from_episode(obs, np.array([0, 1, 1]), np.array([0.1, 0.2, 0.3]), terminal=True)
+    next_q = np.array([[5.0, 2.0], [1.0, 4.0], [9.0, 9.0]])  # Q(s1), Q(s2), Q(s3) (s3 is terminal)
+    return batch, next_q
+
+
+def episode_b() -> tuple[Batch, np.ndarray]:
+    """One step cut by the time limit: it still bootstraps."""
+    batch = Batch.from_episode(np.array([[10.0], [11.0]], dtype=np.float32), np.array([0]), np.array([1.0]),
+                               truncated=True)  # fmt: skip
+    return batch, np.array([[3.0, 4.0]])
+
+
+def both() -> tuple[Batch, np.ndarray]:
+    (a, qa), (b, qb) = episode_a(), episode_b()
+    return a.append(b), np.vstack([qa, qb])
+
+
+@pytest.mark.parametrize(
+    "rule, expected",
+    [
+        # y = c + gamma min_a Q(s', a); terminal: y = c
+        (q_learning, [0.1 + 0.5 * 2, 0.2 + 0.5 * 1, 0.3, 1 + 0.5 * 3]),
+        # backwards: y2 = 0.3; y1 = 0.2 + 0.5 min(1, 0.3) = 0.35; y0 = 0.1 + 0.5 min(2, 0.35) = 0.275
+        (q_batch, [0.275, 0.35, 0.3, 2.5]),
+        # y0 = 0.1 + 0.5 * 0.2 + 0.25 min Q(s2) = 0.45; y1 = 0.2 + 0.5 * 0.3 (terminal after) = 0.35
+        (n_step(2), [0.45, 0.35, 0.3, 2.5]),
+        # a2 = 1 is exploratory at s2 (greedy 0): y1 = 0.2 + 0.5 * 1 = 0.7; a1 = 1 is greedy at s1:
+        # y0 = 0.1 + 0.5 ((1 - 0.5) * 2 + 0.5 * 0.7) = 0.775
+        (watkins_q_lambda(0.5), [0.775, 0.7, 0.3, 2.5]),
+    ],
+)
+def test_rules_on_hand_made_episodes(rule, expected):
+    batch, next_q = both()
+    np.testing.assert_allclose(rule(batch, next_q, GAMMA, True), expected)
+
+
+def test_rules_maximise_rewards():
+    batch, next_q = both()
+    # rewards are -cost; the best successor is the max: y = -1 + 0.5 * 4 for the truncated step
+    np.testing.assert_allclose(q_learning(batch, next_q, GAMMA, False), [-0.1 + 0.5 * 5, -0.2 + 0.5 * 4, -0.3, 1.0])
+    # q_batch: y2 = -0.3; y1 = -0.2 + 0.5 max(4, -0.3) = 1.8; y0 = -0.1 + 0.5 max(5, 1.8) = 2.4
+    np.testing.assert_allclose(q_batch(batch, next_q, GAMMA, False), [2.4, 1.8, -0.3, 1.0])
+
+
+def test_n_step_1_and_watkins_0_are_q_learning():
+    batch, next_q = both()
+    expected = q_learning(batch, next_q, GAMMA, True)
+    np.testing.assert_allclose(n_step(1)(batch, next_q, GAMMA, True), expected)
+    np.testing.assert_allclose(watkins_q_lambda(0.0)(batch, next_q, GAMMA, True), expected)
+
+
+def test_rule_errors():
+    batch, next_q = both()
+    with pytest.raises(ValueError, match="shape"):
+        q_learning(batch, next_q[:2], GAMMA, True)
+    with pytest.raises(ValueError, match="non-finite"):
+        q_batch(batch, np.full_like(next_q, np.nan), GAMMA, True)
+    with pytest.raises(ValueError, match="allowed"):
+        make_update_rule("sarsa")
+    with pytest.raises(ValueError, match="integer >= 1"):
+        make_update_rule("n_step", n=0)
+    with pytest.raises(ValueError, match="no parameters"):
+        make_update_rule("q_batch", lam=0.3)
+
+
+def chain_batch(length: int = 6) -> Batch:
+    """A corridor walked right to the goal: states 0..length, cost 1 a step, goal terminal."""
+    obs = np.arange(length + 1, dtype=np.float32)[:, None]
+    costs = np.ones(length)
+    costs[-1] = 0.0
+    return Batch.from_episode(obs, np.ones(length, dtype=np.int64), costs, terminal=True)
+
+
+@pytest.mark.parametrize("initial", [10.0, 0.0])
+def test_q_batch_propagates_an_episode_in_one_iteration_q_learning_does_not(initial):
+    """The thesis's point: where the current Q over-estimates the cost-to-go (as a fitted Q
+    does before the goal is first reached), one Q-Batch iteration carries the goal back to
+    the start; from an optimistic Q = 0 it is Q-learning."""
+    batch = chain_batch()
+    x = np.zeros((2, 2))
+    results = {}
+    for name, rule in (("q_batch", q_batch), ("q_learning", q_learning)):
+        fqi = FittedQIteration(DecisionTreeRegressor(), 2, objective="cost", update_rule=rule, gamma=1.0,
+                               n_iterations=1, action_encoding="input")  # fmt: skip
+        fqi.regressors_ = [DummyRegressor(strategy="constant", constant=initial).fit(x, [initial, initial])]
+        fqi.update(batch)
+        results[name] = fqi.q_values(batch.obs.astype(float))[:, 1]
+    one_step = [1 + initial] * 5 + [0]  # one step of lookahead only
+    np.testing.assert_allclose(results["q_learning"], one_step)
+    # True cost-to-go of walking right from state s: 5 - s, then 0 at the last step.
+    np.testing.assert_allclose(results["q_batch"], [5, 4, 3, 2, 1, 0] if initial else one_step)
+
+
+def test_fqi_converges_to_cost_to_go_with_both_encodings():
+    batch = chain_batch()
+    for encoding in ("input", "per_action"):
+        rng = np.random.default_rng(0)
+        obs = rng.integers(0, 6, 200).astype(np.float32)
+        act = rng.integers(0, 2, 200)
+        nxt = np.clip(obs + np.where(act == 1, 1, -1), 0, 6)
+        cost = np.where(nxt == 6, 0.0, 1.0)
+        random_walks = Batch.from_arrays(obs=obs[:, None], action=act, cost=cost, next_obs=nxt[:, None],
+                                         terminal=nxt == 6, truncated=np.ones(200, bool) & (nxt != 6),
+                                         episode_id=np.arange(200), step=np.zeros(200, np.int64))  # fmt: skip
+        fqi = FittedQIteration(DecisionTreeRegressor(), 2, objective="cost", gamma=1.0, n_iterations=8,
+                               action_encoding=encoding)  # fmt: skip
+        fqi.fit(batch.append(random_walks))
+        q = fqi.q_values(np.arange(6, dtype=float)[:, None])
+        np.testing.assert_allclose(q[:, 1], [5, 4, 3, 2, 1, 0])
+        assert np.all(fqi.greedy_actions(np.arange(6, dtype=float)[:, None]) == 1)
+        assert fqi.n_updates_ == 8 and len(fqi.losses_) == 8
+
+
+def test_fqi_refits_a_fresh_clone_and_validates():
+    batch = chain_batch()
+    template = DecisionTreeRegressor(max_depth=3)
+    fqi = FittedQIteration(template, 2, objective="cost", n_iterations=2)
+    fqi.fit(batch)
+    assert not hasattr(template, "tree_"), "the template regressor is never fitted itself"
+    assert fqi.regressors_[0] is not template
+    with pytest.raises(ValueError, match="objective"):
+        FittedQIteration(template, 2, objective="profit")
+    with pytest.raises(ValueError, match="empty batch"):
+        fqi.update(Batch.empty(1))
+    with pytest.raises(ValueError, match="at least 2 samples"):
+        FittedQIteration(template, 2, objective="cost", action_encoding="per_action").fit(chain_batch())
+    with pytest.raises(ValueError, match=r"0\.\.2"):
+        FittedQIteration(template, 3, objective="cost").fit(
+            Batch.from_episode(np.zeros((2, 1), np.float32), np.array([5]), np.array([1.0]), terminal=True)
+        )
