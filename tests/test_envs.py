@@ -186,3 +186,11 @@ def test_render_rgb_array_if_gl_available():
     except Exception as e:  # no GL backend on this machine: rendering is optional
         pytest.skip(f"no GL backend: {e}")
     assert frame.shape == (240, 320, 3) and frame.std() > 0
+
+
+def test_readme_task_table_lists_every_id():
+    from pathlib import Path
+
+    readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
+    for env_id in all_ids():
+        assert f"`{env_id}`" in readme, f"{env_id} missing from the README's task table"
