@@ -1,0 +1,51 @@
+"""Learners on small, seeded budgets: determinism across processes, and learning tests."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig
+
+DETERMINISM = """
+import json, sys, numpy as np, dataclasses
+from brl_mujoco.experiment import Experiment, ExperimentConfig, LEARNERS
+learner = dataclasses.replace(LEARNERS[sys.argv[1]], iterations_per_episode=2)
+if learner.regressor == "neural":
+    learner = dataclasses.replace(learner, regressor_params={**learner.regressor_params, "n_epochs": 30})
+exp = Experiment(ExperimentConfig("brl/MountainCar-v0", learner, episodes=2, seed=7, eval_every=100))
+for _ in range(2):
+    exp.run_episode(evaluate=False)
+obs = exp.spec.evaluation.start_states[:200]
+print(json.dumps({"batch": exp.batch.digest(), "actions": exp.fqi.greedy_actions(obs).tolist(),
+                  "q": exp.fqi.q_values(obs).round(12).tolist()}))
+"""
+
+
+@pytest.mark.parametrize("learner", ["nfq-qbatch", "trees"])
+def test_same_seed_gives_identical_batch_and_policy_across_processes(learner):
+    runs = [json.loads(subprocess.run([sys.executable, "-c", DETERMINISM, learner], capture_output=True,
+                                      text=True, check=True).stdout) for _ in range(2)]  # fmt: skip
+    assert runs[0] == runs[1]
+    assert len(set(runs[0]["actions"])) == 2, "the learned policy is not constant"
+
+
+def test_config_round_trips_through_json():
+    for name, learner in LEARNERS.items():
+        config = ExperimentConfig("brl/PendulumSwingup-v0", learner, episodes=3, seed=2)
+        assert ExperimentConfig.from_json(config.to_json()) == config, name
+
+
+def test_metrics_count_interaction_and_keep_the_best():
+    learner = dataclasses.replace(LEARNERS["trees"], iterations_per_episode=1)
+    exp = Experiment(ExperimentConfig("brl/CartPoleBalance-v0", learner, episodes=2, seed=0))
+    metrics = exp.run()
+    assert [m.episode for m in metrics] == [1, 2]
+    assert metrics[-1].interaction_seconds == pytest.approx(len(exp.batch) * 0.02)
+    assert exp.best.mean_test_cost == min(m.mean_test_cost for m in metrics)
+    assert np.isfinite(metrics[-1].fqi_loss) and 0 <= metrics[-1].success_rate <= 1
