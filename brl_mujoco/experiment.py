@@ -65,14 +65,19 @@ LEARNERS: dict[str, LearnerConfig] = {
     "nfq": LearnerConfig("neural", _NFQ, "q_learning", hint_to_goal=100),
     "nfq-qbatch": LearnerConfig("neural", _NFQ, "q_batch", hint_to_goal=100),
     "nfq-watkins": LearnerConfig("neural", _NFQ, "watkins_q_lambda", {"lam": 0.8}, hint_to_goal=100),
-    "trees": LearnerConfig("extra_trees", {"n_estimators": 50, "min_samples_leaf": 2}, "q_learning",
-                           action_encoding="per_action"),  # fmt: skip
+    "trees": LearnerConfig(
+        "extra_trees", {"n_estimators": 50, "min_samples_leaf": 2}, "q_learning", action_encoding="per_action"
+    ),
     # CLS2's GP controller: one GP per action, Matern-5/2 + noise with fixed log-hyperparameters
     # (0.7, 0.9, 0.05), 10 fitted-Q cycles after every episode, epsilon 0.5.
-    "gp": LearnerConfig("gp", {"kernel": "cls2", "optimizer": None}, "q_learning", action_encoding="per_action",
-                        iterations_per_episode=10, epsilon=0.5),  # fmt: skip
-    "local-gp": LearnerConfig("local_gp", {"kernel": "cls2", "optimizer": None, "max_region_size": 300},
-                              "q_learning", action_encoding="per_action", iterations_per_episode=10, epsilon=0.5),  # fmt: skip
+    "gp": LearnerConfig(
+        "gp", {"kernel": "cls2", "optimizer": None}, "q_learning", action_encoding="per_action",
+        iterations_per_episode=10, epsilon=0.5,
+    ),
+    "local-gp": LearnerConfig(
+        "local_gp", {"kernel": "cls2", "optimizer": None, "max_region_size": 300}, "q_learning",
+        action_encoding="per_action", iterations_per_episode=10, epsilon=0.5,
+    ),
 }
 
 

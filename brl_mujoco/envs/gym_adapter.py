@@ -10,7 +10,7 @@ completed with the task's own table (see `describe`).
 
 from __future__ import annotations
 
-from typing import Any, SupportsFloat
+from typing import Any, ClassVar, SupportsFloat
 
 import gymnasium as gym
 import numpy as np
@@ -118,7 +118,7 @@ class BrlEnv(gym.Env[np.ndarray, np.int64]):
     ``gymnasium.spec(id).kwargs`` and `brl_mujoco.list_tasks()`.
     """
 
-    metadata = {"render_modes": ["rgb_array"], "render_fps": 20}
+    metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 20}
 
     def __init__(self, task: str, stochastic: bool = False, render_mode: str | None = None,
                  width: int = 320, height: int = 240, **overrides: Any):  # fmt: skip

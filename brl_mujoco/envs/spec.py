@@ -230,7 +230,7 @@ def load_spec(path: str | Path) -> TaskSpec:
         raise TaskSpecError(path, "<file>", f"cannot be read as TOML: {e}") from None
     unknown = set(data) - _TOP_KEYS
     if unknown:
-        raise r.fail(sorted(unknown)[0], f"unknown key; allowed: {sorted(_TOP_KEYS)}")
+        raise r.fail(min(unknown), f"unknown key; allowed: {sorted(_TOP_KEYS)}")
 
     name = r.string(data, "name", "name")
     if not name.isidentifier() or not name[0].isupper():
