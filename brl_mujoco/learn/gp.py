@@ -4,6 +4,8 @@
   task files, configs and the CLI can name a kernel without code.
 - `cls2_kernel` is the kernel of CLS2's GP controller (Matern-5/2 plus noise, fixed
   hyperparameters).
+- `gp_regressor_params` turns a learner config's plain-value GP parameters (a kernel spec and a
+  hyperparameter mode, ``"fixed"`` or ``"marginal_likelihood"``) into regressor arguments.
 - `LocalGPRegressor` is the thesis's Local Gaussian Process Recursive Clustering (Cunha 2015,
   Alg. 8): the inputs are split recursively into regions of bounded size, one exact GP is fitted
   per region, and predictions blend the nearest regions. Fit and predict then cost O(n) instead of
@@ -33,7 +35,17 @@ from sklearn.gaussian_process.kernels import (
 from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted, validate_data
 
-__all__ = ["ALLOWED_KERNELS", "LocalGPRegressor", "cls2_kernel", "parse_kernel"]
+__all__ = [
+    "ALLOWED_KERNELS",
+    "HYPERPARAMETER_MODES",
+    "LocalGPRegressor",
+    "cls2_kernel",
+    "gp_regressor_params",
+    "matern_kernel_spec",
+    "parse_kernel",
+    "scale_length_scales",
+    "set_hyperparameter_bounds",
+]
 
 #: Kernel names a spec may use. ``C`` is scikit-learn's own short alias of `ConstantKernel`.
 ALLOWED_KERNELS: dict[str, type[Kernel]] = {
@@ -255,6 +267,166 @@ def cls2_kernel(n_features: int) -> Kernel:
     return signal * matern + noise
 
 
+#: How a GP learner gets its kernel hyperparameters: held as given, or fitted by marginal likelihood.
+HYPERPARAMETER_MODES = ("fixed", "marginal_likelihood")
+
+# Bounds given to hyperparameters a spec fixed, when the marginal likelihood is to fit them
+# (scikit-learn's own default bounds).
+_FREE_BOUNDS = (1e-5, 1e5)
+
+
+def set_hyperparameter_bounds(kernel: Kernel, mode: str) -> Kernel:
+    """A copy of ``kernel`` whose hyperparameters are all fixed, or all free to be optimised.
+
+    Args:
+        kernel: A scikit-learn kernel (not modified).
+        mode: ``"fixed"``: every ``*_bounds`` becomes ``"fixed"``; ``"marginal_likelihood"``: every
+            fixed ``*_bounds`` becomes ``(1e-5, 1e5)`` (bounds the spec gave as a pair are kept).
+
+    Returns:
+        The new kernel.
+
+    Raises:
+        ValueError: ``mode`` is not one of `HYPERPARAMETER_MODES`.
+    """
+    if mode not in HYPERPARAMETER_MODES:
+        raise ValueError(f"hyperparameters must be one of {list(HYPERPARAMETER_MODES)}, got {mode!r}")
+    kernel = clone(kernel)
+    bounds = {key: value for key, value in kernel.get_params(deep=True).items() if key.endswith("_bounds")}
+    if mode == "fixed":
+        updates = {key: "fixed" for key in bounds}
+    else:
+        updates = {key: _FREE_BOUNDS for key, value in bounds.items() if isinstance(value, str) and value == "fixed"}
+    return kernel.set_params(**updates)
+
+
+def matern_kernel_spec(length_scale: float | list[float], signal: float, noise: float, nu: float = 2.5) -> str:
+    """The `parse_kernel` spec of ``signal^2 * Matern(length_scale, nu) + noise^2`` with fixed hyperparameters.
+
+    Args:
+        length_scale: Length scale, one for all inputs or one per input (in the inputs' units).
+        signal: Signal standard deviation (the square root of the constant kernel's value).
+        noise: Noise standard deviation (the square root of the white kernel's value).
+        nu: Matern smoothness (2.5: CLS2's Matern-5/2).
+
+    Returns:
+        A kernel spec string.
+
+    Raises:
+        ValueError: A value is not a positive finite number.
+    """
+    scales = list(length_scale) if isinstance(length_scale, list | tuple) else [length_scale]
+    for name, value in [("signal", signal), ("noise", noise), ("nu", nu)] + [("length_scale", v) for v in scales]:
+        if not _is_positive_number(value):
+            raise ValueError(f"{name} must be a positive finite number, got {value!r}")
+    ell = repr([float(v) for v in scales]) if isinstance(length_scale, list | tuple) else repr(float(length_scale))
+    return (
+        f"C({float(signal) ** 2!r}, 'fixed') * Matern(length_scale={ell}, length_scale_bounds='fixed', nu={float(nu)!r})"
+        f" + WhiteKernel({float(noise) ** 2!r}, 'fixed')"
+    )
+
+
+def _check_length_scales(kernel: Kernel, n_features: int) -> None:
+    # scikit-learn only notices a wrong anisotropic width deep inside fit; say it up front.
+    for hyperparameter in kernel.hyperparameters:
+        if hyperparameter.name.endswith("length_scale") and hyperparameter.n_elements not in (1, n_features):
+            raise ValueError(
+                f"kernel {kernel} has {hyperparameter.n_elements} length scales for {n_features} GP inputs; "
+                "give one, or one per input"
+            )
+
+
+def scale_length_scales(kernel: Kernel, ranges: np.ndarray) -> Kernel:
+    """A copy of ``kernel`` with every length scale multiplied by the matching input's range width.
+
+    A length scale given as a fraction of each input's range (one number for all inputs) thus
+    becomes one length scale per input in the inputs' own units, so one kernel spec fits tasks whose
+    features have very different units (metres and m/s, radians and rad/s).
+
+    Args:
+        kernel: A scikit-learn kernel (not modified).
+        ranges: Width of each input's range, shape (n_features,), all positive.
+
+    Returns:
+        The new kernel (its length scales anisotropic, one per input).
+
+    Raises:
+        ValueError: A range width is not positive and finite.
+    """
+    ranges = np.asarray(ranges, dtype=float)
+    if ranges.ndim != 1 or not np.all(np.isfinite(ranges)) or not np.all(ranges > 0):
+        raise ValueError(f"input ranges must be a 1-D array of positive finite widths, got {ranges!r}")
+    kernel = clone(kernel)
+    updates = {
+        key: (np.asarray(value, dtype=float) * ranges).tolist()
+        for key, value in kernel.get_params(deep=True).items()
+        if key.endswith("length_scale")
+    }
+    return kernel.set_params(**updates)
+
+
+def gp_regressor_params(
+    params: dict[str, Any], n_features: int, input_ranges: np.ndarray | None = None
+) -> dict[str, Any]:
+    """Keyword arguments of a GP regressor from a learner config's plain-value parameters.
+
+    Keys handled here (the rest pass through to `GaussianProcessRegressor` / `LocalGPRegressor`):
+
+    - ``kernel``: a `parse_kernel` spec (string or dict), or ``"cls2"`` for `cls2_kernel`;
+      absent: scikit-learn's default ``ConstantKernel(1.0) * RBF(1.0)``.
+    - ``hyperparameters``: ``"fixed"`` (the kernel's values are used as given: all bounds fixed,
+      ``optimizer=None``) or ``"marginal_likelihood"`` (fixed bounds are freed and the optimiser,
+      ``"fmin_l_bfgs_b"`` unless given, maximises the log marginal likelihood at every fit); absent:
+      the kernel's bounds and ``optimizer`` as given.
+    - ``length_scale_units``: ``"input"`` (default: length scales in the inputs' own units) or
+      ``"range"`` (fractions of each input's range width, `scale_length_scales`; needs
+      ``input_ranges``).
+
+    Args:
+        params: The config's ``regressor_params`` (not modified).
+        n_features: Number of GP inputs (state features, plus action features for input encoding).
+        input_ranges: Width of each input's range, shape (n_features,), for ``"range"`` units.
+
+    Returns:
+        A new dict of regressor keyword arguments, the kernel a scikit-learn `Kernel`.
+
+    Raises:
+        ValueError: The kernel spec does not parse, its length scales do not match ``n_features``,
+            the mode or units are unknown, ``"range"`` units come without ``input_ranges`` of
+            ``n_features`` widths, or ``"marginal_likelihood"`` comes with ``optimizer=None``.
+    """
+    out = dict(params)
+    spec = out.pop("kernel", None)
+    mode = out.pop("hyperparameters", None)
+    units = out.pop("length_scale_units", "input")
+    if units not in ("input", "range"):
+        raise ValueError(f"length_scale_units must be 'input' or 'range', got {units!r}")
+    if spec is None:
+        kernel = ConstantKernel(1.0) * RBF(1.0)
+    elif isinstance(spec, str) and spec == "cls2":
+        kernel = cls2_kernel(n_features)
+    else:
+        kernel = parse_kernel(spec)
+    _check_length_scales(kernel, n_features)
+    if units == "range":
+        if input_ranges is None or np.shape(input_ranges) != (n_features,):
+            raise ValueError(
+                f"length_scale_units='range' needs the width of each of the {n_features} inputs' ranges, "
+                f"got {input_ranges!r}"
+            )
+        kernel = scale_length_scales(kernel, input_ranges)
+    if mode is not None:
+        kernel = set_hyperparameter_bounds(kernel, mode)
+        if mode == "fixed":
+            out["optimizer"] = None
+        elif out.get("optimizer", "fmin_l_bfgs_b") is None:
+            raise ValueError("hyperparameters='marginal_likelihood' needs an optimizer; got optimizer=None")
+        else:
+            out.setdefault("optimizer", "fmin_l_bfgs_b")
+    out["kernel"] = kernel
+    return out
+
+
 # --------------------------------------------------------------------------- local GPs
 
 
@@ -358,7 +530,7 @@ class LocalGPRegressor(RegressorMixin, BaseEstimator):
     points whose ``n_neighbors_regions`` nearest centres include this region (at most
     ``2 * max_region_size`` of them, the nearest to the centre; typically about one region's
     worth). Every GP thus sees at most ``3 * max_region_size`` points. On a smooth 4-D function with 5,000 points this cuts the
-    disagreement with the exact GP about threefold (``benchmarks/gp_scaling.py``). Fit costs
+    disagreement with the exact GP about threefold (``benchmarks/gp.py``). Fit costs
     O(n * max_region_size^2) time and O(n * max_region_size) memory: linear in n, plus the
     O(n * n_regions) centre distances of the overlap and the O(n log n) recursion of the splits,
     both cheap next to the GP fits at benchmark sizes.

@@ -1,0 +1,252 @@
+"""GP-FQI and Local-GP-FQI learning, GP optimism exploration, the hyperparameter grid search, bad input.
+
+Learning budgets (seeded, deterministic): each learning test trains a fixed number of episodes
+without evaluating, then evaluates the greedy policy once on all of the task's fixed evaluation
+start states (1000 for the mountain car, 100 for the pendulum). Evaluating only at the end keeps
+the test cheap: a mountain-car evaluation of a policy that never reaches the goal simulates
+1000 x 300 steps.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+
+import numpy as np
+import pytest
+from sklearn.exceptions import ConvergenceWarning
+from threadpoolctl import threadpool_limits
+
+from brl_mujoco.agents import GPOptimismPolicy, StateActionCounts
+from brl_mujoco.data import Batch
+from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig, LearnerConfig, make_regressor
+from brl_mujoco.grid_search import GridResult, GridSpec, markdown_table, rank, run_grid, write_csv
+from brl_mujoco.learn.fqi import FittedQIteration
+from brl_mujoco.learn.gp import LocalGPRegressor, gp_regressor_params, set_hyperparameter_bounds
+
+MC, PENDULUM = "brl/MountainCar-v0", "brl/PendulumSwingup-v0"
+
+
+@pytest.fixture(autouse=True)
+def _single_blas_thread():
+    # Small GP solves: BLAS threads cost more than they give on a busy 2-core machine.
+    with threadpool_limits(limits=1, user_api="blas"):
+        yield
+
+
+def train_then_evaluate(task: str, learner: LearnerConfig, episodes: int, seed: int = 0) -> tuple[Experiment, float]:
+    experiment = Experiment(ExperimentConfig(task, learner, episodes=episodes, seed=seed))
+    try:
+        for k in range(episodes):
+            metrics = experiment.run_episode(evaluate=k + 1 == episodes)
+    finally:
+        experiment.close()
+    return experiment, metrics.success_rate
+
+
+# ------------------------------------------------------------------ learning
+
+
+# (learner, task, episodes): the stated budget of each seeded learning test.
+LEARNING_CASES = [
+    ("gp", MC, 8),
+    ("gp-pendulum", PENDULUM, 12),
+    ("local-gp", MC, 8),
+    ("local-gp-pendulum", PENDULUM, 12),
+]
+
+
+@pytest.mark.parametrize(("name", "task", "episodes"), LEARNING_CASES)
+def test_gp_fqi_solves(name, task, episodes):
+    _, success = train_then_evaluate(task, LEARNERS[name], episodes)
+    assert success >= 0.95
+
+
+# ------------------------------------------------------------------ hyperparameter modes
+
+
+def test_fixed_and_marginal_likelihood_modes_are_selectable():
+    params = {"kernel": "C(1.0) * Matern(length_scale=0.5, nu=2.5) + WhiteKernel(0.01)"}
+    fixed = make_regressor(LearnerConfig("gp", {**params, "hyperparameters": "fixed"}), 0, 2)
+    assert fixed.optimizer is None and all(h.fixed for h in fixed.kernel.hyperparameters)
+    ml = make_regressor(LearnerConfig("gp", {**params, "hyperparameters": "marginal_likelihood"}), 0, 2)
+    assert ml.optimizer == "fmin_l_bfgs_b" and not any(h.fixed for h in ml.kernel.hyperparameters)
+    # A spec that fixes its bounds still gets them freed for the marginal likelihood...
+    freed = set_hyperparameter_bounds(fixed.kernel, "marginal_likelihood")
+    assert not any(h.fixed for h in freed.hyperparameters)
+    # ... and the fitted kernel moves away from the given values on data that asks for it.
+    rng = np.random.default_rng(0)
+    X = rng.uniform(-1, 1, (60, 2))
+    y = np.sin(6 * X[:, 0])
+    with pytest.warns(ConvergenceWarning):  # noise-free data: the noise level goes to its lower bound
+        fitted = ml.fit(X, y).kernel_
+    assert fitted.get_params()["k1__k2__length_scale"] != pytest.approx(0.5)
+    assert fixed.fit(X, y).kernel_.get_params()["k1__k2__length_scale"] == pytest.approx(0.5)
+
+
+def test_range_units_scale_length_scales_per_input():
+    params = gp_regressor_params(
+        {"kernel": "Matern(length_scale=0.1, nu=2.5)", "length_scale_units": "range"}, 2, np.array([2.0, 10.0])
+    )
+    assert np.allclose(params["kernel"].length_scale, [0.2, 1.0])
+    # The experiment feeds the observation box (and the action range with input encoding).
+    ranged = {**LEARNERS["gp"].regressor_params, "kernel": "Matern(0.1)", "length_scale_units": "range"}
+    learner = dataclasses.replace(LEARNERS["gp"], regressor_params=ranged, action_encoding="input")
+    experiment = Experiment(ExperimentConfig(MC, learner, episodes=1))
+    try:
+        scales = experiment.fqi.regressor.kernel.length_scale
+        assert np.allclose(scales, [0.22, 1.2, 0.8])  # position, velocity, force ranges x 0.1
+    finally:
+        experiment.close()
+
+
+# ------------------------------------------------------------------ exploration
+
+
+def test_gp_optimism_exploration_uses_counts_and_std():
+    learner = dataclasses.replace(LEARNERS["gp"], exploration="gp_optimism", exploration_params={"c": 0.5})
+    experiment = Experiment(ExperimentConfig(MC, learner, episodes=3))
+    try:
+        assert isinstance(experiment.exploration, GPOptimismPolicy)
+        assert isinstance(experiment.counts, StateActionCounts)
+        experiment.run_episode(evaluate=False)
+        experiment.run_episode(evaluate=False)
+        # Every collected transition is counted once.
+        assert experiment.counts.table.sum() == len(experiment.batch)
+        obs = experiment.batch.obs[:50]
+        mu, sigma = experiment.exploration.q_mean_std(obs)
+        assert mu.shape == sigma.shape == (50, 2) and np.all(sigma >= 0)
+        # Cost form: argmin of Q_mu - c Q_sigma / N.
+        expected = np.argmin(mu - 0.5 * sigma / np.maximum(experiment.counts(obs), 1.0), axis=1)
+        assert np.array_equal(experiment.exploration(obs), expected)
+    finally:
+        experiment.close()
+
+
+@pytest.mark.parametrize("name", ["boltzmann", "ucb1"])
+def test_other_explorations_run(name):
+    learner = dataclasses.replace(LEARNERS["gp"], exploration=name)
+    experiment = Experiment(ExperimentConfig(PENDULUM, learner, episodes=2))
+    try:
+        experiment.run_episode(evaluate=False)
+        experiment.run_episode(evaluate=False)
+        assert len(experiment.batch) > 0
+    finally:
+        experiment.close()
+
+
+def test_exploration_config_round_trips_through_json():
+    learner = dataclasses.replace(LEARNERS["gp"], exploration="gp_optimism", exploration_params={"c": 0.2})
+    config = ExperimentConfig(MC, learner)
+    assert ExperimentConfig.from_json(config.to_json()) == config
+
+
+@pytest.mark.parametrize(
+    ("changes", "match"),
+    [
+        ({"exploration": "curiosity"}, "unknown exploration 'curiosity'"),
+        ({"exploration": "gp_optimism", "exploration_params": {"temperature": 1.0}}, "unknown exploration_params"),
+        ({"regressor": "extra_trees", "regressor_params": {}, "exploration": "gp_optimism"}, "needs a GP regressor"),
+    ],
+)
+def test_bad_exploration_is_a_clear_error(changes, match):
+    with pytest.raises(ValueError, match=match):
+        Experiment(ExperimentConfig(MC, dataclasses.replace(LEARNERS["gp"], **changes)))
+
+
+# ------------------------------------------------------------------ bad input
+
+
+@pytest.mark.parametrize(
+    ("params", "match"),
+    [
+        ({"kernel": "Matern(length_scale=0.5"}, "invalid kernel spec.*syntax error"),
+        ({"kernel": "Gabor(1.0)"}, "unknown kernel 'Gabor'"),
+        ({"kernel": "Matern(length_scale=[1.0, 2.0, 3.0])"}, "3 length scales for 2 GP inputs"),
+        ({"hyperparameters": "bayesian"}, "hyperparameters must be one of"),
+        ({"hyperparameters": "marginal_likelihood", "optimizer": None}, "needs an optimizer"),
+        ({"length_scale_units": "range"}, "needs the width of each"),
+    ],
+)
+def test_bad_gp_params_are_clear_errors(params, match):
+    with pytest.raises(ValueError, match=match):
+        make_regressor(LearnerConfig("gp", params), 0, 2)
+
+
+def _tiny_batch(actions: list[int]) -> Batch:
+    n = len(actions)
+    obs = np.linspace(-1, 1, 2 * n).reshape(n, 2)
+    # One-step episodes, each ending in a terminal state.
+    return Batch(obs=obs, action=np.array(actions), cost=np.full(n, 0.01), next_obs=obs, terminal=np.ones(n, bool),
+                 truncated=np.zeros(n, bool), episode_id=np.arange(n), step=np.zeros(n, np.int64))  # fmt: skip
+
+
+def test_batch_too_small_for_a_gp_is_a_clear_error():
+    regressor = make_regressor(LEARNERS["gp"], 0, 2)
+    fqi = FittedQIteration(regressor, 2, objective="cost", action_encoding="per_action")
+    with pytest.raises(ValueError, match="action 1 occurs 1 times in the batch"):
+        fqi.fit(_tiny_batch([0, 0, 0, 1]))
+    with pytest.raises(ValueError, match="at least 2 samples"):
+        LocalGPRegressor(optimizer=None).fit(np.zeros((1, 2)), np.zeros(1))
+
+
+# ------------------------------------------------------------------ grid search
+
+
+def test_grid_spec_validation():
+    base = {"task": MC, "length_scales": [0.1, 0.2], "signals": [1.0], "noises": [0.03]}
+    spec = GridSpec.from_dict(base)
+    assert spec.length_scales == (0.1, 0.2) and len(spec.points()) == 2
+    assert GridSpec.from_dict({**base, "length_scales": [[0.1, 0.2]]}).length_scales == ((0.1, 0.2),)
+    with pytest.raises(ValueError, match="grid axis 'signals' is empty"):
+        GridSpec.from_dict({**base, "signals": []})
+    with pytest.raises(ValueError, match=r"unknown grid spec key\(s\) \['length_scale'\]"):
+        GridSpec.from_dict({**base, "length_scale": [0.1]})
+    with pytest.raises(ValueError, match="missing"):
+        GridSpec.from_dict({"task": MC, "signals": [1.0], "noises": [0.1]})
+    with pytest.raises(ValueError, match="positive finite"):
+        GridSpec.from_dict({**base, "noises": [0.0]})
+    with pytest.raises(ValueError, match="GP learner"):
+        GridSpec.from_dict({**base, "learner": "nfq"})
+
+
+def test_grid_point_config_has_fixed_hyperparameters():
+    spec = GridSpec(MC, length_scales=(0.2,), signals=(2.0,), noises=(0.1,), episodes=3, seeds=(4,))
+    config = spec.config(0.2, 2.0, 0.1, seed=4)
+    assert config.seed == 4 and config.episodes == 3
+    regressor = make_regressor(config.learner, 0, 2, np.array([1.0, 1.0]))
+    assert regressor.optimizer is None
+    assert regressor.kernel.get_params()["k1__k1__constant_value"] == pytest.approx(4.0)
+    assert regressor.kernel.get_params()["k2__noise_level"] == pytest.approx(0.01)
+    # Plain values only: the config crosses the process boundary as JSON.
+    assert ExperimentConfig.from_json(config.to_json()) == config
+
+
+def test_tiny_grid_runs_in_processes_and_ranks(tmp_path):
+    # 2 x 1 x 1 grid, 2 episodes each, on the cheap pendulum; spawn pool of 2 processes.
+    spec = GridSpec(PENDULUM, length_scales=(0.08, 0.5), signals=(1.0,), noises=(0.03,), episodes=2)
+    results = run_grid(spec, workers=2)
+    assert [r.length_scale for r in results] != [] and {r.length_scale for r in results} == {0.08, 0.5}
+    assert all(r.runs == 1 and 0.0 <= r.success_rate <= 1.0 and r.best_mean_test_cost > 0 for r in results)
+    assert results == rank(results)
+    # In-process run gives the same numbers (runs are pure functions of their config).
+    serial = run_grid(spec, workers=1)
+    strip = [dataclasses.replace(r, wall_seconds=0.0) for r in results]
+    assert strip == [dataclasses.replace(r, wall_seconds=0.0) for r in serial]
+    write_csv(results, tmp_path / "grid.csv")
+    lines = (tmp_path / "grid.csv").read_text().splitlines()
+    assert lines[0].startswith("rank,length_scale,signal,noise,episodes_to_solve") and len(lines) == 3
+    table = markdown_table(results)
+    assert table.splitlines()[0].startswith("| rank | length scale | signal | noise | episodes to solve")
+    assert len(table.splitlines()) == 4
+
+
+def test_rank_orders_by_success_then_cost_then_episodes():
+    def result(success: float, cost: float, episodes: float | None) -> GridResult:
+        return GridResult(0.1, 1.0, 0.1, episodes, int(episodes is not None), cost, success, 1, 0.0)
+
+    a, b, c, d = result(1.0, 30.0, 5), result(1.0, 30.0, 3), result(1.0, 28.0, 9), result(0.5, 20.0, None)
+    assert rank([a, b, c, d]) == [c, b, a, d]
+    assert json.dumps(dataclasses.asdict(d))  # plain values
+    assert math.isinf(float("inf"))
