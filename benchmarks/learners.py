@@ -1,0 +1,479 @@
+"""Learning benchmark (issue 3): our fitted-Q learners vs MushroomRL and d3rlpy on the same batch; prints JSON.
+
+Part 1, ours. For each task (``brl/MountainCar-v0``, ``brl/MountainCarStochastic-v0``,
+``brl/CartPoleBalance-v0``), learner (``nfq``, ``nfq-qbatch``, ``nfq-watkins``, ``trees``; their
+configs are read from `brl_mujoco.experiment.LEARNERS` when the run starts) and seed, one
+growing-batch `Experiment` with an evaluation on the task's fixed start states after every
+episode. Per run: episodes and simulated interaction seconds until the first evaluation that
+reached X+ from every start (``solved``), the best mean test cost and its success rate, the final
+success rate, the largest later degradation of the test cost relative to the best
+(``(cost_k - best) / best`` over evaluations after the best; the target is <= 1%), wall-clock
+split into evaluation and the rest, and the learning curve. Over seeds: medians and IQRs (an
+unsolved run counts as never solving: a median it decides is ``null``).
+
+Part 2, peers, on our data. The final batch of one run (default: ``nfq-qbatch``, first seed, per
+peer task) is saved with `brl_mujoco.data.save_batch` and handed to a server in the peers' own
+virtualenv (``benchmarks/peers/``, see its README): MushroomRL 1.10 ``FQI`` with scikit-learn
+Extra-Trees and d3rlpy 2.8 ``NFQ`` and ``DQN``. Each trains offline on the first k episodes of
+the batch for every k (the growing batch replayed), and its greedy policy is evaluated here, on the
+same start states, with our vectorised `Evaluator`, asking the server for Q(obs) each step. So the
+peers get the same figures, episodes-to-solve included, on exactly our data. Also timed:
+MushroomRL's own one-episode-at-a-time ``Core.evaluate(initial_states=...)`` of its FQI policy on
+CLS2's mountain car (``--mushroom-starts`` of the 1000 starts, scaled to 1000 where fewer: the
+JSON says which), against our evaluation of our ``trees`` policy of the same size.
+
+Targets (printed with pass/fail): every learner of ours solves mountain car in every seed;
+NFQ + q_batch median episodes to solve <= 3; best mean test cost <= 27.5 (the limit is 26.97);
+later degradation <= 1%; our run solves in fewer episodes than every peer on the same data;
+our evaluation time <= 1/10 of MushroomRL's.
+
+    python benchmarks/learners.py --quick                # 2 seeds, 5 episodes
+    python benchmarks/learners.py                        # 5 seeds, 20 episodes (hours on 2 cores)
+    python benchmarks/learners.py --peers-python /tmp/peers-venv/bin/python --jobs 2 --out result.json
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import multiprocessing
+import os
+import platform
+import struct
+import subprocess
+import sys
+import tempfile
+import time
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from pathlib import Path
+from typing import Any, BinaryIO
+
+import numpy as np
+
+TASKS = ("brl/MountainCar-v0", "brl/MountainCarStochastic-v0", "brl/CartPoleBalance-v0")
+OURS = ("nfq", "nfq-qbatch", "nfq-watkins", "trees")
+PEERS = ("mushroom-fqi", "d3rlpy-nfq", "d3rlpy-dqn")
+PEER_SERVER = Path(__file__).resolve().parent / "peers" / "server.py"
+DEFAULT_PEERS_PYTHON = "/tmp/peers-venv/bin/python"
+NOT_REACHED = 1e18  # stands for "never solved" inside quantiles
+
+
+# -- statistics ---------------------------------------------------------------------------------
+def quantiles(values: list[float | None]) -> dict[str, Any]:
+    """Median and interquartile range; None (never reached) sorts above everything and reads back as None."""
+    if not values:
+        return {"median": None, "q25": None, "q75": None, "n": 0}
+    x = np.array([NOT_REACHED if v is None else float(v) for v in values])
+    q25, med, q75 = np.percentile(x, [25, 50, 75])
+
+    def back(v: float) -> float | None:
+        return None if v >= NOT_REACHED / 10 else float(v)
+
+    return {"median": back(med), "q25": back(q25), "q75": back(q75), "n": len(values)}
+
+
+def later_degradation(costs: list[float]) -> dict[str, Any]:
+    """Largest relative rise of the test cost over the best, among evaluations after the best one.
+
+    Args:
+        costs: mean test cost of each evaluation in order (NaN where an episode was not evaluated).
+    """
+    c = np.asarray(costs, dtype=float)
+    ok = np.flatnonzero(np.isfinite(c))
+    if len(ok) == 0:
+        return {"best_index": None, "max_later_degradation": None, "n_later": 0}
+    best = int(ok[np.argmin(c[ok])])  # the first of equal bests, as Experiment keeps it
+    later = c[ok[ok > best]]
+    worst = float(np.max(later / c[best] - 1.0)) if len(later) else 0.0
+    return {"best_index": best, "max_later_degradation": max(worst, 0.0), "n_later": len(later)}
+
+
+# -- our learners -------------------------------------------------------------------------------
+class TimedEvaluator:
+    """Wraps an `Evaluator`, adding up the wall-clock of its calls."""
+
+    def __init__(self, evaluator: Any):
+        self.evaluator, self.seconds, self.calls = evaluator, 0.0, 0
+
+    def __call__(self, policy: Any) -> Any:
+        start = time.perf_counter()
+        try:
+            return self.evaluator(policy)
+        finally:
+            self.seconds += time.perf_counter() - start
+            self.calls += 1
+
+    def close(self) -> None:
+        self.evaluator.close()
+
+
+def run_ours(task: str, learner: str, seed: int, episodes: int, save_to: str | None) -> dict[str, Any]:
+    """One growing-batch run of one of our learners; saves its final batch to `save_to` if given."""
+    import torch
+
+    torch.set_num_threads(1)
+    from brl_mujoco.agents import GreedyPolicy
+    from brl_mujoco.data import save_batch
+    from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig
+
+    config = ExperimentConfig(task, LEARNERS[learner], episodes=episodes, seed=seed)
+    exp = Experiment(config)
+    timed = TimedEvaluator(exp.evaluator)
+    exp.evaluator = timed
+    start = time.perf_counter()
+    try:
+        metrics = exp.run()
+        wall = time.perf_counter() - start
+        eval_seconds, eval_calls = timed.seconds, timed.calls
+        t = time.perf_counter()
+        final = timed.evaluator(GreedyPolicy(exp.fqi))  # once more, to time one evaluation of the final policy
+        one_eval = time.perf_counter() - t
+        if save_to is not None:
+            save_batch(exp.batch, save_to, task_id=task, task_version=int(exp.spec.version),
+                       observation_space=exp.env.observation_space, action_space=exp.env.action_space, seed=seed,
+                       extra={"learner": learner, "episodes": len(metrics)})  # fmt: skip
+        costs = [m.mean_test_cost for m in metrics]
+        solved, best = exp.solved_at, exp.best
+        return {
+            "task": task, "learner": learner, "seed": seed, "episodes": len(metrics),
+            "config": json.loads(config.to_json())["learner"],
+            "solved_episode": None if solved is None else solved.episode,
+            "solved_interaction_s": None if solved is None else solved.interaction_seconds,
+            "best_mean_test_cost": None if best is None else best.mean_test_cost,
+            "best_episode": None if best is None else best.episode,
+            "best_success_rate": None if best is None else best.success_rate,
+            "final_success_rate": metrics[-1].success_rate,
+            "final_mean_test_cost": metrics[-1].mean_test_cost,
+            **later_degradation(costs),
+            "wall_s": wall, "evaluation_wall_s": eval_seconds, "evaluations": eval_calls,
+            "learn_and_collect_wall_s": wall - eval_seconds,
+            "one_evaluation_wall_s": one_eval, "n_eval_starts": len(final.test_cost),
+            "transitions": metrics[-1].transitions,
+            "curve": [{"episode": m.episode, "interaction_s": m.interaction_seconds, "mean_test_cost": m.mean_test_cost,
+                       "success_rate": m.success_rate, "failure_rate": m.failure_rate} for m in metrics],
+            "saved_batch": save_to,
+        }  # fmt: skip
+    finally:
+        exp.close()
+
+
+def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
+    """Medians and IQRs over the seeds of one (task, learner)."""
+    return {
+        "seeds": [r["seed"] for r in runs],
+        "solved_seeds": sum(r["solved_episode"] is not None for r in runs),
+        "episodes_to_solve": quantiles([r["solved_episode"] for r in runs]),
+        "interaction_s_to_solve": quantiles([r["solved_interaction_s"] for r in runs]),
+        "best_mean_test_cost": quantiles([r["best_mean_test_cost"] for r in runs]),
+        "best_success_rate": quantiles([r["best_success_rate"] for r in runs]),
+        "final_success_rate": quantiles([r["final_success_rate"] for r in runs]),
+        "max_later_degradation": quantiles([r["max_later_degradation"] for r in runs]),
+        "worst_later_degradation": max((r["max_later_degradation"] or 0.0) for r in runs),
+        "wall_s": quantiles([r["wall_s"] for r in runs]),
+        "one_evaluation_wall_s": quantiles([r["one_evaluation_wall_s"] for r in runs]),
+        "per_seed": {str(r["seed"]): {k: r[k] for k in ("solved_episode", "solved_interaction_s", "best_mean_test_cost",
+                                                         "best_episode", "best_success_rate", "final_success_rate",
+                                                         "max_later_degradation", "wall_s")} for r in runs},
+    }  # fmt: skip
+
+
+# -- peers --------------------------------------------------------------------------------------
+class PeerClient:
+    """The peers' Q-function server (``benchmarks/peers/server.py``) in its own interpreter.
+
+    Frames are an 8-byte little-endian length and a ``.npy`` payload (no pickle); commands and
+    replies are JSON in 0-d unicode arrays (the server's docstring has the protocol).
+    """
+
+    def __init__(self, python: str, log_path: str):
+        self._log = open(log_path, "ab")  # noqa: SIM115  (lives as long as the server)
+        env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
+        env.update(OMP_NUM_THREADS="1", MKL_NUM_THREADS="1", OPENBLAS_NUM_THREADS="1")
+        self.proc = subprocess.Popen([python, str(PEER_SERVER)], stdin=subprocess.PIPE, stdout=subprocess.PIPE,
+                                     stderr=self._log, env=env)  # fmt: skip
+        self._in: BinaryIO = self.proc.stdin  # type: ignore[assignment]
+        self._out: BinaryIO = self.proc.stdout  # type: ignore[assignment]
+
+    def _send(self, array: np.ndarray) -> None:
+        import io
+
+        buf = io.BytesIO()
+        np.lib.format.write_array(buf, np.asarray(array), allow_pickle=False)
+        self._in.write(struct.pack("<Q", buf.tell()))
+        self._in.write(buf.getvalue())
+        self._in.flush()
+
+    def _recv(self) -> np.ndarray:
+        import io
+
+        head = self._out.read(8)
+        if len(head) < 8:
+            raise RuntimeError(f"peer server exited (code {self.proc.poll()}); see its log {self._log.name}")
+        (n,) = struct.unpack("<Q", head)
+        return np.lib.format.read_array(io.BytesIO(self._out.read(n)), allow_pickle=False)
+
+    def call(self, request: dict[str, Any], payload: np.ndarray | None = None) -> dict[str, Any]:
+        self._send(np.array(json.dumps(request)))
+        if payload is not None:
+            self._send(payload)
+        reply = json.loads(str(self._recv()))
+        if not reply.get("ok"):
+            raise RuntimeError(f"peer server: {request['cmd']}: {reply.get('error')}")
+        return reply
+
+    def q_costs(self, obs: np.ndarray) -> np.ndarray:
+        """Q as costs (the server's are rewards) for our cost-minimising `GreedyPolicy`."""
+        self._send(np.array(json.dumps({"cmd": "q"})))
+        self._send(np.asarray(obs, dtype=np.float64))
+        q = self._recv()
+        if q.ndim == 0:  # an error reply
+            raise RuntimeError(f"peer server: q: {json.loads(str(q)).get('error')}")
+        return -q
+
+    def close(self) -> None:
+        try:
+            self.call({"cmd": "quit"})
+        except (RuntimeError, OSError):
+            pass
+        self.proc.wait(timeout=30)
+        self._log.close()
+
+
+def peer_params(learner: str, quick: bool) -> dict[str, Any]:
+    """The peers' settings: theirs where they have examples, documented in peers/README.md; ours not copied."""
+    from brl_mujoco.experiment import LEARNERS
+
+    if learner == "mushroom-fqi":
+        # The policy size of our `trees` learner (read at run time), so evaluation times compare;
+        # 20 iterations as in MushroomRL's car-on-hill FQI figure (BENCHMARKS.md section 4).
+        trees = {k: v for k, v in LEARNERS["trees"].regressor_params.items() if k not in ("n_jobs", "random_state")}
+        return {"n_iterations": 20, "trees": {"n_jobs": 1, **trees}}
+    steps = 1000 if quick else 10000
+    config: dict[str, Any] = {"learning_rate": 1e-3, "batch_size": 256}
+    if learner == "d3rlpy-dqn":
+        config["target_update_interval"] = 500
+    return {"n_steps": steps, "config": config, "standardize": True, "threads": 1}
+
+
+def run_peers(task: str, ours: dict[str, Any], python: str, args: argparse.Namespace, workdir: str,
+              ours_trees_eval_s: float | None) -> dict[str, Any]:  # fmt: skip
+    """Train every peer on the first k episodes of our saved batch for each k; evaluate each policy here."""
+    from brl_mujoco.agents import GreedyPolicy
+    from brl_mujoco.data import load_batch
+    from brl_mujoco.evaluate import Evaluator
+    from brl_mujoco.experiment import LEARNERS
+
+    batch, header = load_batch(ours["saved_batch"], expect_task_id=task)
+    lengths = batch.episode_lengths()
+    gamma = LEARNERS[ours["learner"]].gamma
+    evaluator = Evaluator(task, seed=ours["seed"])
+    period = evaluator.spec.control_period
+    client = PeerClient(python, os.path.join(workdir, "peers-server.log"))
+    out: dict[str, Any] = {"batch": {"learner": ours["learner"], "seed": ours["seed"], "episodes": int(batch.n_episodes),
+                                     "transitions": len(batch), "sha256_obs": header["arrays"]["obs"]["sha256"]}}  # fmt: skip
+    try:
+        out["versions"] = client.call({"cmd": "load", "path": ours["saved_batch"]})["versions"]
+        policy = GreedyPolicy(client.q_costs)
+        for learner in args.peers:
+            params = peer_params(learner, args.quick)
+            rows = []
+            for k in range(1, batch.n_episodes + 1):
+                reply = client.call({"cmd": "train", "learner": learner, "episodes": k, "gamma": gamma,
+                                     "seed": ours["seed"], "params": params})  # fmt: skip
+                t = time.perf_counter()
+                res = evaluator(policy)
+                rows.append({"episode": k, "interaction_s": float(lengths[:k].sum() * period),
+                             "train_wall_s": reply["train_seconds"], "evaluation_wall_s": time.perf_counter() - t,
+                             "mean_test_cost": res.mean_test_cost, "success_rate": res.success_rate,
+                             "solved": res.solved})  # fmt: skip
+            solved = next((r for r in rows if r["solved"]), None)
+            costs = [r["mean_test_cost"] for r in rows]
+            deg = later_degradation(costs)
+            best = rows[deg["best_index"]]
+            entry = {
+                "params": params, "solved_episode": None if solved is None else solved["episode"],
+                "solved_interaction_s": None if solved is None else solved["interaction_s"],
+                "best_mean_test_cost": best["mean_test_cost"], "best_episode": best["episode"],
+                "best_success_rate": best["success_rate"], "final_success_rate": rows[-1]["success_rate"],
+                "max_later_degradation": deg["max_later_degradation"],
+                "train_wall_s_full_batch": rows[-1]["train_wall_s"],
+                "train_wall_s_all_prefixes": sum(r["train_wall_s"] for r in rows),
+                "evaluation_wall_s_1000_via_server": rows[-1]["evaluation_wall_s"], "curve": rows,
+            }  # fmt: skip
+            if learner == "mushroom-fqi" and "MountainCar" in task:  # the model trained on the full batch
+                n = min(args.mushroom_starts, len(evaluator.start_states))
+                m = client.call({"cmd": "mushroom_evaluate", "horizon": int(evaluator.horizon)},
+                                evaluator.start_states[:n])  # fmt: skip
+                per_1000 = m["seconds"] / m["n_episodes"] * len(evaluator.start_states)
+                entry["mushroom_core_evaluate"] = {
+                    **m, "starts_measured": n, "seconds_per_all_starts": per_1000,
+                    "scaled_from_subset": n < len(evaluator.start_states),
+                    "note": "MushroomRL Core.evaluate on peers/mushroom_env.CLS2MountainCar (numpy ODE), one episode "
+                            "at a time; test costs there need not match ours exactly (MuJoCo vs numpy RK4)",
+                }  # fmt: skip
+                if ours_trees_eval_s is not None:
+                    entry["mushroom_core_evaluate"]["ours_trees_evaluation_wall_s"] = ours_trees_eval_s
+                    entry["mushroom_core_evaluate"]["ratio_ours_over_mushroom"] = ours_trees_eval_s / per_1000
+            out[learner] = entry
+    finally:
+        client.close()
+        evaluator.close()
+    return out
+
+
+# -- targets ------------------------------------------------------------------------------------
+def targets(summary: dict[str, Any], peers: dict[str, Any]) -> dict[str, Any]:
+    """Pass/fail of issue 3's targets on what was measured (None where it was not measured)."""
+    mc = summary.get("brl/MountainCar-v0", {})
+    out: dict[str, Any] = {}
+    if mc:
+        out["every_learner_solves_mountain_car"] = {
+            name: s["solved_seeds"] == len(s["seeds"]) for name, s in mc.items()}  # fmt: skip
+        qb = mc.get("nfq-qbatch")
+        if qb:
+            med = qb["episodes_to_solve"]["median"]
+            out["nfq_qbatch_median_episodes_le_3"] = {"value": med, "pass": med is not None and med <= 3}
+        out["best_mean_test_cost_le_27.5"] = {
+            name: {"median": s["best_mean_test_cost"]["median"],
+                   "pass": (s["best_mean_test_cost"]["median"] or np.inf) <= 27.5} for name, s in mc.items()}  # fmt: skip
+        out["later_degradation_le_1pct"] = {
+            name: {"worst": s["worst_later_degradation"], "pass": s["worst_later_degradation"] <= 0.01}
+            for name, s in mc.items()}  # fmt: skip
+    for task, p in peers.items():
+        if "error" in p:
+            continue
+        ours_ep = p["ours"]["solved_episode"]
+        peer_eps = {name: p[name]["solved_episode"] for name in PEERS if name in p}
+        out[f"fewer_episodes_than_every_peer[{task}]"] = {
+            "ours": ours_ep, "peers": peer_eps,
+            "pass": ours_ep is not None and all(e is None or ours_ep < e for e in peer_eps.values())}  # fmt: skip
+        ev = p.get("mushroom-fqi", {}).get("mushroom_core_evaluate", {})
+        if "ratio_ours_over_mushroom" in ev:
+            out[f"evaluation_le_tenth_of_mushroom[{task}]"] = {"ratio": ev["ratio_ours_over_mushroom"],
+                                                                "pass": ev["ratio_ours_over_mushroom"] <= 0.1}  # fmt: skip
+    return out
+
+
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--quick", action="store_true", help="2 seeds, 5 episodes, shorter peer training")
+    parser.add_argument("--seeds", type=int, help="number of seeds (0..n-1); default 5, quick 2")
+    parser.add_argument("--episodes", type=int, help="episodes per run; default 20, quick 5")
+    parser.add_argument("--tasks", nargs="+", default=list(TASKS))
+    parser.add_argument("--learners", nargs="+", default=list(OURS))
+    parser.add_argument("--peers", nargs="*", default=list(PEERS), help="peer learners (none: skip the peers)")
+    parser.add_argument("--peer-tasks", nargs="*", default=["brl/MountainCar-v0"])
+    parser.add_argument("--batch-learner", default="nfq-qbatch", help="whose final batch (first seed) the peers get")
+    parser.add_argument("--peers-python", default=DEFAULT_PEERS_PYTHON, help="the peers' virtualenv's python")
+    parser.add_argument(
+        "--mushroom-starts", type=int, help="starts for MushroomRL's Core.evaluate; default 1000, quick 100"
+    )
+    parser.add_argument("--jobs", type=int, default=1, help="runs in parallel processes")
+    parser.add_argument("--budget-s", type=float, help="start no new run of ours after this many seconds")
+    parser.add_argument("--workdir", help="where batches and the peer log go (default: a temporary folder)")
+    parser.add_argument("--out", help="also write the JSON here")
+    parser.add_argument("--curves", action="store_true", help="keep per-run learning curves in the JSON")
+    args = parser.parse_args(argv)
+    n_seeds = args.seeds or (2 if args.quick else 5)
+    episodes = args.episodes or (5 if args.quick else 20)
+    if args.mushroom_starts is None:
+        args.mushroom_starts = 100 if args.quick else 1000
+    workdir = args.workdir or tempfile.mkdtemp(prefix="brl-learners-")
+    os.makedirs(workdir, exist_ok=True)
+    started = time.perf_counter()
+
+    # Seed-major order: with a budget, every (task, learner) gets its first seeds before any its later ones.
+    jobs = [(task, learner, seed) for seed in range(n_seeds) for task in args.tasks for learner in args.learners]
+    runs: list[dict[str, Any]] = []
+    skipped: list[list[Any]] = []
+    saving = {(t, args.batch_learner, 0) for t in args.peer_tasks}
+
+    def save_path(job: tuple[str, str, int]) -> str | None:
+        return (
+            os.path.join(workdir, job[0].replace("/", "_") + f"-{job[1]}-seed{job[2]}.npz") if job in saving else None
+        )
+
+    with ProcessPoolExecutor(max_workers=args.jobs, mp_context=multiprocessing.get_context("spawn")) as ex:
+        pending = list(jobs)
+        futures = {}
+        while pending or futures:
+            while pending and len(futures) < args.jobs:
+                job = pending.pop(0)
+                if args.budget_s is not None and time.perf_counter() - started > args.budget_s:
+                    skipped.append(list(job))
+                    continue
+                futures[ex.submit(run_ours, *job, episodes, save_path(job))] = job
+            if not futures:
+                break
+            done = next(iter(as_completed(futures)))
+            job = futures.pop(done)
+            try:
+                runs.append(done.result())
+                r = runs[-1]
+                print(f"[learners] {job}: solved at {r['solved_episode']}, best {r['best_mean_test_cost']}, "
+                      f"{r['wall_s']:.0f} s", file=sys.stderr, flush=True)  # fmt: skip
+            except Exception as e:  # noqa: BLE001  (one failed run must not lose the others)
+                runs.append({"task": job[0], "learner": job[1], "seed": job[2], "error": f"{type(e).__name__}: {e}"})
+
+    ok = [r for r in runs if "error" not in r]
+    summary: dict[str, dict[str, Any]] = {}
+    for task in args.tasks:
+        for learner in args.learners:
+            mine = sorted((r for r in ok if r["task"] == task and r["learner"] == learner), key=lambda r: r["seed"])
+            if mine:
+                summary.setdefault(task, {})[learner] = summarize(mine)
+
+    peers: dict[str, Any] = {}
+    for task in args.peer_tasks if args.peers else []:
+        ours = next(
+            (r for r in ok if r["task"] == task and r["learner"] == args.batch_learner and r["seed"] == 0), None
+        )
+        if ours is None:
+            peers[task] = {"error": f"no finished {args.batch_learner} seed-0 run on {task} to take the batch from"}
+            continue
+        if not Path(args.peers_python).exists():
+            peers[task] = {"error": f"no peers interpreter at {args.peers_python}; run benchmarks/peers/setup.sh"}
+            continue
+        trees = next((r for r in ok if r["task"] == task and r["learner"] == "trees" and r["seed"] == 0), None)
+        try:
+            p = run_peers(task, ours, args.peers_python, args, workdir, trees and trees["one_evaluation_wall_s"])
+        except Exception as e:  # noqa: BLE001
+            p = {"error": f"{type(e).__name__}: {e}"}
+        p["ours"] = {k: ours[k] for k in ("learner", "seed", "solved_episode", "solved_interaction_s",
+                                          "best_mean_test_cost", "best_success_rate", "max_later_degradation",
+                                          "learn_and_collect_wall_s", "one_evaluation_wall_s")}  # fmt: skip
+        peers[task] = p
+
+    from brl_mujoco import experiment
+
+    if not args.curves:
+        for r in ok:
+            r.pop("curve", None)
+    result = {
+        "benchmark": "learners", "mode": "quick" if args.quick else "full", "seeds": n_seeds, "episodes": episodes,
+        "learner_configs": {name: dataclasses.asdict(experiment.LEARNERS[name]) for name in args.learners},
+        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform(),
+                    "load_average_at_end": list(os.getloadavg())},
+        "summary": summary, "peers": peers, "targets": targets(summary, peers),
+        "skipped_for_budget": skipped, "runs": runs, "wall_s": time.perf_counter() - started, "workdir": workdir,
+    }  # fmt: skip
+    text = json.dumps(result, indent=2, default=_json_default)
+    if args.out:
+        Path(args.out).write_text(text)
+    print(text)
+    return result
+
+
+def _json_default(x: Any) -> Any:
+    if isinstance(x, np.generic):
+        return x.item()
+    if isinstance(x, np.ndarray):
+        return x.tolist()
+    if isinstance(x, tuple):
+        return list(x)
+    raise TypeError(f"not JSON-serialisable: {type(x).__name__}")
+
+
+if __name__ == "__main__":
+    main()
