@@ -1,0 +1,819 @@
+"""Sweeps: many independent growing-batch runs (tasks x variants x learners x grid x seeds).
+
+A sweep file (TOML) names the cells; every cell is one `ExperimentConfig` run in a process of
+its own (a local ``spawn`` process pool by default, a Ray cluster when asked) and written to a
+directory of its own::
+
+    OUT/
+      sweep.toml              the sweep file as given (copied)
+      cells.json              every cell: id, directory, config hash
+      runs/<EnvId>/<learner>/seed-<k>/
+        config.json           the ExperimentConfig (ExperimentConfig.from_json round-trips it)
+        metrics.csv           one row per episode (EpisodeMetrics fields; floats as repr: exact)
+        result.json           status ("ok" or "failed", with the error), config hash, summary
+      table.csv, table.md     per task, variant and learner: median [IQR] over seeds
+      results.md              (`reproduce` only) the command, the git commit, the table, the plots
+      curves/<Task>-<variant>.png  learning curves, median and IQR band per learner
+
+Workers receive and return plain JSON-able values (the config as JSON text, metrics as dicts);
+the driver writes every file atomically as results arrive, so a remote Ray cluster needs no
+shared filesystem (only brl_mujoco installed on its nodes). A run is a pure function of its
+config (see `brl_mujoco.experiment`), and every worker runs single-threaded, so the local pool
+and Ray give the same metrics for the same cells.
+
+Resume: a cell is finished when its ``result.json`` says "ok" and records the hash of the
+cell's current config; finished cells are skipped, everything else (new, changed, failed,
+interrupted) runs. Two sweeps must not write into one folder at the same time.
+
+The sweep file::
+
+    description = "..."                         # optional
+    tasks = ["PendulumSwingup", "CartPoleBalance"]
+    variants = ["deterministic", "stochastic"]  # default: ["deterministic"]
+    seeds = 10                                  # 0..9, or a list of integers
+    episodes = 20                               # or a table {default = 20, MountainCar = 50}
+    eval_every = 1                              # optional, as episodes
+    stop_when_solved = false                    # optional
+
+    [learners.nfq]                              # a name of brl_mujoco.experiment.LEARNERS ...
+    iterations_per_episode = 5                  # ... with LearnerConfig fields overridden
+    regressor_params = {n_epochs = 100}         # merged into the preset's regressor_params
+    grid = {epsilon = [0.1, 0.3], "regressor_params.n_epochs" = [50, 100]}  # cartesian product
+
+    [learners.trees-small]
+    base = "trees"                              # a custom label over a preset
+    [learners.model-based]
+    if_available = true                         # skipped (and noted) where LEARNERS lacks it
+
+Ray is imported only here, and only when asked for.
+"""
+
+from __future__ import annotations
+
+import csv
+import dataclasses
+import hashlib
+import io
+import itertools
+import json
+import math
+import os
+import re
+import secrets
+import shlex
+import subprocess
+import sys
+import time
+import tomllib
+import traceback
+from collections.abc import Callable, Iterable, Mapping, Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from brl_mujoco.envs.registry import get_spec
+from brl_mujoco.experiment import LEARNERS, EpisodeMetrics, ExperimentConfig, LearnerConfig
+
+__all__ = ["METRIC_COLUMNS", "SUMMARY_METRICS", "Cell", "Sweep", "SweepFileError", "SweepReport", "aggregate",
+           "config_hash", "load_sweep", "parse_sweep", "reproduce", "run_cell", "run_sweep", "sweeps_dir"]  # fmt: skip
+
+METRIC_COLUMNS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(EpisodeMetrics))
+VARIANTS = ("deterministic", "stochastic")
+RESULT_FORMAT, RESULT_VERSION = "brl_mujoco.sweep.cell", 1
+# Per-run numbers aggregated over seeds: result.json key -> column label.
+SUMMARY_METRICS: dict[str, str] = {
+    "episodes_to_solve": "episodes to solve",
+    "seconds_to_solve": "interaction s to solve",
+    "best_mean_test_cost": "best mean test cost",
+    "best_success_rate": "success rate",
+}
+_LEARNER_FIELDS = {f.name for f in dataclasses.fields(LearnerConfig)}
+_DICT_FIELDS = ("regressor_params", "update_params")
+_TOP_KEYS = {"description", "tasks", "variants", "seeds", "episodes", "eval_every", "stop_when_solved", "learners"}
+_LEARNER_KEYS = {"base", "if_available", "grid"}
+_HUGE = 1e300
+_SAFE = re.compile(r"[^A-Za-z0-9._=+-]+")
+
+
+class SweepFileError(ValueError):
+    """A sweep file that does not parse or validate; the message names the file and the key."""
+
+
+# -- the sweep definition ----------------------------------------------------------------------
+@dataclass(frozen=True)
+class Cell:
+    """One independent run of a sweep.
+
+    Attributes:
+        task: the task name (``"PendulumSwingup"``). variant: ``"deterministic"`` or ``"stochastic"``.
+        learner: the learner's label in the sweep (with its grid point, e.g. ``"nfq[epsilon=0.1]"``).
+        seed: the run's seed. config: the run's full configuration.
+    """
+
+    task: str
+    variant: str
+    learner: str
+    seed: int
+    config: ExperimentConfig
+
+    @property
+    def path(self) -> str:
+        """The cell's directory relative to the sweep's ``runs/`` folder (POSIX separators)."""
+        return f"{self.config.task.removeprefix('brl/')}/{_SAFE.sub('_', self.learner)}/seed-{self.seed}"
+
+    @property
+    def hash(self) -> str:
+        return config_hash(self.config)
+
+
+@dataclass(frozen=True)
+class Sweep:
+    """A parsed sweep file: the cells, and the learners left out because LEARNERS lacks them."""
+
+    cells: tuple[Cell, ...]
+    source: str  # the TOML text
+    name: str  # the file's name (or "<string>")
+    description: str = ""
+    unavailable: tuple[str, ...] = ()
+
+
+def config_hash(config: ExperimentConfig) -> str:
+    """SHA-256 of the config's canonical JSON: equal iff the run is the same run."""
+    # Round-trip first, so a tuple and the list JSON turns it into hash alike.
+    return hashlib.sha256(ExperimentConfig.from_json(config.to_json()).to_json().encode()).hexdigest()
+
+
+def _err(name: str, key: str, message: str) -> SweepFileError:
+    return SweepFileError(f"{name}: key {key!r}: {message}")
+
+
+def _is_int(v: Any) -> bool:
+    return isinstance(v, int) and not isinstance(v, bool)
+
+
+def _positive_int(name: str, key: str, v: Any) -> int:
+    if not _is_int(v) or v < 1:
+        raise _err(name, key, f"expected an integer >= 1, got {v!r}")
+    return v
+
+
+def _str_list(name: str, key: str, v: Any, allowed: Sequence[str] | None = None) -> list[str]:
+    if not isinstance(v, list) or not v or not all(isinstance(x, str) for x in v):
+        raise _err(name, key, f"expected a non-empty list of strings, got {v!r}")
+    if allowed is not None:
+        bad = [x for x in v if x not in allowed]
+        if bad:
+            raise _err(name, key, f"unknown value(s) {bad}; allowed: {list(allowed)}")
+    if len(set(v)) != len(v):
+        raise _err(name, key, f"duplicate entries in {v!r}")
+    return v
+
+
+def _learner_points(name: str, label: str, table: Any) -> list[tuple[str, LearnerConfig]] | None:
+    """The (label, config) grid points of one ``[learners.<label>]`` table; None if unavailable."""
+    key = f"learners.{label}"
+    if not isinstance(table, dict):
+        raise _err(name, key, f"expected a table, got {table!r}")
+    unknown = sorted(set(table) - _LEARNER_KEYS - _LEARNER_FIELDS)
+    if unknown:
+        raise _err(name, f"{key}.{unknown[0]}", f"unknown key; allowed: {sorted(_LEARNER_KEYS | _LEARNER_FIELDS)}")
+    base = table.get("base", label)
+    available = table.get("if_available", False)
+    if not isinstance(available, bool):
+        raise _err(name, f"{key}.if_available", f"expected true or false, got {available!r}")
+    if base not in LEARNERS:
+        if available:
+            return None
+        raise _err(name, f"{key}.base" if "base" in table else key,
+                   f"unknown learner {base!r}; allowed: {sorted(LEARNERS)} (or set base = one of them)")  # fmt: skip
+    preset = LEARNERS[base]
+    fields = {k: v for k, v in table.items() if k in _LEARNER_FIELDS}
+    for k in _DICT_FIELDS:
+        if k in fields:
+            if not isinstance(fields[k], dict):
+                raise _err(name, f"{key}.{k}", f"expected a table, got {fields[k]!r}")
+            fields[k] = {**getattr(preset, k), **fields[k]}
+    grid = table.get("grid", {})
+    if not isinstance(grid, dict):
+        raise _err(name, f"{key}.grid", f"expected a table of lists, got {grid!r}")
+    axes: list[tuple[str, list[Any]]] = []
+    for gk, values in grid.items():
+        head, _, sub = gk.partition(".")
+        ok = (head in _LEARNER_FIELDS and not sub and head not in _DICT_FIELDS) or (head in _DICT_FIELDS and sub)
+        if not ok:
+            raise _err(name, f"{key}.grid.{gk}", "expected a LearnerConfig field or regressor_params.<name> / "
+                       f"update_params.<name>; fields: {sorted(_LEARNER_FIELDS - set(_DICT_FIELDS))}")  # fmt: skip
+        if not isinstance(values, list) or not values:
+            raise _err(name, f"{key}.grid.{gk}", f"expected a non-empty list of values, got {values!r}")
+        axes.append((gk, values))
+    points = []
+    for combo in itertools.product(*(values for _, values in axes)):
+        f = {k: (dict(v) if isinstance(v, dict) else v) for k, v in fields.items()}
+        parts = []
+        for (gk, _), value in zip(axes, combo):
+            head, _, sub = gk.partition(".")
+            if sub:
+                f[head] = {**f.get(head, getattr(preset, head)), sub: value}
+            else:
+                f[head] = value
+            parts.append(f"{sub or head}={json.dumps(value, separators=(',', ':'))}")
+        try:
+            config = dataclasses.replace(preset, **f)
+        except TypeError as e:
+            raise _err(name, key, str(e)) from None
+        points.append((f"{label}[{','.join(parts)}]" if parts else label, config))
+    return points
+
+
+def parse_sweep(text: str, name: str = "<string>", overrides: Mapping[str, Any] | None = None) -> Sweep:
+    """Parse and validate a sweep (TOML text) into its cells.
+
+    Args:
+        text: the TOML text (see the module docstring for its keys).
+        name: the file's name, for error messages.
+        overrides: top-level keys replacing the file's (e.g. ``{"seeds": 2, "episodes": 3}``),
+            validated like the file's own.
+
+    Raises:
+        SweepFileError: bad TOML or a bad key; the message names the file, the key and what is allowed.
+    """
+    try:
+        raw = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise SweepFileError(f"{name}: not valid TOML ({e})") from None
+    raw.update(dict(overrides or {}))
+    unknown = sorted(set(raw) - _TOP_KEYS)
+    if unknown:
+        raise _err(name, unknown[0], f"unknown key; allowed: {sorted(_TOP_KEYS)}")
+    for required in ("tasks", "seeds", "learners"):
+        if required not in raw:
+            raise _err(name, required, "missing (required keys: tasks, seeds, learners)")
+    tasks = _str_list(name, "tasks", raw["tasks"])
+    variants = _str_list(name, "variants", raw.get("variants", ["deterministic"]), VARIANTS)
+    seeds = raw["seeds"]
+    if _is_int(seeds):
+        seeds = list(range(_positive_int(name, "seeds", seeds)))
+    elif not isinstance(seeds, list) or not seeds or not all(_is_int(s) and s >= 0 for s in seeds):
+        raise _err(name, "seeds", f"expected an integer >= 1 (seeds 0..n-1) or a list of integers >= 0, got {seeds!r}")
+    elif len(set(seeds)) != len(seeds):
+        raise _err(name, "seeds", f"duplicate seeds in {seeds!r}")
+    episodes = raw.get("episodes", 20)
+    if isinstance(episodes, dict):
+        bad = sorted(set(episodes) - set(tasks) - {"default"})
+        if bad:
+            raise _err(name, f"episodes.{bad[0]}", f"not a task of this sweep; allowed: ['default', *tasks] = "
+                       f"{['default', *tasks]}")  # fmt: skip
+        episodes = {k: _positive_int(name, f"episodes.{k}", v) for k, v in episodes.items()}
+        if "default" not in episodes and set(tasks) - set(episodes):
+            raise _err(name, "episodes", f"no budget for {sorted(set(tasks) - set(episodes))}; add default = N")
+    else:
+        episodes = {"default": _positive_int(name, "episodes", episodes)}
+    eval_every = _positive_int(name, "eval_every", raw.get("eval_every", 1))
+    stop = raw.get("stop_when_solved", False)
+    if not isinstance(stop, bool):
+        raise _err(name, "stop_when_solved", f"expected true or false, got {stop!r}")
+    description = raw.get("description", "")
+    if not isinstance(description, str):
+        raise _err(name, "description", f"expected a string, got {description!r}")
+    learners = raw["learners"]
+    if not isinstance(learners, dict) or not learners:
+        raise _err(name, "learners", "expected a non-empty table of [learners.<name>] tables")
+
+    points: list[tuple[str, LearnerConfig]] = []
+    unavailable = []
+    for label, table in learners.items():
+        p = _learner_points(name, label, table)
+        if p is None:
+            unavailable.append(label)
+        else:
+            points.extend(p)
+    if not points:
+        raise _err(name, "learners", f"none available (unavailable: {unavailable}); known: {sorted(LEARNERS)}")
+    cells = []
+    for task in tasks:
+        try:
+            spec = get_spec(task)
+        except ValueError as e:
+            raise _err(name, "tasks", str(e)) from None
+        for variant in variants:
+            stochastic = variant == "stochastic"
+            if stochastic and spec.noise is None:
+                raise _err(name, "variants", f"task {task!r} has no stochastic variant")
+            for label, learner in points:
+                for seed in seeds:
+                    config = ExperimentConfig(spec.env_id(stochastic), learner, episodes.get(spec.name, episodes.get(
+                        task, episodes.get("default"))), seed, eval_every, stop)  # fmt: skip
+                    # Normalise through JSON (TOML lists vs the presets' tuples), as workers see it.
+                    config = ExperimentConfig.from_json(config.to_json())
+                    cells.append(Cell(spec.name, variant, label, seed, config))
+    ids = [c.path for c in cells]
+    if len(set(ids)) != len(ids):
+        dup = next(i for i in ids if ids.count(i) > 1)
+        raise _err(name, "learners", f"two cells share the directory {dup!r} (learner labels differ only in "
+                   "characters outside [A-Za-z0-9._=+-])")  # fmt: skip
+    return Sweep(tuple(cells), text, name, description, tuple(unavailable))
+
+
+def load_sweep(path: str | os.PathLike[str], overrides: Mapping[str, Any] | None = None) -> Sweep:
+    """Read and validate a sweep file (see `parse_sweep`)."""
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except OSError as e:
+        raise SweepFileError(f"{path}: cannot read ({e.strerror or e})") from None
+    return parse_sweep(text, str(path), overrides)
+
+
+def sweeps_dir() -> Path:
+    """The shipped sweep definitions (``benchmarks/sweeps/`` of a checkout)."""
+    from brl_mujoco.paths import tasks_dir
+
+    # tasks/ and benchmarks/ share a parent in a checkout; an installed wheel needs
+    # benchmarks/sweeps force-included beside tasks/ under brl_mujoco/_data.
+    return tasks_dir().parent / "benchmarks" / "sweeps"
+
+
+# -- one cell, in a worker ---------------------------------------------------------------------
+def _finite(x: float | None) -> float | None:
+    return None if x is None or not math.isfinite(x) else float(x)
+
+
+def run_cell(config_json: str) -> dict[str, Any]:
+    """Run one cell in this process; never raises for a failing run (it is reported instead).
+
+    Args:
+        config_json: the cell's `ExperimentConfig` as JSON (plain text crosses process
+            and machine boundaries without pickling our objects).
+
+    Returns:
+        ``{"result": {...}, "metrics": [row, ...]}``: the summary that becomes ``result.json``
+        (``status`` "ok" or "failed" with ``error`` and ``traceback``) and the learning
+        curve's rows (dicts over `METRIC_COLUMNS`; NaN where not evaluated).
+    """
+    # One thread per worker: the pool already fills the cores, and the thread count must not
+    # differ between the local pool and Ray (BLAS reductions may round differently).
+    os.environ["OMP_NUM_THREADS"] = "1"  # read by torch when a neural regressor first imports it
+    from threadpoolctl import threadpool_limits
+
+    from brl_mujoco import __version__
+    from brl_mujoco.experiment import Experiment
+
+    start, cpu = time.perf_counter(), time.process_time()
+    result: dict[str, Any] = {"format": RESULT_FORMAT, "format_version": RESULT_VERSION, "status": "failed",
+                              "package_version": __version__}  # fmt: skip
+    rows: list[dict[str, Any]] = []
+    try:
+        config = ExperimentConfig.from_json(config_json)
+        result["config_hash"] = config_hash(config)
+        with threadpool_limits(1):
+            exp = Experiment(config)
+            try:
+                metrics = exp.run()
+            finally:
+                exp.close()
+        rows = [dataclasses.asdict(m) for m in metrics]
+        solved, best, last = exp.solved_at, exp.best, metrics[-1]
+        result.update(
+            status="ok", episodes_run=len(metrics), transitions=last.transitions,
+            episodes_to_solve=solved.episode if solved else None,
+            seconds_to_solve=solved.interaction_seconds if solved else None,
+            best_episode=best.episode if best else None,
+            best_mean_test_cost=_finite(best.mean_test_cost) if best else None,
+            best_success_rate=_finite(best.success_rate) if best else None,
+            best_failure_rate=_finite(best.failure_rate) if best else None,
+            final_mean_test_cost=_finite(last.mean_test_cost), final_success_rate=_finite(last.success_rate),
+        )  # fmt: skip
+    except Exception as e:  # noqa: BLE001  (a failing cell is data for the sweep, not the sweep's end)
+        result.update(error=f"{type(e).__name__}: {e}", traceback=traceback.format_exc())
+    result["wall_seconds"] = time.perf_counter() - start
+    result["cpu_seconds"] = time.process_time() - cpu  # this process only: one core's work
+    return {"result": result, "metrics": rows}
+
+
+# -- files -------------------------------------------------------------------------------------
+def _atomic_write(path: Path, text: str) -> None:
+    """Write beside `path` under a hidden name, then ``os.replace``: a kill leaves old or new, never half."""
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".tmp-{os.getpid()}-{secrets.token_hex(4)}-{path.name}")
+    try:
+        with open(tmp, "w", encoding="utf-8", newline="") as fh:
+            fh.write(text)
+            fh.flush()
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+
+
+def _json(obj: Any) -> str:
+    return json.dumps(obj, indent=2, sort_keys=True, allow_nan=False) + "\n"
+
+
+def _metrics_csv(rows: Sequence[Mapping[str, Any]]) -> str:
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(METRIC_COLUMNS)
+    for row in rows:
+        writer.writerow([repr(row[c]) for c in METRIC_COLUMNS])
+    return buf.getvalue()
+
+
+def read_metrics(path: str | os.PathLike[str]) -> list[dict[str, float]]:
+    """A cell's ``metrics.csv`` as dicts of floats (``episode`` and ``transitions`` as ints)."""
+    with open(path, newline="", encoding="utf-8") as fh:
+        rows = list(csv.DictReader(fh))
+    ints = {"episode", "transitions"}
+    return [{k: (int(v) if k in ints else float(v)) for k, v in row.items()} for row in rows]
+
+
+def _read_result(path: Path) -> dict[str, Any] | None:
+    try:
+        data = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    return data if isinstance(data, dict) and data.get("format") == RESULT_FORMAT else None
+
+
+def _is_finished(cell_dir: Path, cell: Cell) -> bool:
+    result = _read_result(cell_dir / "result.json")
+    return (result is not None and result.get("status") == "ok" and result.get("config_hash") == cell.hash
+            and (cell_dir / "metrics.csv").is_file())  # fmt: skip
+
+
+def _write_cell(cell_dir: Path, cell: Cell, output: Mapping[str, Any]) -> dict[str, Any]:
+    result = {**output["result"], "cell": cell.path, "task": cell.task, "variant": cell.variant,
+              "learner": cell.learner, "seed": cell.seed, "env_id": cell.config.task, "config_hash": cell.hash}  # fmt: skip
+    # metrics first, result.json last: result.json is the commit mark that resume trusts.
+    _atomic_write(cell_dir / "metrics.csv", _metrics_csv(output.get("metrics", [])))
+    _atomic_write(cell_dir / "result.json", _json(result))
+    return result
+
+
+def _failure(error: BaseException) -> dict[str, Any]:
+    return {"result": {"format": RESULT_FORMAT, "format_version": RESULT_VERSION, "status": "failed",
+                       "error": f"worker lost: {type(error).__name__}: {error}"}, "metrics": []}  # fmt: skip
+
+
+# -- executors ---------------------------------------------------------------------------------
+def _run_local(jobs: list[str], workers: int, on_done: Callable[[int, dict[str, Any]], None]) -> None:
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor, as_completed
+
+    # spawn: no forked copies of the driver's threads, GL contexts or torch state.
+    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
+    try:
+        futures = {pool.submit(run_cell, job): i for i, job in enumerate(jobs)}
+        for fut in as_completed(futures):
+            try:
+                output = fut.result()
+            except Exception as e:  # noqa: BLE001  (a worker that died: BrokenProcessPool and the like)
+                output = _failure(e)
+            on_done(futures[fut], output)
+    except BaseException:
+        # Interrupted: drop the queued cells instead of running them all before returning.
+        pool.shutdown(wait=False, cancel_futures=True)
+        raise
+    pool.shutdown()
+
+
+def _import_ray() -> Any:
+    try:
+        import ray
+    except ImportError:
+        raise ImportError("running a sweep on Ray needs the ray package: pip install 'brl_mujoco[sweep]' "
+                          "(or pip install ray)") from None  # fmt: skip
+    return ray
+
+
+def _run_ray(jobs: list[str], address: str, workers: int | None, on_done: Callable[[int, dict[str, Any]], None]) -> None:
+    ray = _import_ray()
+    started = False
+    if not ray.is_initialized():
+        if address == "local":
+            # A private single-machine instance; loopback: nothing outside this machine joins it.
+            ray.init(num_cpus=workers or os.cpu_count(), include_dashboard=False, _node_ip_address="127.0.0.1",
+                     log_to_driver=False)  # fmt: skip
+        else:
+            ray.init(address=address, log_to_driver=False)
+        started = True
+    try:
+        # num_cpus=1 per cell: one run per core, and Ray then sets OMP_NUM_THREADS=1 as well.
+        remote = ray.remote(num_cpus=1, max_retries=0)(run_cell)
+        refs = {remote.remote(job): i for i, job in enumerate(jobs)}
+        pending = list(refs)
+        while pending:
+            done, pending = ray.wait(pending, num_returns=1)
+            for ref in done:
+                try:
+                    output = ray.get(ref)
+                except Exception as e:  # noqa: BLE001  (worker crash, node lost: recorded, the sweep goes on)
+                    output = _failure(e)
+                on_done(refs[ref], output)
+    finally:
+        if started:
+            ray.shutdown()
+
+
+# -- running a sweep ---------------------------------------------------------------------------
+@dataclass
+class SweepReport:
+    """What a sweep did and where its outputs are.
+
+    Attributes:
+        out: the sweep folder. ran, skipped, failed: cell counts (failed is among ran).
+        table_csv, table_md: the aggregated table. plots: the learning-curve figures.
+        results: every cell's ``result.json`` content. wall_seconds: the sweep's wall time.
+        results_md: ``results.md`` of `reproduce` (None for a plain sweep).
+    """
+
+    out: Path
+    ran: int = 0
+    skipped: int = 0
+    failed: int = 0
+    table_csv: Path | None = None
+    table_md: Path | None = None
+    plots: list[Path] = field(default_factory=list)
+    results: list[dict[str, Any]] = field(default_factory=list)
+    wall_seconds: float = 0.0
+    results_md: Path | None = None
+
+
+def run_sweep(sweep: Sweep | str | os.PathLike[str], out: str | os.PathLike[str], *, ray_address: str | None = None,
+              workers: int | None = None, overrides: Mapping[str, Any] | None = None, plots: bool = True,
+              progress: Callable[[int, int, dict[str, Any]], None] | None = None) -> SweepReport:  # fmt: skip
+    """Run every unfinished cell of a sweep, then aggregate all cells into tables and plots.
+
+    Args:
+        sweep: a parsed `Sweep`, or the path of a sweep file.
+        out: the sweep folder (created; an existing one is resumed).
+        ray_address: None: a local process pool. ``"local"``: start a private local Ray
+            instance. Otherwise the address of a Ray cluster to connect to (``"auto"``,
+            ``"ray://host:10001"``, ``"host:6379"``). An already initialised Ray is used as is.
+        workers: parallel runs (default: all cores; for Ray "local", its CPUs).
+        overrides: top-level sweep keys replacing the file's (only with a path).
+        plots: draw the learning-curve figures.
+        progress: called as ``progress(done, total, result)`` after each cell.
+
+    Returns:
+        A `SweepReport`.
+
+    Raises:
+        SweepFileError: an invalid sweep file. ImportError: Ray asked for but not installed.
+        ValueError: a bad `workers`.
+    """
+    if not isinstance(sweep, Sweep):
+        sweep = load_sweep(sweep, overrides)
+    elif overrides:
+        raise ValueError("run_sweep: overrides apply to a sweep file; parse_sweep(..., overrides=) a Sweep instead")
+    if workers is not None and (not _is_int(workers) or workers < 1):
+        raise ValueError(f"run_sweep: workers must be an integer >= 1, got {workers!r}")
+    start = time.perf_counter()
+    out = Path(out)
+    runs = out / "runs"
+    runs.mkdir(parents=True, exist_ok=True)
+    _atomic_write(out / "sweep.toml", sweep.source)
+    _atomic_write(out / "cells.json", _json({"sweep": sweep.name, "unavailable_learners": list(sweep.unavailable),
+                                             "cells": [{"path": c.path, "config_hash": c.hash} for c in sweep.cells]}))  # fmt: skip
+    todo = [c for c in sweep.cells if not _is_finished(runs / c.path, c)]
+    for c in todo:  # config.json up front: an interrupted sweep shows what it was running
+        _atomic_write(runs / c.path / "config.json", c.config.to_json() + "\n")
+    report = SweepReport(out=out, skipped=len(sweep.cells) - len(todo))
+
+    def on_done(i: int, output: dict[str, Any]) -> None:
+        result = _write_cell(runs / todo[i].path, todo[i], output)
+        report.ran += 1
+        report.failed += result["status"] != "ok"
+        if progress is not None:
+            progress(report.ran + report.skipped, len(sweep.cells), result)
+
+    jobs = [c.config.to_json() for c in todo]
+    if jobs:
+        if ray_address is None:
+            _run_local(jobs, min(workers or os.cpu_count() or 1, len(jobs)), on_done)
+        else:
+            _run_ray(jobs, ray_address, workers, on_done)
+    report.results = [r for c in sweep.cells if (r := _read_result(runs / c.path / "result.json")) is not None]
+    report.table_csv, report.table_md, report.plots = aggregate(out, sweep, plots=plots)
+    report.wall_seconds = time.perf_counter() - start
+    return report
+
+
+# -- aggregation -------------------------------------------------------------------------------
+def _quartiles(values: Sequence[float | None]) -> tuple[float, float, float]:
+    """Median and quartiles; None counts as +inf (an unsolved run is slower than any solved one)."""
+    x = np.array([math.inf if v is None else v for v in values], dtype=float)
+    if len(x) == 0:
+        return (math.nan,) * 3
+    # A huge stand-in for inf: interpolating towards an unsolved run stays unsolved (inf - inf is NaN).
+    q = np.percentile(np.where(np.isinf(x), _HUGE, x), [50, 25, 75])
+    q = np.where(q >= _HUGE / 4, math.inf, q)
+    return float(q[0]), float(q[1]), float(q[2])
+
+
+def _groups(cells: Iterable[Cell]) -> dict[tuple[str, str, str], list[Cell]]:
+    groups: dict[tuple[str, str, str], list[Cell]] = {}
+    for c in cells:
+        groups.setdefault((c.task, c.variant, c.learner), []).append(c)
+    return groups
+
+
+def _fmt(x: float, digits: int) -> str:
+    if math.isnan(x):
+        return "n/a"
+    if math.isinf(x):
+        return "unsolved"
+    return f"{x:.{digits}f}"
+
+
+def aggregate(out: str | os.PathLike[str], sweep: Sweep, *, plots: bool = True) -> tuple[Path, Path, list[Path]]:
+    """Tables (CSV and Markdown) and learning-curve plots from a sweep folder's cell results.
+
+    Per task, variant and learner over its seeds: median and interquartile range of the
+    episodes and interaction seconds until the first evaluation that reached X+ from every
+    start (an unsolved run counts as infinitely slow, so a median is "unsolved" unless more
+    than half the seeds solved), of the best policy's mean test cost, and of its success rate.
+    Failed and missing cells are counted, not aggregated.
+
+    Returns:
+        ``(table.csv, table.md, [curve PNGs])``.
+    """
+    out = Path(out)
+    runs = out / "runs"
+    header = ["task", "variant", "learner", "seeds", "ok", "failed", "solved"]
+    for key in SUMMARY_METRICS:
+        header += [f"{key}_median", f"{key}_q25", f"{key}_q75"]
+    rows, md = [], []
+    labels = "| task | variant | learner | runs | solved | " + " | ".join(SUMMARY_METRICS.values()) + " |"
+    md += [("Median [interquartile range] over seeds. *Solved*: the first greedy evaluation reaching X+ from every "
+            "evaluation start; *best mean test cost*: the best evaluated policy's mean test cost (steps outside X+, "
+            "failures at the task's penalty); *success rate*: that policy's."), "", labels,
+           "|" + "---|" * (5 + len(SUMMARY_METRICS))]  # fmt: skip
+    curves: dict[tuple[str, str], dict[str, list[list[dict[str, float]]]]] = {}
+    for (task, variant, learner), cells in _groups(sweep.cells).items():
+        results = [_read_result(runs / c.path / "result.json") for c in cells]
+        ok = [r for r in results if r is not None and r.get("status") == "ok"]
+        failed = sum(r is not None and r.get("status") != "ok" for r in results)
+        solved = sum(r.get("episodes_to_solve") is not None for r in ok)
+        row: list[Any] = [task, variant, learner, len(cells), len(ok), failed, solved]
+        cellmd = []
+        for key, digits in zip(SUMMARY_METRICS, (1, 1, 1, 2)):
+            vals = [r.get(key) for r in ok]
+            if key not in ("episodes_to_solve", "seconds_to_solve"):
+                vals = [math.nan if v is None else v for v in vals]
+            med, q25, q75 = _quartiles(vals) if ok else (math.nan,) * 3
+            row += [med, q25, q75]
+            if not ok or (math.isinf(q25) and math.isinf(med)):
+                cellmd.append("n/a" if not ok else "unsolved")
+            else:
+                cellmd.append(f"{_fmt(med, digits)} [{_fmt(q25, digits)}, {_fmt(q75, digits)}]")
+        rows.append(row)
+        runs_note = f"{len(ok)}/{len(cells)}" + (f" ({failed} failed)" if failed else "")
+        md.append(f"| {task} | {variant} | {learner} | {runs_note} | {solved}/{len(ok)} | " + " | ".join(cellmd) + " |")
+        curve = [read_metrics(runs / c.path / "metrics.csv") for c, r in zip(cells, results)
+                 if r is not None and r.get("status") == "ok" and (runs / c.path / "metrics.csv").is_file()]  # fmt: skip
+        curves.setdefault((task, variant), {})[learner] = curve
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(header)
+    writer.writerows([[repr(v) if isinstance(v, float) else v for v in row] for row in rows])
+    csv_path, md_path = out / "table.csv", out / "table.md"
+    _atomic_write(csv_path, buf.getvalue())
+    _atomic_write(md_path, "\n".join(md) + "\n")
+    pngs = [_plot_curves(out / "curves" / f"{task}-{variant}.png", f"{task} ({variant})", by_learner)
+            for (task, variant), by_learner in curves.items()] if plots else []  # fmt: skip
+    return csv_path, md_path, pngs
+
+
+def _band(runs: list[list[dict[str, float]]], key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """x grid, and median, q25, q75 of mean test cost over runs (last evaluation at or before x)."""
+    evals = [[(r[key], r["mean_test_cost"]) for r in run if not math.isnan(r["mean_test_cost"])] for run in runs]
+    evals = [e for e in evals if e]
+    if not evals:
+        empty = np.zeros(0)
+        return empty, empty, empty, empty
+    if key == "episode":
+        grid = np.array(sorted({x for e in evals for x, _ in e}), dtype=float)
+    else:  # interaction time differs between seeds: a common grid, each run as a step function
+        grid = np.linspace(0.0, max(e[-1][0] for e in evals), 200)
+    ys = np.full((len(evals), len(grid)), np.nan)
+    for i, e in enumerate(evals):
+        xs, vs = np.array([x for x, _ in e]), np.array([v for _, v in e])
+        idx = np.searchsorted(xs, grid, side="right") - 1
+        ys[i] = np.where(idx >= 0, vs[np.clip(idx, 0, None)], np.nan)
+        if key != "episode":  # past its own end a run is not evidence
+            ys[i, grid > xs[-1]] = np.nan
+    keep = ~np.all(np.isnan(ys), axis=0)
+    grid, ys = grid[keep], ys[:, keep]
+    med, q25, q75 = np.nanpercentile(ys, [50, 25, 75], axis=0)
+    return grid, med, q25, q75
+
+
+def _plot_curves(path: Path, title: str, by_learner: Mapping[str, list[list[dict[str, float]]]]) -> Path:
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure  # no pyplot: no global backend or figure state
+
+    fig = Figure(figsize=(11, 4.2), dpi=100, layout="constrained")
+    FigureCanvasAgg(fig)
+    axes = fig.subplots(1, 2, sharey=True)
+    for ax, key, xlabel in zip(axes, ("episode", "interaction_seconds"), ("episodes", "interaction time [s]")):
+        for learner, runs in by_learner.items():
+            x, med, q25, q75 = _band(runs, key)
+            if len(x) == 0:
+                continue
+            (line,) = ax.plot(x, med, label=f"{learner} (n={len(runs)})", lw=1.5)
+            ax.fill_between(x, q25, q75, color=line.get_color(), alpha=0.2, lw=0)
+        ax.set_xlabel(xlabel)
+        ax.grid(alpha=0.3)
+    axes[0].set_ylabel("mean test cost (median, IQR band)")
+    axes[0].legend(fontsize="small")
+    fig.suptitle(title)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    tmp = path.with_name(f".tmp-{os.getpid()}-{secrets.token_hex(4)}-{path.name}")
+    try:
+        fig.savefig(tmp, format="png")
+        os.replace(tmp, path)
+    except BaseException:
+        tmp.unlink(missing_ok=True)
+        raise
+    return path
+
+
+# -- the benchmark ------------------------------------------------------------------------------
+def _git_commit() -> tuple[str, bool]:
+    """The checkout's HEAD and whether its tree has changes; ``("unknown", False)`` outside one."""
+    root = Path(__file__).resolve().parent.parent
+    try:
+        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10,
+                              check=False)  # fmt: skip
+        if head.returncode != 0:
+            return "unknown", False
+        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
+                                capture_output=True, text=True, timeout=10, check=False)  # fmt: skip
+        return head.stdout.strip(), bool(status.stdout.strip())
+    except (OSError, subprocess.SubprocessError):
+        return "unknown", False
+
+
+def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None = None, workers: int | None = None,
+              *, sweep_file: str | os.PathLike[str] | None = None, overrides: Mapping[str, Any] | None = None,
+              command: str | None = None, plots: bool = True,
+              progress: Callable[[int, int, dict[str, Any]], None] | None = None) -> SweepReport:  # fmt: skip
+    """Regenerate the project's results table: the benchmark sweep, its table, plots and ``results.md``.
+
+    The full sweep (``benchmarks/sweeps/full.toml``): MountainCar, PendulumSwingup,
+    CartPoleBalance and CartPoleSwingup, deterministic and stochastic, every published learner
+    present in `LEARNERS`, 10 seeds. The quick one (``quick.toml``) is a small version for a
+    laptop (2 cores, well under 15 minutes).
+
+    Args:
+        quick: the quick sweep instead of the full one.
+        out: the output folder (an existing one is resumed: finished cells are kept).
+        ray_address: as `run_sweep` (None: local processes).
+        workers: parallel runs (default: all cores).
+        sweep_file: another sweep file instead of the shipped one.
+        overrides: top-level sweep keys replacing the file's (e.g. a tiny budget for CI).
+        command: the command line to record in ``results.md`` (default: the ``brl reproduce`` equivalent).
+        plots: draw the learning curves.
+        progress: as `run_sweep`.
+
+    Returns:
+        The `SweepReport`; ``results_md`` is ``OUT/results.md`` (the command, the git commit,
+        the table, the plots); the table alone is in ``OUT/table.csv`` and ``OUT/table.md``.
+    """
+    path = Path(sweep_file) if sweep_file is not None else sweeps_dir() / ("quick.toml" if quick else "full.toml")
+    sweep = load_sweep(path, overrides)
+    out = Path(out)
+    report = run_sweep(sweep, out, ray_address=ray_address, workers=workers, plots=plots, progress=progress)
+    commit, dirty = _git_commit()
+    if command is None:
+        parts = ["brl", "reproduce"] + (["--quick"] if quick else []) + ["--out", str(out)]
+        parts += ["--ray-address", ray_address] if ray_address else []
+        parts += ["--workers", str(workers)] if workers else []
+        command = shlex.join(parts)
+        if sweep_file is not None or overrides:
+            command += f"  # sweep file {path}" + (f", overrides {json.dumps(dict(overrides))}" if overrides else "")
+    from brl_mujoco import __version__
+
+    table = report.table_md.read_text(encoding="utf-8") if report.table_md else ""
+    plots_md = "\n".join(f"![{p.stem}]({p.relative_to(out).as_posix()})" for p in report.plots)
+    lines = [
+        f"# brl_mujoco benchmark results{' (quick)' if quick else ''}", "",
+        f"- command: `{command}`",
+        f"- git commit: `{commit}`" + (" (with uncommitted changes)" if dirty else ""),
+        (f"- brl_mujoco {__version__}, Python {sys.version.split()[0]}, {os.cpu_count()} CPUs, "
+         f"{'local processes' if ray_address is None else f'Ray ({ray_address})'}"),
+        (f"- sweep: `{path.name}` (sha256 {hashlib.sha256(sweep.source.encode()).hexdigest()[:12]}), "
+         f"{len(sweep.cells)} runs: {report.ran} run now, {report.skipped} already done, {report.failed} failed"),
+        f"- wall time this invocation: {report.wall_seconds:.0f} s",
+    ]  # fmt: skip
+    if sweep.unavailable:
+        lines.append(f"- not in this build's LEARNERS, skipped: {', '.join(sweep.unavailable)}")
+    if sweep.description:
+        lines += ["", sweep.description.strip()]
+    lines += ["", "## Results", "", table, "## Learning curves", "", plots_md, ""]
+    report.results_md = out / "results.md"
+    _atomic_write(report.results_md, "\n".join(lines))
+    return report

@@ -1,0 +1,238 @@
+"""brl_mujoco.sweep: sweep files, local pool and Ray runs, failures, resume, tables, reproduce."""
+
+from __future__ import annotations
+
+import csv
+import json
+import math
+import subprocess
+from pathlib import Path
+
+import pytest
+
+from brl_mujoco.experiment import LEARNERS, ExperimentConfig
+from brl_mujoco.sweep import (
+    METRIC_COLUMNS,
+    SweepFileError,
+    _quartiles,
+    config_hash,
+    load_sweep,
+    parse_sweep,
+    read_metrics,
+    reproduce,
+    run_sweep,
+    sweeps_dir,
+)
+
+# Tiny budgets: 2 episodes of CartPoleBalance, 5 trees, 2 fitted-Q iterations; a grid point with
+# min_samples_leaf = -1 makes scikit-learn refuse to fit, so those cells fail (in the worker).
+TINY = """
+tasks = ["CartPoleBalance"]
+seeds = [0, 1]
+episodes = 2
+
+[learners.trees]
+iterations_per_episode = 2
+regressor_params = { n_estimators = 5 }
+grid = { "regressor_params.min_samples_leaf" = [2, -1] }
+"""
+OK_LABEL, BAD_LABEL = "trees[min_samples_leaf=2]", "trees[min_samples_leaf=-1]"
+
+
+def metric_rows(out: Path, cell_path: str) -> list[dict[str, float]]:
+    """A cell's learning curve without wall time (the one column that depends on the machine)."""
+    return [{k: v for k, v in row.items() if k != "wall_seconds"} for row in read_metrics(out / "runs" / cell_path
+                                                                                           / "metrics.csv")]  # fmt: skip
+
+
+@pytest.fixture(scope="module")
+def tiny(tmp_path_factory) -> tuple[Path, object, object]:
+    sweep = parse_sweep(TINY, "tiny.toml")
+    out = tmp_path_factory.mktemp("sweep-local")
+    report = run_sweep(sweep, out, workers=2)
+    return out, sweep, report
+
+
+# -- the sweep file --------------------------------------------------------------------------------
+def test_parse_expands_the_grid_into_independent_cells():
+    sweep = parse_sweep(TINY, "tiny.toml")
+    assert len(sweep.cells) == 4
+    assert sorted({c.learner for c in sweep.cells}) == sorted([OK_LABEL, BAD_LABEL])
+    cell = next(c for c in sweep.cells if c.learner == OK_LABEL and c.seed == 1)
+    assert cell.config.task == "brl/CartPoleBalance-v0" and cell.config.episodes == 2 and cell.config.seed == 1
+    assert cell.config.learner.regressor_params == {"n_estimators": 5, "min_samples_leaf": 2}
+    assert cell.config.learner.iterations_per_episode == 2
+    assert cell.config.learner.update_rule == LEARNERS["trees"].update_rule  # the preset's other fields stay
+    assert len({c.path for c in sweep.cells}) == 4 and len({c.hash for c in sweep.cells}) == 4
+
+
+def test_parse_variants_episodes_table_and_optional_learners():
+    text = """
+    tasks = ["CartPoleBalance", "PendulumSwingup"]
+    variants = ["deterministic", "stochastic"]
+    seeds = 3
+    episodes = { default = 4, PendulumSwingup = 7 }
+    [learners.nfq]
+    grid = { epsilon = [0.1, 0.5] }
+    [learners.later]
+    base = "not-yet-a-learner"
+    if_available = true
+    """
+    sweep = parse_sweep(text)
+    assert sweep.unavailable == ("later",)
+    assert len(sweep.cells) == 2 * 2 * 2 * 3
+    tasks = {c.config.task for c in sweep.cells}
+    assert tasks == {"brl/CartPoleBalance-v0", "brl/CartPoleBalanceStochastic-v0", "brl/PendulumSwingup-v0",
+                     "brl/PendulumSwingupStochastic-v0"}  # fmt: skip
+    assert {c.config.episodes for c in sweep.cells if c.task == "PendulumSwingup"} == {7}
+    assert {c.config.episodes for c in sweep.cells if c.task == "CartPoleBalance"} == {4}
+    assert {c.config.learner.epsilon for c in sweep.cells} == {0.1, 0.5}
+    # The TOML list and the preset's tuple are one run: same hash, same config after JSON.
+    c = sweep.cells[0]
+    assert c.hash == config_hash(ExperimentConfig.from_json(c.config.to_json()))
+
+
+GOOD = {"tasks": '["PendulumSwingup"]', "seeds": "2", "episodes": "2"}
+
+
+@pytest.mark.parametrize(("top", "learner", "key", "allowed"), [
+    ({"tasks": '["NoSuchTask"]'}, "", "'tasks'", "known: ["),
+    ({"variants": '["noisy"]'}, "", "'variants'", "allowed: ['deterministic', 'stochastic']"),
+    ({"seeds": "0"}, "", "'seeds'", "integer >= 1"),
+    ({"episodes": '"many"'}, "", "'episodes'", "integer >= 1"),
+    ({"episodes": "{ CartPoleBalance = 3 }"}, "", "'episodes.CartPoleBalance'", "allowed: ['default'"),
+    ({"colour": '"blue"'}, "", "'colour'", "allowed: ["),
+    ({}, "[learners.nosuch]", "'learners.nosuch'", "allowed: ['gp'"),
+    ({}, "[learners.trees]\ngrid = { wings = [1, 2] }", "'learners.trees.grid.wings'", "fields: ["),
+    ({}, "[learners.trees]\ngrid = { epsilon = 0.1 }", "'learners.trees.grid.epsilon'", "non-empty list"),
+    ({}, "[learners.trees]\ncolour = 1", "'learners.trees.colour'", "allowed: ["),
+    ({}, "[learners.trees]\nregressor_params = 3", "'learners.trees.regressor_params'", "expected a table"),
+])  # fmt: skip
+def test_parse_errors_name_the_file_the_key_and_what_is_allowed(top, learner, key, allowed):
+    lines = [f"{k} = {v}" for k, v in {**GOOD, **top}.items()]
+    text = "\n".join(lines) + "\n" + (learner or "[learners.trees]") + "\n"
+    with pytest.raises(SweepFileError) as e:
+        parse_sweep(text, "bad.toml")
+    msg = str(e.value)
+    assert msg.startswith("bad.toml: key ") and key in msg and allowed in msg, msg
+
+
+def test_bad_toml_and_missing_file():
+    with pytest.raises(SweepFileError, match=r"^x\.toml: not valid TOML"):
+        parse_sweep("tasks = [", "x.toml")
+    with pytest.raises(SweepFileError, match=r"nope\.toml: cannot read"):
+        load_sweep("/nonexistent/nope.toml")
+    with pytest.raises(SweepFileError, match=r"'learners': missing"):
+        parse_sweep('tasks = ["PendulumSwingup"]\nseeds = 1\n', "x.toml")
+
+
+def test_shipped_sweeps_parse():
+    full = load_sweep(sweeps_dir() / "full.toml")
+    present = [k for k in ("nfq", "nfq-qbatch", "nfq-watkins", "trees", "gp", "local-gp", "model-based")
+               if k in LEARNERS]  # fmt: skip
+    assert sorted({c.learner for c in full.cells}) == sorted(present)
+    assert {c.task for c in full.cells} == {"MountainCar", "PendulumSwingup", "CartPoleBalance", "CartPoleSwingup"}
+    assert {c.variant for c in full.cells} == {"deterministic", "stochastic"}
+    assert {c.seed for c in full.cells} == set(range(10))
+    assert len(load_sweep(sweeps_dir() / "quick.toml").cells) < len(full.cells) / 5
+
+
+# -- running ----------------------------------------------------------------------------------------
+def test_local_pool_writes_each_cell_and_records_failures(tiny):
+    out, sweep, report = tiny
+    assert (report.ran, report.skipped, report.failed) == (4, 0, 2)
+    for cell in sweep.cells:
+        d = out / "runs" / cell.path
+        assert ExperimentConfig.from_json((d / "config.json").read_text()) == cell.config
+        result = json.loads((d / "result.json").read_text())
+        assert result["config_hash"] == cell.hash and result["learner"] == cell.learner
+        if cell.learner == OK_LABEL:
+            assert result["status"] == "ok", result.get("traceback")
+            rows = read_metrics(d / "metrics.csv")
+            assert [r["episode"] for r in rows] == [1, 2] and list(rows[0]) == list(METRIC_COLUMNS)
+            assert result["best_mean_test_cost"] == min(r["mean_test_cost"] for r in rows)
+        else:
+            assert result["status"] == "failed"
+            assert "min_samples_leaf" in result["error"] and "Traceback" in result["traceback"]
+    seed0, seed1 = (metric_rows(out, c.path) for c in sweep.cells if c.learner == OK_LABEL)
+    assert seed0 != seed1  # the seed reaches the run
+    assert not list(out.rglob(".tmp-*")), "temporary files left behind"
+
+
+def test_ray_gives_the_same_metrics_as_the_local_pool(tiny, tmp_path):
+    pytest.importorskip("ray")
+    out, sweep, _ = tiny
+    report = run_sweep(sweep, tmp_path, ray_address="local", workers=2)  # loopback head, 2 CPUs, no dashboard
+    assert (report.ran, report.failed) == (4, 2)
+    for cell in sweep.cells:
+        if cell.learner == OK_LABEL:
+            assert metric_rows(tmp_path, cell.path) == metric_rows(out, cell.path)
+        else:
+            assert json.loads((tmp_path / "runs" / cell.path / "result.json").read_text())["status"] == "failed"
+
+
+def test_resume_skips_finished_cells_and_reruns_the_rest(tiny, tmp_path):
+    out, sweep, _ = tiny
+    work = tmp_path / "sweep"
+    subprocess.run(["cp", "-r", str(out), str(work)], check=True)
+    ok = [c for c in sweep.cells if c.learner == OK_LABEL]
+    kept, interrupted = ok
+    (work / "runs" / interrupted.path / "result.json").unlink()  # killed before its commit mark
+    stamp = (work / "runs" / kept.path / "metrics.csv").stat().st_mtime_ns
+    report = run_sweep(sweep, work, workers=2)
+    assert (report.skipped, report.ran, report.failed) == (1, 3, 2)  # failed cells are retried
+    assert (work / "runs" / kept.path / "metrics.csv").stat().st_mtime_ns == stamp
+    assert metric_rows(work, interrupted.path) == metric_rows(out, interrupted.path)
+    # A changed config is not the finished run: its hash differs, so it runs again.
+    result = work / "runs" / kept.path / "result.json"
+    result.write_text(result.read_text().replace(kept.hash, "0" * 64))
+    ok_only = parse_sweep(TINY.replace("[2, -1]", "[2]"), "tiny.toml")
+    report = run_sweep(ok_only, work, workers=1)
+    assert (report.skipped, report.ran, report.failed) == (1, 1, 0)
+
+
+# -- aggregation ------------------------------------------------------------------------------------
+def test_quartiles_count_unsolved_runs_as_infinitely_slow():
+    assert _quartiles([1, 2, 3, 4, 5]) == (3.0, 2.0, 4.0)
+    med, q25, q75 = _quartiles([2, 4, None, None, None])
+    assert math.isinf(med) and q25 == 4.0 and math.isinf(q75)
+    assert _quartiles([3, None, 5])[0] == 5.0
+    assert all(math.isnan(v) for v in _quartiles([]))
+
+
+def test_table_and_plots(tiny):
+    out, sweep, report = tiny
+    assert report.table_csv == out / "table.csv" and report.table_md == out / "table.md"
+    with open(report.table_csv, newline="") as fh:
+        rows = {r["learner"]: r for r in csv.DictReader(fh)}
+    assert set(rows) == {OK_LABEL, BAD_LABEL}
+    ok = rows[OK_LABEL]
+    assert (ok["task"], ok["variant"], ok["seeds"], ok["ok"], ok["failed"]) == ("CartPoleBalance", "deterministic",
+                                                                               "2", "2", "0")  # fmt: skip
+    best = sorted(json.loads((out / "runs" / c.path / "result.json").read_text())["best_mean_test_cost"]
+                  for c in sweep.cells if c.learner == OK_LABEL)  # fmt: skip
+    assert float(ok["best_mean_test_cost_median"]) == pytest.approx(sum(best) / 2)
+    assert float(ok["best_mean_test_cost_q25"]) == pytest.approx(best[0] + 0.25 * (best[1] - best[0]))
+    assert rows[BAD_LABEL]["failed"] == "2" and rows[BAD_LABEL]["ok"] == "0"
+    md = report.table_md.read_text()
+    assert f"| CartPoleBalance | deterministic | {OK_LABEL} | 2/2 |" in md
+    assert "0/2 (2 failed)" in md
+    assert [p.name for p in report.plots] == ["CartPoleBalance-deterministic.png"]
+    assert report.plots[0].read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_reproduce_quick_with_a_tiny_budget(tmp_path):
+    tiny = {"tasks": ["CartPoleBalance"], "variants": ["deterministic"], "seeds": [0], "episodes": 2,
+            "learners": {"trees": {"iterations_per_episode": 2, "regressor_params": {"n_estimators": 5}}}}  # fmt: skip
+    report = reproduce(True, tmp_path, workers=1, overrides=tiny)
+    assert (report.ran, report.failed) == (1, 0)
+    for name in ("results.md", "table.csv", "table.md", "curves/CartPoleBalance-deterministic.png"):
+        assert (tmp_path / name).is_file(), name
+    text = report.results_md.read_text()
+    head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True, text=True,
+                          check=False).stdout.strip() or "unknown"  # fmt: skip
+    assert f"git commit: `{head}`" in text
+    assert "brl reproduce --quick --out" in text and "quick.toml" in text
+    assert "| CartPoleBalance | deterministic | trees | 1/1 |" in text
+    again = reproduce(True, tmp_path, workers=1, overrides=tiny)  # resumed: nothing to run
+    assert (again.ran, again.skipped) == (0, 1)
