@@ -1,0 +1,189 @@
+"""Model learning and planning Fitted Q Iteration (thesis Alg. 10).
+
+`ModelBasedFQI` wraps a `FittedQIteration` and adds two phases before every update: learn a
+transition model from the real transitions of the batch, then plan in it from visited states
+to generate synthetic transitions (`brl_mujoco.learn.planners`); FQI then runs on real +
+synthetic. Synthetic transitions are regenerated on every update from the newest model (never
+accumulated: an old model's mistakes would stay in the batch) and carry ``synthetic=True``.
+The caller's batch is never changed, so whatever counts real interaction keeps counting it.
+
+It offers the interface the growing-batch experiment uses (`update`, `fit`, `q_values`,
+`q_std`, `greedy_actions`, `__call__`, `losses_`, `n_updates_`, `regressors_`); other
+attributes are read from the wrapped FQI.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+from sklearn.base import clone
+
+from brl_mujoco.data import Batch
+from brl_mujoco.learn.fqi import FittedQIteration
+from brl_mujoco.learn.planners import PLANNERS, Outcome
+
+__all__ = ["MODELS", "ModelBasedFQI", "make_transition_model"]
+
+MODELS = ("gp", "ensemble")
+
+
+def make_transition_model(kind: str, params: dict[str, Any] | None = None, **encoding: Any) -> Any:
+    """An unfitted transition model: ``"gp"`` (`GPTransitionModel`) or ``"ensemble"`` (torch)."""
+    params = {**(params or {}), **encoding}
+    if kind == "gp":
+        from brl_mujoco.learn.models import GPTransitionModel
+
+        return GPTransitionModel(**params)
+    if kind == "ensemble":
+        from brl_mujoco.learn.ensemble import EnsembleTransitionModel  # torch only when asked for
+
+        return EnsembleTransitionModel(**params)
+    raise ValueError(f"unknown transition model {kind!r}; allowed: {list(MODELS)}")
+
+
+class ModelBasedFQI:
+    """FQI on real transitions plus synthetic ones planned in a model learned from them.
+
+    Args:
+        fqi: the model-free learner to run on real + synthetic transitions.
+        model: an unfitted transition model (`brl_mujoco.learn.models`), cloned for every fit.
+        outcome: ``next_states (m, d) -> (cost (m,), terminal (m,))`` from the task (not learned).
+        planner: ``"naive"`` (Alg. 11), ``"shooting"`` or ``"cem"`` (`brl_mujoco.learn.planners`).
+        synthetic_ratio: synthetic transitions per real one (the planner runs from about
+            ``synthetic_ratio * n_real / horizon`` start states per round, rounds repeat until
+            the quota is met or ``max_rounds`` have run).
+        horizon: model steps per rollout.
+        tau: rollouts stop where the model's normalised std exceeds it (see `planners`).
+        observation_low, observation_high: the task's observation box; rollouts stop outside it.
+        planner_params: further keyword arguments of the planner (``n_candidates``, ...).
+        max_rounds: planning rounds per update at most.
+        random_state: seed of the planner's generator (start states, action sequences).
+
+    Attributes:
+        model_: the transition model fitted at the last update.
+        synthetic_: the synthetic transitions of the last update.
+    """
+
+    def __init__(self, fqi: FittedQIteration, model: Any, outcome: Outcome, *, planner: str = "naive",
+                 synthetic_ratio: float = 1.0, horizon: int = 10, tau: float = 0.5,
+                 observation_low: np.ndarray | None = None, observation_high: np.ndarray | None = None,
+                 planner_params: dict[str, Any] | None = None, max_rounds: int = 4,
+                 random_state: int | None = None):  # fmt: skip
+        if planner not in PLANNERS:
+            raise ValueError(f"unknown planner {planner!r}; allowed: {sorted(PLANNERS)}")
+        if not (isinstance(synthetic_ratio, int | float) and synthetic_ratio >= 0):
+            raise ValueError(f"synthetic_ratio must be a number >= 0, got {synthetic_ratio!r}")
+        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
+            raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
+        if not callable(outcome):
+            raise TypeError("outcome must be a callable states -> (cost, terminal)")
+        self.fqi = fqi
+        self.model = model
+        self.outcome = outcome
+        self.planner = planner
+        self.synthetic_ratio = float(synthetic_ratio)
+        self.horizon = horizon
+        self.tau = tau
+        self.observation_low = None if observation_low is None else np.asarray(observation_low, dtype=float)
+        self.observation_high = None if observation_high is None else np.asarray(observation_high, dtype=float)
+        self.planner_params = dict(planner_params or {})
+        self.max_rounds = max_rounds
+        self.rng = np.random.default_rng(random_state)
+        self.model_: Any = None
+        self.synthetic_: Batch | None = None
+
+    @classmethod
+    def from_config(cls, fqi: FittedQIteration, config: dict[str, Any], outcome: Outcome, *,
+                    periodic: np.ndarray | None = None, observation_low: np.ndarray | None = None,
+                    observation_high: np.ndarray | None = None, seed: int | None = None) -> ModelBasedFQI:  # fmt: skip
+        """Build from a JSON-style config, as `LearnerConfig.model` holds it.
+
+        Keys: ``type`` (``"gp"`` or ``"ensemble"``, default ``"gp"``), ``params`` (the model's
+        keyword arguments), and this class's keyword arguments (``planner``, ``synthetic_ratio``,
+        ``horizon``, ``tau``, ``planner_params``, ``max_rounds``).
+        """
+        config = dict(config)
+        kind = config.pop("type", "gp")
+        params = config.pop("params", {})
+        model = make_transition_model(kind, {"random_state": seed, **params}, periodic=periodic,
+                                      action_features=fqi.action_features)  # fmt: skip
+        try:
+            return cls(fqi, model, outcome, observation_low=observation_low, observation_high=observation_high,
+                       random_state=seed, **config)  # fmt: skip
+        except TypeError as e:
+            raise ValueError(f"model config: {e}") from None
+
+    # -- the interface the experiment uses ------------------------------------------------------
+    def __getattr__(self, name: str) -> Any:
+        if name == "fqi":  # not set yet (e.g. during copy): no recursion
+            raise AttributeError(name)
+        return getattr(self.fqi, name)
+
+    @property
+    def losses_(self) -> list[float]:
+        return self.fqi.losses_
+
+    @property
+    def n_updates_(self) -> int:
+        return self.fqi.n_updates_
+
+    @property
+    def regressors_(self) -> list[Any] | None:
+        return self.fqi.regressors_
+
+    def q_values(self, obs: np.ndarray) -> np.ndarray:
+        return self.fqi.q_values(obs)
+
+    def q_std(self, obs: np.ndarray) -> np.ndarray | None:
+        return self.fqi.q_std(obs)
+
+    def greedy_actions(self, obs: np.ndarray) -> np.ndarray:
+        return self.fqi.greedy_actions(obs)
+
+    def __call__(self, obs: np.ndarray) -> np.ndarray:
+        return self.fqi.q_values(obs)
+
+    # -- learning -------------------------------------------------------------------------------
+    def fit(self, batch: Batch) -> ModelBasedFQI:
+        """Start FQI from Q = 0 on `batch` plus planned transitions."""
+        self.fqi.regressors_ = None
+        self.fqi.losses_ = []
+        self.fqi.n_updates_ = 0
+        return self.update(batch)
+
+    def update(self, batch: Batch, n_iterations: int | None = None) -> ModelBasedFQI:
+        """Refit the model on the real transitions, plan, and run FQI on real + synthetic."""
+        real = batch.real()
+        if len(real) < 2:
+            raise ValueError(f"need at least 2 real transitions to learn a model, got {len(real)}")
+        self.model_ = clone(self.model).fit(real.obs, real.action, real.next_obs)
+        self.synthetic_ = self.plan(real)
+        self.fqi.update(real.append(self.synthetic_), n_iterations)
+        return self
+
+    def plan(self, real: Batch) -> Batch:
+        """Synthetic episodes from the fitted model, about ``synthetic_ratio * len(real)`` transitions."""
+        quota = round(self.synthetic_ratio * len(real))
+        out = Batch.empty(real.obs_dim)
+        if quota == 0:
+            return out
+        kwargs: dict[str, Any] = {"horizon": self.horizon, "tau": self.tau, "low": self.observation_low,
+                                  "high": self.observation_high, **self.planner_params}  # fmt: skip
+        if self.planner != "naive":
+            kwargs.setdefault("gamma", self.fqi.gamma)
+            if self.fqi.regressors_ is not None:
+                best = np.min if self.fqi.minimize else np.max
+                kwargs.setdefault("value", lambda s: best(self.fqi.q_values(s), axis=1))
+        per_start = self.horizon * (self.fqi.n_actions if self.planner == "naive" else 1)
+        planner = PLANNERS[self.planner]
+        for _ in range(self.max_rounds):
+            n_starts = max(1, int(np.ceil((quota - len(out)) / per_start)))
+            starts = real.obs[self.rng.integers(0, len(real), n_starts)]
+            out = out.append(planner(self.model_, starts, self.fqi.n_actions, self.outcome, self.rng, **kwargs))
+            if len(out) >= quota:
+                break
+        if len(out) > quota:  # drop whole episodes past the quota
+            starts, stops = out.episode_bounds()
+            out = out.select_episodes(np.flatnonzero(stops <= quota)) if (stops <= quota).any() else out
+        return out

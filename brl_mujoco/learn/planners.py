@@ -1,0 +1,179 @@
+"""Planners that generate synthetic transitions in a learned model (thesis Alg. 10 and 11).
+
+Every planner starts from states visited in the real batch, rolls a transition model forward
+and returns the rollouts as a `Batch` of synthetic episodes (``synthetic=True``). Costs and
+terminal sets come from the task through `outcome`, a callable ``states (m, d) -> (cost (m,),
+terminal (m,))``: they are never learned. A rollout stops
+
+- after a transition into a terminal set (kept, ``terminal=True``: the target does not bootstrap);
+- before a transition the model is unsure of: normalised std (the model's largest per-output
+  predictive std over the std of the training deltas, `DeltaModel.normalized_std`) above
+  ``tau``; the rollout's last kept transition is then ``truncated`` (it still bootstraps);
+- before a predicted state outside ``[low, high]`` (the observation box: beyond it the model
+  extrapolates without data, whatever its std says), also ending ``truncated``;
+- at its horizon (``truncated``).
+
+Planners:
+
+- `naive_exploration` (Alg. 11): from each start state try every action, then continue with
+  uniformly random actions for ``horizon - 1`` steps; every rollout is kept.
+- `random_shooting`: per start, sample ``n_candidates`` random action sequences, score each by
+  its discounted cost plus ``gamma^k V(s_k)`` at the state where it stopped, keep the best.
+- `cem`: the cross-entropy method over the discrete action set: per start and step, a
+  categorical distribution refitted to the ``n_elites`` best of ``n_candidates`` sequences for
+  ``n_iterations`` rounds (smoothed); keep the best sequence seen.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from brl_mujoco.data import Batch
+
+__all__ = ["PLANNERS", "Outcome", "Rollouts", "cem", "naive_exploration", "random_shooting", "simulate"]
+
+Outcome = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
+"""``outcome(next_states (m, d)) -> (cost (m,), terminal (m,) bool)`` from the task spec."""
+ValueFunction = Callable[[np.ndarray], np.ndarray]
+"""``value(states (m, d)) -> (m,)`` cost-to-go estimates (e.g. ``min_a Q(s, a)``)."""
+
+
+@dataclass(frozen=True)
+class Rollouts:
+    """Model rollouts of m paths over H steps; path i keeps its first ``length[i]`` transitions."""
+
+    states: np.ndarray  # (m, H + 1, d)
+    actions: np.ndarray  # (m, H)
+    cost: np.ndarray  # (m, H)
+    terminal: np.ndarray  # (m,) the path ended by entering a terminal set
+    length: np.ndarray  # (m,) kept transitions
+
+    def returns(self, gamma: float, value: ValueFunction | None = None) -> np.ndarray:
+        """Discounted cost of each path plus ``gamma^k V(s_k)`` where it stopped short of a terminal."""
+        m, h = self.cost.shape
+        kept = np.arange(h)[None] < self.length[:, None]
+        total = (np.where(kept, self.cost, 0.0) * gamma ** np.arange(h)).sum(axis=1)
+        if value is not None:
+            last = self.states[np.arange(m), self.length]
+            total = total + np.where(self.terminal, 0.0, gamma**self.length * value(last))
+        return total
+
+    def to_batch(self, which: np.ndarray | None = None) -> Batch:
+        """The kept transitions of the selected paths, one synthetic episode per non-empty path."""
+        idx = np.arange(len(self.length)) if which is None else np.asarray(which)
+        idx = idx[self.length[idx] > 0]
+        d = self.states.shape[2]
+        if len(idx) == 0:
+            return Batch.from_arrays(obs=np.zeros((0, d)), action=np.zeros(0, np.int64), cost=np.zeros(0),
+                                     next_obs=np.zeros((0, d)), terminal=np.zeros(0, bool),
+                                     truncated=np.zeros(0, bool), episode_id=np.zeros(0, np.int64),
+                                     step=np.zeros(0, np.int64), synthetic=True)  # fmt: skip
+        lengths = self.length[idx]
+        rows = np.repeat(idx, lengths)
+        steps = np.concatenate([np.arange(n) for n in lengths])
+        last = np.zeros(len(rows), bool)
+        last[np.cumsum(lengths) - 1] = True
+        term = last & np.repeat(self.terminal[idx], lengths)
+        return Batch.from_arrays(obs=self.states[rows, steps], action=self.actions[rows, steps],
+                                 cost=self.cost[rows, steps], next_obs=self.states[rows, steps + 1],
+                                 terminal=term, truncated=last & ~term,
+                                 episode_id=np.repeat(np.arange(len(idx)), lengths), step=steps,
+                                 synthetic=True)  # fmt: skip
+
+
+def simulate(model: Any, starts: np.ndarray, actions: np.ndarray, outcome: Outcome, *, tau: float = 0.5,
+             low: np.ndarray | None = None, high: np.ndarray | None = None) -> Rollouts:  # fmt: skip
+    """Roll `model` forward from `starts` (m, d) under the action sequences `actions` (m, H).
+
+    Stopping rules are in the module docstring; all m paths advance together (one batched
+    model call per step).
+    """
+    starts = np.asarray(starts, dtype=float)
+    actions = np.asarray(actions, dtype=np.int64)
+    m, h = actions.shape
+    if starts.shape[0] != m:
+        raise ValueError(f"starts ({starts.shape[0]}) and action sequences ({m}) differ in number")
+    if not (isinstance(tau, int | float) and tau > 0):
+        raise ValueError(f"tau must be a positive number, got {tau!r}")
+    states = np.zeros((m, h + 1, starts.shape[1]))
+    states[:, 0] = starts
+    cost = np.zeros((m, h))
+    terminal = np.zeros(m, bool)
+    length = np.zeros(m, np.int64)
+    alive = np.ones(m, bool)
+    for t in range(h):
+        rows = np.flatnonzero(alive)
+        if len(rows) == 0:
+            break
+        mean, std = model.predict(states[rows, t], actions[rows, t])
+        ok = (model.normalized_std(std) <= tau) & np.all(np.isfinite(mean), axis=1)
+        c, term = outcome(mean)
+        c, term = np.asarray(c, dtype=float), np.asarray(term, dtype=bool)
+        if low is not None:
+            # Leaving the box is fine when the step enters a terminal set (e.g. falling off the rail).
+            ok &= term | np.all((mean >= low) & (mean <= high), axis=1)
+        keep = rows[ok]
+        states[keep, t + 1] = mean[ok]
+        cost[keep, t] = c[ok]
+        length[keep] += 1
+        terminal[keep] = term[ok]
+        alive[rows[~ok]] = False
+        alive[keep[term[ok]]] = False
+    return Rollouts(states, actions, cost, terminal, length)
+
+
+def naive_exploration(model: Any, starts: np.ndarray, n_actions: int, outcome: Outcome,
+                      rng: np.random.Generator, *, horizon: int = 10, **stop: Any) -> Batch:  # fmt: skip
+    """Alg. 11: every action from every start, then random actions, as synthetic episodes."""
+    starts = np.repeat(np.asarray(starts, dtype=float), n_actions, axis=0)
+    actions = rng.integers(0, n_actions, size=(len(starts), horizon))
+    actions[:, 0] = np.tile(np.arange(n_actions), len(starts) // n_actions)
+    return simulate(model, starts, actions, outcome, **stop).to_batch()
+
+
+def random_shooting(model: Any, starts: np.ndarray, n_actions: int, outcome: Outcome,
+                    rng: np.random.Generator, *, horizon: int = 10, n_candidates: int = 16, gamma: float = 0.95,
+                    value: ValueFunction | None = None, **stop: Any) -> Batch:  # fmt: skip
+    """Per start, the best (lowest discounted cost-to-go) of `n_candidates` random sequences."""
+    starts = np.asarray(starts, dtype=float)
+    m = len(starts)
+    actions = rng.integers(0, n_actions, size=(m * n_candidates, horizon))
+    paths = simulate(model, np.repeat(starts, n_candidates, axis=0), actions, outcome, **stop)
+    score = paths.returns(gamma, value).reshape(m, n_candidates)
+    best = np.arange(m) * n_candidates + score.argmin(axis=1)
+    return paths.to_batch(best)
+
+
+def cem(model: Any, starts: np.ndarray, n_actions: int, outcome: Outcome, rng: np.random.Generator, *,
+        horizon: int = 10, n_candidates: int = 16, n_elites: int = 4, n_iterations: int = 3, smoothing: float = 0.2,
+        gamma: float = 0.95, value: ValueFunction | None = None, **stop: Any) -> Batch:  # fmt: skip
+    """The cross-entropy method over discrete action sequences (module docstring)."""
+    if not 1 <= n_elites <= n_candidates:
+        raise ValueError(f"n_elites must lie in 1..n_candidates ({n_candidates}), got {n_elites}")
+    starts = np.asarray(starts, dtype=float)
+    m = len(starts)
+    probs = np.full((m, horizon, n_actions), 1.0 / n_actions)
+    best_score = np.full(m, np.inf)
+    best_actions = np.zeros((m, horizon), np.int64)
+    for _ in range(n_iterations):
+        # Sample each step's action by inverting the categorical CDF.
+        u = rng.random((m, n_candidates, horizon, 1))
+        actions = (u > np.cumsum(probs, axis=2)[:, None]).sum(axis=3).clip(max=n_actions - 1)
+        flat = actions.reshape(m * n_candidates, horizon)
+        paths = simulate(model, np.repeat(starts, n_candidates, axis=0), flat, outcome, **stop)
+        score = paths.returns(gamma, value).reshape(m, n_candidates)
+        order = np.argsort(score, axis=1)
+        better = score[np.arange(m), order[:, 0]] < best_score
+        best_score[better] = score[np.arange(m), order[:, 0]][better]
+        best_actions[better] = actions[np.arange(m), order[:, 0]][better]
+        elites = actions[np.arange(m)[:, None], order[:, :n_elites]]  # (m, n_elites, H)
+        freq = (elites[..., None] == np.arange(n_actions)).mean(axis=1)  # (m, H, n_actions)
+        probs = (1 - smoothing) * freq + smoothing * probs
+    return simulate(model, starts, best_actions, outcome, **stop).to_batch()
+
+
+PLANNERS: dict[str, Callable[..., Batch]] = {"naive": naive_exploration, "shooting": random_shooting, "cem": cem}
