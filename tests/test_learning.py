@@ -49,3 +49,35 @@ def test_metrics_count_interaction_and_keep_the_best():
     assert metrics[-1].interaction_seconds == pytest.approx(len(exp.batch) * 0.02)
     assert exp.best.mean_test_cost == min(m.mean_test_cost for m in metrics)
     assert np.isfinite(metrics[-1].fqi_loss) and 0 <= metrics[-1].success_rate <= 1
+
+
+def first_solved(fqi, batch, evaluator, n_episodes) -> int | None:
+    """Replays the growing-batch loop on fixed data: FQI after each episode, then evaluate."""
+    from brl_mujoco.agents import GreedyPolicy
+
+    for k in range(n_episodes):
+        fqi.update(batch.select_episodes(np.arange(k + 1)))
+        if evaluator(GreedyPolicy(fqi)).success_rate >= 0.95:
+            return k + 1
+    return None
+
+
+def test_nfq_qbatch_solves_mountain_car_and_no_later_than_q_learning_on_the_same_data():
+    """NFQ + Q-Batch reaches X+ from >= 95% of CLS2's 1000 starts within 4 episodes (seed 1);
+    NFQ + Q-learning, fitted after each episode on exactly the same episodes, needs at least as
+    many (it could need fewer: the test would then fail)."""
+    config = ExperimentConfig("brl/MountainCar-v0", LEARNERS["nfq-qbatch"], episodes=4, seed=1, stop_when_solved=True)
+    exp = Experiment(config)
+    exp.run()
+    assert exp.best.success_rate >= 0.95, [m.success_rate for m in exp.metrics]
+    solved_qbatch = next(m.episode for m in exp.metrics if m.success_rate >= 0.95)
+
+    from brl_mujoco.learn import FittedQIteration, q_learning
+
+    baseline = FittedQIteration(
+        exp.fqi.regressor, exp.fqi.n_actions, objective="cost", update_rule=q_learning, gamma=exp.fqi.gamma,
+        n_iterations=exp.fqi.n_iterations, action_features=exp.fqi.action_features, hint_states=exp.fqi.hint_states,
+    )  # fmt: skip
+    solved_q = first_solved(baseline, exp.batch, exp.evaluator, exp.batch.n_episodes)
+    assert solved_q is None or solved_qbatch <= solved_q, (solved_qbatch, solved_q)
+
