@@ -5,8 +5,14 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from brl_mujoco.agents import (BoltzmannPolicy, EpsilonGreedyPolicy, GPOptimismPolicy, GreedyPolicy,
-                               StateActionCounts, UCB1Policy)  # fmt: skip
+from brl_mujoco.agents import (
+    BoltzmannPolicy,
+    EpsilonGreedyPolicy,
+    GPOptimismPolicy,
+    GreedyPolicy,
+    StateActionCounts,  # fmt: skip
+    UCB1Policy,
+)
 from brl_mujoco.evaluate import Evaluator
 
 Q = np.array([[1.0, 0.0, 2.0], [3.0, 2.0, 1.0]])
