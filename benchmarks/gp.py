@@ -37,6 +37,7 @@ import json
 import multiprocessing
 import platform
 import statistics
+import sys
 import time
 from collections.abc import Callable
 from concurrent.futures import ProcessPoolExecutor
@@ -235,7 +236,11 @@ def stability(args: argparse.Namespace) -> dict[str, Any]:
     start = time.perf_counter()
     context = multiprocessing.get_context("spawn")
     with ProcessPoolExecutor(max_workers=args.workers, mp_context=context) as pool:
-        curves = [json.loads(text) for text in pool.map(learning_curve, configs)]
+        curves = []
+        for (task, name, seed), text in zip(jobs, pool.map(learning_curve, configs), strict=True):
+            curves.append(json.loads(text))
+            # Progress on stderr as each run ends, so a run cut short still leaves its figures.
+            print(json.dumps({"task": task, "learner": name, "seed": seed, **curves[-1]}), file=sys.stderr, flush=True)
     results: dict[str, Any] = {}
     for task in TASKS:
         results[task] = {}

@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import dataclasses
 import json
-import math
 
 import numpy as np
 import pytest
@@ -248,5 +247,4 @@ def test_rank_orders_by_success_then_cost_then_episodes():
 
     a, b, c, d = result(1.0, 30.0, 5), result(1.0, 30.0, 3), result(1.0, 28.0, 9), result(0.5, 20.0, None)
     assert rank([a, b, c, d]) == [c, b, a, d]
-    assert json.dumps(dataclasses.asdict(d))  # plain values
-    assert math.isinf(float("inf"))
+    assert json.loads(json.dumps(dataclasses.asdict(d)))["episodes_to_solve"] is None  # plain values
