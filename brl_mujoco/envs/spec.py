@@ -73,7 +73,7 @@ class Box:
 
     def contains(self, states: np.ndarray) -> np.ndarray:
         """Whether each state (last axis: features) lies in the box, bounds included."""
-        return np.all((states >= self.low) & (states <= self.high), axis=-1)
+        return ((states >= self.low) & (states <= self.high)).all(axis=-1)
 
     @property
     def is_bounded(self) -> bool:

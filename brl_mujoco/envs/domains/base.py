@@ -48,6 +48,6 @@ class BrlPhysics(engine.Physics):
                 substep(model, data)
                 mujoco.mj_step(model, data)
         new = data.warning.number > before
-        self.last_warnings = tuple(n for n, w in zip(_WARNING_NAMES, new, strict=True) if w)
+        self.last_warnings = tuple(n for n, w in zip(_WARNING_NAMES, new, strict=True) if w) if new.any() else ()
 
     last_warnings: tuple[str, ...] = ()
