@@ -14,7 +14,7 @@ from __future__ import annotations
 import dataclasses
 import json
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -153,6 +153,11 @@ def make_regressor(config: LearnerConfig, seed: int, n_features: int) -> Any:
     raise ValueError(f"unknown regressor {config.regressor!r}; allowed: ['extra_trees', 'gp', 'local_gp', 'neural']")
 
 
+def episode_seed(seed: int, k: int) -> int:
+    """The environment and policy seed of episode `k` (0-based) of a run with `seed` (`brl replay` resets with it)."""
+    return int(np.random.SeedSequence([seed, k]).generate_state(1)[0])
+
+
 class Experiment:
     """A growing-batch run, one episode at a time (`run_episode`), or to its budget (`run`)."""
 
@@ -183,20 +188,22 @@ class Experiment:
         self.best_state: Any = None  # what `snapshot` returned for the best policy
         self.solved_at: EpisodeMetrics | None = None
         self._wall = 0.0
+        self._replayed: list[Batch] = []  # saved episodes that `restore` feeds to `run_episode`
 
     @property
     def episode(self) -> int:
         return len(self.metrics)
 
     def _collect(self, k: int) -> Batch:
+        if k < len(self._replayed):
+            return self._replayed[k]
         random = k < self.config.learner.random_episodes
         if random:
             def policy(obs, rng):
                 return rng.integers(0, self.spec.n_actions, len(obs))
         else:
             policy = self.exploration
-        seed = int(np.random.SeedSequence([self.config.seed, k]).generate_state(1)[0])
-        return collect_episodes(self.env, policy, 1, seed=seed)
+        return collect_episodes(self.env, policy, 1, seed=episode_seed(self.config.seed, k))
 
     def run_episode(self, snapshot: Callable[[FittedQIteration], Any] | None = None,
                     evaluate: bool | None = None) -> EpisodeMetrics:  # fmt: skip
@@ -237,6 +244,59 @@ class Experiment:
         if self.best is None or m.mean_test_cost < self.best.mean_test_cost:
             self.best = m
             self.best_state = snapshot(self.fqi) if snapshot is not None else None
+
+    def restore(self, batch: Batch, metrics: Sequence[EpisodeMetrics], *, regressors: list[Any] | None = None,
+                losses: Sequence[float] = (), snapshot: Callable[[FittedQIteration], Any] | None = None,
+                best_state: Any = None) -> None:  # fmt: skip
+        """Put a fresh experiment where a saved run stood after ``len(metrics)`` episodes (``--resume``).
+
+        With `regressors` (the saved fitted Q-function of a plain `FittedQIteration`, and `losses`
+        its FQI losses) the learner is set back as saved. Without, the learning steps are replayed:
+        `run_episode` runs once per saved episode, fed that episode instead of collecting one and
+        not evaluating. A run being a pure function of its config, this rebuilds the identical
+        Q-function (and model, for a model-based learner), so regressors with no pickle-free state
+        (extra trees, GPs) resume exactly; `snapshot` is then called on the learner at the best
+        episode (its result becomes `best_state`).
+
+        Args:
+            batch: the run's batch after those episodes (only its real episodes are replayed).
+            metrics: the saved metrics, one per episode, in order.
+            regressors, losses: the saved ``fqi.regressors_`` and ``fqi.losses_``.
+            snapshot, best_state: the best policy's state, or how to take it during a replay.
+        """
+        if self.metrics:
+            raise RuntimeError("restore needs a fresh Experiment (no episode run yet)")
+        episodes = list(batch.real().episodes())
+        if len(episodes) != len(metrics):
+            raise ValueError(f"restore: the batch holds {len(episodes)} episodes but there are {len(metrics)} metrics")
+        evaluated = [m for m in metrics if not np.isnan(m.mean_test_cost)]
+        best = None
+        for m in evaluated:  # the same rule as `_keep_best`
+            if best is None or m.mean_test_cost < best.mean_test_cost:
+                best = m
+        if regressors is None:
+            self._replayed = episodes
+            try:
+                for m in metrics:
+                    self.run_episode(evaluate=False)
+                    if best is not None and m.episode == best.episode and snapshot is not None:
+                        best_state = snapshot(self.fqi)
+            finally:
+                self._replayed = []
+        else:
+            self.batch = batch
+            self.fqi.regressors_, self.fqi.losses_ = list(regressors), list(losses)
+            self.fqi.n_updates_ = len(self.fqi.losses_)
+            counts = getattr(self, "counts", None)  # visit counts, where the exploration keeps them
+            for k, episode in enumerate(episodes):  # the exploration state of `run_episode`
+                if counts is not None:
+                    counts.add(episode.obs, episode.action)
+                if k >= self.config.learner.random_episodes and hasattr(self.exploration, "decay"):
+                    self.exploration.decay()
+        self.metrics = list(metrics)
+        self.best, self.best_state = best, best_state
+        self.solved_at = next((m for m in evaluated if m.success_rate == 1.0), None)
+        self._wall = metrics[-1].wall_seconds if metrics else 0.0
 
     def run(self, on_episode: Callable[[EpisodeMetrics], None] | None = None) -> list[EpisodeMetrics]:
         """Run the remaining episodes of the budget (stopping early if solved and asked to)."""

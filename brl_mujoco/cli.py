@@ -1,0 +1,831 @@
+"""``brl``: list tasks, train, evaluate, replay, benchmark and reproduce from the command line.
+
+Every command that fails on bad input prints one ``brl <command>: error: ...`` line naming what
+was wrong and what is allowed, and exits with status 2 without touching what was saved.
+``brl train`` exits with 130 on Ctrl-C (SIGINT) and 143 on SIGTERM, after the checkpoint of
+the last finished episode is on disk; ``brl train --resume RUN`` continues it to the same
+result as an uninterrupted run. The run directory's layout is documented in `brl_mujoco.rundir`.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses
+import inspect
+import json
+import math
+import signal
+import subprocess
+import sys
+from collections.abc import Iterator
+from pathlib import Path
+from typing import Annotated, Any, NoReturn
+
+import typer
+
+app = typer.Typer(
+    name="brl",
+    help="brl_mujoco: MuJoCo batch-RL benchmarks. Train fitted-Q learners headless, look at the result in Rerun.",
+    no_args_is_help=True,
+    rich_markup_mode="markdown",
+    add_completion=False,
+    pretty_exceptions_enable=False,
+    context_settings={"help_option_names": ["-h", "--help"]},
+)
+
+DEFAULT_LEARNER = "nfq-qbatch"
+DEFAULT_EPISODES = 20
+_TRAIN_DEFAULTS = {"episodes": DEFAULT_EPISODES, "seed": 0, "eval_every": 1}
+
+
+class UserError(Exception):
+    """Bad input: reported as one line and exit status 2."""
+
+
+def _fail(message: str) -> NoReturn:
+    raise UserError(message)
+
+
+def _learners() -> dict[str, Any]:
+    from brl_mujoco.experiment import LEARNERS
+
+    return LEARNERS
+
+
+def _learner_names() -> str:
+    try:
+        return ", ".join(_learners())
+    except Exception:  # noqa: BLE001  (help text must render even if the learners fail to import)
+        return "see `brl list`"
+
+
+def _resolve_task(task: str) -> str:
+    """A registered id for `task` (an id, or a name such as ``MountainCar``)."""
+    from brl_mujoco import list_tasks
+
+    ids = sorted(t.env_id for t in list_tasks())
+    if task in ids:
+        return task
+    short = [i for i in ids if task in (i.split("/", 1)[1], i.split("/", 1)[1].rsplit("-v", 1)[0])]
+    if len(short) == 1:
+        return short[0]
+    _fail(f"unknown task {task!r}; allowed: {', '.join(ids)} (see `brl list`)")
+
+
+# -- --set KEY=VALUE -------------------------------------------------------------------------------
+def _parse_value(raw: str) -> Any:
+    """A JSON value (``20``, ``0.5``, ``true``, ``[20, 20]``, ``null``), else the text itself."""
+    try:
+        return json.loads(raw)
+    except ValueError:
+        return raw
+
+
+def _same_kind(value: Any, current: Any) -> bool:
+    if current is None or value is None:
+        return True
+    if isinstance(current, bool) or isinstance(value, bool):
+        return isinstance(current, bool) and isinstance(value, bool)
+    if isinstance(current, float):
+        return isinstance(value, int | float)
+    if isinstance(current, list | tuple):
+        return isinstance(value, list)
+    return isinstance(value, type(current))
+
+
+def apply_settings(config: dict[str, Any], settings: list[str]) -> dict[str, Any]:
+    """Apply ``KEY=VALUE`` overrides to an `ExperimentConfig` dict (dotted keys, JSON values).
+
+    Keys of the config and of its learner must exist and keep their type; inside a learner's
+    ``regressor_params`` / ``update_params`` any key goes (the regressor validates it).
+    """
+    for item in settings:
+        key, sep, raw = item.partition("=")
+        if not sep or not key:
+            _fail(f"--set {item!r}: expected KEY=VALUE, e.g. --set learner.regressor_params.n_epochs=20")
+        parts = key.split(".")
+        if parts[0] == "task":
+            _fail("--set task=...: the task is the TASK argument")
+        target = config
+        for depth, part in enumerate(parts[:-1]):
+            if not isinstance(target, dict) or part not in target or not isinstance(target[part], dict):
+                allowed = (
+                    sorted(k for k, v in target.items() if isinstance(v, dict)) if isinstance(target, dict) else []
+                )
+                _fail(
+                    f"--set {key}: {'.'.join(parts[: depth + 1])!r} is not a group of settings; groups here: {allowed}"
+                )
+            target = target[part]
+        last, value = parts[-1], _parse_value(raw)
+        free = len(parts) >= 3  # inside regressor_params / update_params
+        if not free:
+            if last not in target:
+                where = ".".join(parts[:-1]) or "the config"
+                _fail(f"--set {key}: unknown setting {last!r} in {where}; allowed: {', '.join(sorted(target))}")
+            if not _same_kind(value, target[last]):
+                _fail(f"--set {key}={raw}: expected a value like {json.dumps(target[last])}, got {json.dumps(value)}")
+        target[last] = value
+    return config
+
+
+def _build_config(task: str, learner: str, episodes: int, seed: int, eval_every: int, settings: list[str]) -> Any:
+    from brl_mujoco.experiment import ExperimentConfig
+
+    learners = _learners()
+    if learner not in learners:
+        _fail(f"unknown learner {learner!r}; allowed: {', '.join(learners)}")
+    raw = json.loads(
+        ExperimentConfig(
+            task=task, learner=learners[learner], episodes=episodes, seed=seed, eval_every=eval_every
+        ).to_json()
+    )
+    raw = apply_settings(raw, settings)
+    try:
+        config = ExperimentConfig.from_json(json.dumps(raw))
+    except (TypeError, ValueError) as e:
+        _fail(f"--set: {e}")
+    for name, low in (("episodes", 1), ("eval_every", 1), ("seed", 0)):
+        value = getattr(config, name)
+        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+            _fail(f"{name} must be an integer >= {low}, got {value!r}")
+    return config
+
+
+def _resume_conflicts(
+    config: Any, task: str | None, learner: str | None, given: dict[str, int | None], settings: list[str]
+) -> list[str]:
+    """How the options given with ``--resume`` differ from the run's config (none: continue as saved)."""
+    from brl_mujoco.experiment import ExperimentConfig
+
+    saved = json.loads(config.to_json())
+    raw = json.loads(config.to_json())
+    if task:
+        raw["task"] = _resolve_task(task)
+    if learner:
+        if learner not in _learners():
+            _fail(f"unknown learner {learner!r}; allowed: {', '.join(_learners())}")
+        raw["learner"] = dataclasses.asdict(_learners()[learner])
+    raw.update({k: v for k, v in given.items() if v is not None})
+    try:
+        want = json.loads(ExperimentConfig.from_json(json.dumps(apply_settings(raw, settings))).to_json())
+    except (TypeError, ValueError) as e:
+        _fail(f"--set: {e}")
+    return [
+        f"{k} differs" if isinstance(saved[k], dict) else f"{k} {want.get(k)!r} vs the run's {saved[k]!r}"
+        for k in saved
+        if want.get(k) != saved[k]
+    ]
+
+
+def _make_experiment(config: Any, learner: str = "") -> Any:
+    """The `Experiment` of `config`, after a smoke fit that rejects bad regressor settings early."""
+    import numpy as np
+    from sklearn.base import clone
+
+    from brl_mujoco.experiment import Experiment
+
+    what = f"learner {learner!r}" if learner else "the learner"
+    try:
+        exp = Experiment(config)
+    except (TypeError, ValueError) as e:
+        _fail(f"bad settings for {what}: {e}")
+    fqi, spec = exp.fqi, exp.spec
+    n_inputs = spec.n_features + (fqi.action_features.shape[1] if fqi.action_encoding == "input" else 0)
+    rng = np.random.default_rng(0)
+    try:  # hyperparameters are checked at fit time (scikit-learn's contract): try them on 8 points
+        clone(fqi.regressor).fit(rng.uniform(-1, 1, (8, n_inputs)), rng.uniform(0, 1, 8))
+    except Exception as e:  # noqa: BLE001  (any failure here is a bad setting)
+        exp.close()
+        _fail(f"bad regressor settings for {what}: {type(e).__name__}: {e}")
+    return exp
+
+
+# -- interrupts ----------------------------------------------------------------------------------
+class _Interrupts:
+    """SIGINT/SIGTERM raise KeyboardInterrupt, except while a save is in progress (then after it)."""
+
+    def __init__(self) -> None:
+        self.saving = False
+        self.pending: int | None = None
+        self.signal: int | None = None
+
+    def handler(self, signum: int, frame: Any) -> None:
+        self.signal = signum
+        if self.saving:
+            self.pending = signum
+            return
+        raise KeyboardInterrupt
+
+    @contextlib.contextmanager
+    def installed(self) -> Iterator[None]:
+        previous = {s: signal.signal(s, self.handler) for s in (signal.SIGINT, signal.SIGTERM)}
+        try:
+            yield
+        finally:
+            for s, h in previous.items():
+                signal.signal(s, h)
+
+    @contextlib.contextmanager
+    def deferred(self) -> Iterator[None]:
+        self.saving = True
+        try:
+            yield
+        finally:
+            self.saving = False
+        if self.pending is not None:
+            raise KeyboardInterrupt
+
+
+def _progress_disabled(progress: bool | None) -> bool:
+    return not sys.stderr.isatty() if progress is None else not progress
+
+
+def _echo_err(text: str, quiet: bool) -> None:
+    if not quiet:
+        typer.echo(text, err=True)
+
+
+def _nan_to_none(value: Any) -> Any:
+    return None if isinstance(value, float) and math.isnan(value) else value
+
+
+# -- commands ------------------------------------------------------------------------------------
+@app.command("list")
+def list_command(
+    as_json: Annotated[bool, typer.Option("--json", help="Print JSON instead of a table.")] = False,
+) -> None:
+    """List the tasks (with their stochastic variants) and the learners."""
+    from brl_mujoco import list_tasks
+
+    tasks: dict[str, dict[str, Any]] = {}
+    for t in list_tasks():
+        entry = tasks.setdefault(
+            t.spec.name,
+            {
+                "id": t.spec.env_id(False),
+                "variants": [],
+                "summary": t.spec.summary,
+                "features": list(t.spec.features),
+                "actions": t.spec.n_actions,
+            },
+        )
+        if t.stochastic:
+            entry["variants"].append(t.env_id)
+    learners = {
+        name: {"regressor": lc.regressor, "update_rule": lc.update_rule, "action_encoding": lc.action_encoding}
+        for name, lc in _learners().items()
+    }
+    if as_json:
+        typer.echo(json.dumps({"tasks": list(tasks.values()), "learners": learners}, indent=2))
+        return
+    typer.echo("Tasks (TASK of `brl train`; variants: the noisy twin):")
+    width = max(len(e["id"]) for e in tasks.values())
+    for e in tasks.values():
+        variants = f"  [variant: {', '.join(e['variants'])}]" if e["variants"] else ""
+        typer.echo(f"  {e['id']:<{width}}  {e['summary']}{variants}")
+    typer.echo("\nLearners (--learner):")
+    width = max(map(len, learners))
+    for name, lc in learners.items():
+        typer.echo(
+            f"  {name:<{width}}  {lc['regressor']} regressor, {lc['update_rule']} update, "
+            f"actions as {lc['action_encoding']}"
+        )
+
+
+@app.command()
+def train(
+    task: Annotated[
+        str | None,
+        typer.Argument(
+            metavar="TASK",
+            help="Task id or name, e.g. brl/MountainCar-v0 (see `brl list`); omit with --resume.",
+            show_default=False,
+        ),
+    ] = None,
+    learner: Annotated[
+        str | None,
+        typer.Option(
+            "--learner", "-l", help=f"Learner: {_learner_names()}. (default: {DEFAULT_LEARNER})", show_default=False
+        ),
+    ] = None,
+    episodes: Annotated[
+        int | None,
+        typer.Option(
+            "--episodes", "-n", min=1, show_default=False, help=f"Episodes to collect. (default: {DEFAULT_EPISODES})"
+        ),
+    ] = None,
+    seed: Annotated[
+        int | None,
+        typer.Option(
+            "--seed",
+            "-s",
+            min=0,
+            show_default=False,
+            help="Seed: the run is a pure function of its config. (default: 0)",
+        ),
+    ] = None,
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "--out",
+            "-o",
+            show_default=False,
+            file_okay=False,
+            help="New run directory. (default: runs/NAME-LEARNER-seedS)",
+        ),
+    ] = None,
+    record_every: Annotated[
+        int | None,
+        typer.Option(
+            "--record-every",
+            min=0,
+            show_default=False,
+            help="Also record every K-th training episode (0: none). (default: 0)",
+        ),
+    ] = None,
+    resume: Annotated[
+        Path | None,
+        typer.Option("--resume", show_default=False, help="Continue the run in this directory from its checkpoint."),
+    ] = None,
+    eval_every: Annotated[
+        int | None,
+        typer.Option(
+            "--eval-every",
+            min=1,
+            show_default=False,
+            help="Evaluate every K episodes (and after the last). (default: 1)",
+        ),
+    ] = None,
+    settings: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--set",
+            metavar="KEY=VALUE",
+            show_default=False,
+            help="Override a config value (repeatable; JSON values), e.g. "
+            "learner.regressor_params.n_epochs=20, learner.epsilon=0.1, "
+            "stop_when_solved=true.",
+        ),
+    ] = None,
+    progress: Annotated[
+        bool | None,
+        typer.Option(
+            "--progress/--no-progress", show_default=False, help="Progress bars. (default: when stderr is a terminal)"
+        ),
+    ] = None,
+) -> None:
+    """Train a learner on a task (growing batch: collect, refit, evaluate), writing a run directory.
+
+    The run directory holds config.json, batch.npz, checkpoint/, metrics.csv, learning_curve.png,
+    recordings/ (best-policy.rrd: open with `rerun FILE.rrd`) and best_policy/. Ctrl-C stops
+    after the last finished episode's checkpoint (exit 130); --resume continues to the same result.
+    """
+    from brl_mujoco.rundir import RunDir, RunDirError
+
+    settings = settings or []
+    quiet = _progress_disabled(progress)
+    if resume is not None:
+        if out is not None and out != resume:
+            _fail(f"give either --out (a new run) or --resume (an existing one), not both ({out} vs {resume})")
+        try:
+            run = RunDir.open(resume)
+        except RunDirError as e:
+            _fail(str(e))
+        config = run.read_config()
+        conflicts = _resume_conflicts(
+            config, task, learner, {"episodes": episodes, "seed": seed, "eval_every": eval_every}, settings
+        )
+        if conflicts:
+            _fail(
+                f"--resume {run.path}: options conflict with the run's config.json ({'; '.join(conflicts)}); "
+                "omit them to continue the run as it was"
+            )
+        try:
+            checkpoint = run.load_checkpoint(config)
+        except RunDirError as e:
+            _fail(str(e))
+        if record_every is None:
+            record_every = int(checkpoint.options.get("record_every", 0))
+        exp = _make_experiment(config)
+        run.clean_temporaries()
+        if checkpoint.episodes:
+            replaying = checkpoint.regressors is None
+            _echo_err(
+                f"resuming {run.path} after episode {checkpoint.episodes}"
+                + (" (replaying the FQI updates to rebuild the Q-function)" if replaying else ""),
+                quiet,
+            )
+            try:
+                run.restore(exp, checkpoint)
+            except (ValueError, TypeError) as e:
+                exp.close()
+                _fail(f"{run.state_path}: corrupt checkpoint, it does not restore ({type(e).__name__}: {e})")
+            run.refresh_derived(exp)
+    else:
+        if task is None:
+            _fail("missing TASK (e.g. brl/MountainCar-v0; see `brl list`), or --resume RUN to continue a run")
+        task_id = _resolve_task(task)
+        learner = learner or DEFAULT_LEARNER
+        values = {
+            k: (v if v is not None else _TRAIN_DEFAULTS[k])
+            for k, v in {"episodes": episodes, "seed": seed, "eval_every": eval_every}.items()
+        }
+        config = _build_config(task_id, learner, values["episodes"], values["seed"], values["eval_every"], settings)
+        if out is None:
+            out = Path("runs") / f"{task_id.split('/', 1)[1]}-{learner}-seed{config.seed}"
+        try:
+            RunDir(out).check_new()
+        except RunDirError as e:
+            _fail(str(e))
+        exp = _make_experiment(config, learner)
+        try:
+            run = RunDir.create(out, config)
+        except RunDirError as e:
+            exp.close()
+            _fail(str(e))
+        record_every = record_every or 0
+    try:
+        summary = _train_loop(run, exp, record_every, quiet)
+    finally:
+        exp.close()
+    typer.echo(json.dumps(summary, indent=2))
+
+
+def _train_loop(run: Any, exp: Any, record_every: int, quiet: bool) -> dict[str, Any]:
+    from tqdm import tqdm
+
+    from brl_mujoco.rundir import (
+        best_q_function,
+        episode_recording_path,
+        record_policy,
+        record_training_episode,
+        snapshot_regressors,
+    )
+
+    config = exp.config
+    options = {"record_every": record_every}
+    interrupts = _Interrupts()
+
+    def record_episode(k: int) -> None:
+        path = episode_recording_path(run, k)
+        result = record_training_episode(config, exp.batch, k, path)
+        if not result["matches"]:
+            _echo_err(f"warning: the replay of episode {k} differs from the saved episode ({path})", quiet)
+
+    def finished() -> bool:
+        return exp.episode >= config.episodes or (config.stop_when_solved and exp.solved_at is not None)
+
+    try:
+        with interrupts.installed():
+            if record_every:  # recordings a kill may have cut short, for episodes already done
+                for k in range(record_every, exp.episode + 1, record_every):
+                    if not episode_recording_path(run, k).is_file():
+                        with interrupts.deferred():
+                            record_episode(k)
+            with tqdm(
+                total=config.episodes,
+                initial=exp.episode,
+                desc=config.task,
+                unit="episode",
+                disable=quiet,
+                dynamic_ncols=True,
+            ) as bar:
+                while not finished():
+                    m = exp.run_episode(snapshot=snapshot_regressors)
+                    with interrupts.deferred():
+                        run.save_episode(exp, options)
+                        if record_every and m.episode % record_every == 0:
+                            record_episode(m.episode)
+                    bar.update(1)
+                    best = exp.best.mean_test_cost if exp.best else float("nan")
+                    bar.set_postfix(cost=f"{m.episode_cost:.3g}", test=f"{m.mean_test_cost:.4g}", best=f"{best:.4g}")
+            with interrupts.deferred():
+                if exp.best is not None:
+                    q = best_q_function(exp)
+                    if q is not None:
+                        record_policy(config, q, run.best_recording)
+                    else:  # no snapshot in memory: the saved best policy
+                        best_exp = _best_policy_experiment(run)
+                        try:
+                            record_policy(config, best_exp.fqi, run.best_recording)
+                        finally:
+                            best_exp.close()
+                run.refresh_derived(exp)
+    except KeyboardInterrupt:
+        name = "SIGTERM" if interrupts.signal == signal.SIGTERM else "SIGINT"
+        typer.echo(
+            f"brl train: interrupted ({name}); the checkpoint after episode {len(_saved_metrics(run))} is saved; "
+            f"continue with: brl train --resume {run.path}",
+            err=True,
+        )
+        raise typer.Exit(143 if interrupts.signal == signal.SIGTERM else 130) from None
+    best = exp.best
+    return {
+        "run": str(run.path),
+        "task": config.task,
+        "episodes": exp.episode,
+        "transitions": len(exp.batch),
+        "best_episode": best.episode if best else None,
+        "best_mean_test_cost": _nan_to_none(best.mean_test_cost) if best else None,
+        "best_success_rate": _nan_to_none(best.success_rate) if best else None,
+        "solved_at_episode": exp.solved_at.episode if exp.solved_at else None,
+        "recording": str(run.best_recording) if best else None,
+        "learning_curve": str(run.curve_path),
+        "metrics": str(run.metrics_path),
+    }
+
+
+def _saved_metrics(run: Any) -> list[Any]:
+    try:
+        return json.loads(run.state_path.read_text())["metrics"]
+    except (OSError, ValueError, KeyError):
+        return []
+
+
+def _best_policy_experiment(run: Any) -> Any:
+    from brl_mujoco.rundir import RunDirError
+
+    try:
+        _, exp, _ = run.load_best_policy()
+    except RunDirError as e:
+        _fail(str(e))
+    return exp
+
+
+def _open_run(path: Path) -> Any:
+    from brl_mujoco.rundir import RunDir, RunDirError
+
+    try:
+        return RunDir.open(path)
+    except RunDirError as e:
+        _fail(str(e))
+
+
+@app.command()
+def evaluate(
+    run_dir: Annotated[Path, typer.Argument(metavar="RUN", help="A run directory written by `brl train`.")],
+    starts: Annotated[
+        int | None,
+        typer.Option(
+            "--starts",
+            "--episodes",
+            min=1,
+            show_default=False,
+            help="Evaluate on the first N evaluation start states. (default: all)",
+        ),
+    ] = None,
+) -> None:
+    """Evaluate the run's best saved policy on the task's evaluation start states; prints JSON."""
+    from brl_mujoco.agents import GreedyPolicy
+    from brl_mujoco.envs.registry import get_spec
+    from brl_mujoco.evaluate import Evaluator
+
+    run = _open_run(run_dir)
+    exp = _best_policy_experiment(run)
+    config, spec = exp.config, get_spec(exp.config.task)
+    all_starts = spec.evaluation.start_states
+    if starts is not None and starts > len(all_starts):
+        exp.close()
+        _fail(f"--starts {starts}: {config.task} has {len(all_starts)} evaluation start states")
+    chosen = all_starts if starts is None else all_starts[:starts]
+    evaluator = Evaluator(config.task, start_states=chosen, seed=config.seed)
+    try:
+        result = evaluator(GreedyPolicy(exp.fqi))
+    finally:
+        evaluator.close()
+        exp.close()
+    saved = json.loads((run.best_dir / "policy.json").read_text())
+    typer.echo(
+        json.dumps(
+            {
+                "run": str(run.path),
+                "task": config.task,
+                "best_episode": saved["episode"],
+                "starts": len(chosen),
+                **result.summary(),
+                "solved": result.solved,
+            },
+            indent=2,
+        )
+    )
+
+
+@app.command()
+def replay(
+    run_dir: Annotated[Path, typer.Argument(metavar="RUN", help="A run directory written by `brl train`.")],
+    episode: Annotated[
+        int | None,
+        typer.Option(
+            "--episode",
+            "-e",
+            min=1,
+            show_default=False,
+            help="Training episode to record (1-based, as in metrics.csv).",
+        ),
+    ] = None,
+    best: Annotated[bool, typer.Option("--best", help="Record the best policy's rollout instead.")] = False,
+    start: Annotated[int, typer.Option("--start", min=0, help="With --best: the evaluation start state index.")] = 0,
+    out: Annotated[
+        Path | None,
+        typer.Option(
+            "--out",
+            "-o",
+            dir_okay=False,
+            show_default=False,
+            help="The .rrd file to write. (default: RUN/recordings/...)",
+        ),
+    ] = None,
+) -> None:
+    """Write a Rerun recording of a training episode (replayed from the saved batch) or of the best policy.
+
+    Prints the recording's path; open it with `rerun PATH`.
+    """
+    from brl_mujoco.data import BatchFileError, load_batch
+    from brl_mujoco.rundir import RunDirError, episode_recording_path, record_policy, record_training_episode
+
+    if (episode is None) == (not best):
+        _fail("give exactly one of --episode K (a training episode) or --best (the best policy)")
+    run = _open_run(run_dir)
+    config = run.read_config()
+    if out is not None and out.suffix != ".rrd":
+        _fail(f"--out {out}: a recording file must end in .rrd")
+    try:
+        if best:
+            path = out or (run.best_recording if start == 0 else run.recordings_dir / f"best-policy-start{start}.rrd")
+            exp = _best_policy_experiment(run)
+            try:
+                record_policy(config, exp.fqi, path, start=start)
+            finally:
+                exp.close()
+        else:
+            try:
+                batch, _ = load_batch(run.batch_path, expect_task_id=config.task)
+            except (FileNotFoundError, BatchFileError) as e:
+                _fail(f"{run.path}: no usable batch.npz ({e})")
+            path = out or episode_recording_path(run, episode)
+            result = record_training_episode(config, batch, episode, path)
+            if not result["matches"]:
+                typer.echo(f"warning: the replay of episode {episode} differs from the saved episode", err=True)
+    except RunDirError as e:
+        _fail(str(e))
+    typer.echo(str(path))
+
+
+def _benchmarks_dir() -> Path:
+    import brl_mujoco
+
+    for folder in (Path(brl_mujoco.__file__).resolve().parent.parent / "benchmarks", Path.cwd() / "benchmarks"):
+        if folder.is_dir():
+            return folder
+    _fail("no benchmarks/ folder found (it ships in a checkout and the sdist); pass --dir")
+
+
+@app.command(context_settings={"allow_extra_args": True, "ignore_unknown_options": True})
+def bench(
+    ctx: typer.Context,
+    name: Annotated[
+        str | None,
+        typer.Argument(help="Benchmark to run (a file stem in benchmarks/). (default: all)", show_default=False),
+    ] = None,
+    directory: Annotated[
+        Path | None,
+        typer.Option(
+            "--dir", file_okay=False, show_default=False, help="The benchmarks folder. (default: the checkout's)"
+        ),
+    ] = None,
+) -> None:
+    """Run benchmarks/*.py and print their JSON; arguments after NAME go to the script (e.g. -- --quick)."""
+    folder = directory or _benchmarks_dir()
+    scripts = {p.stem: p for p in sorted(folder.glob("*.py")) if not p.name.startswith("_")}
+    if name is not None and name not in scripts:
+        _fail(f"unknown benchmark {name!r}; allowed: {', '.join(scripts) or '(none found in ' + str(folder) + ')'}")
+    chosen = [name] if name else list(scripts)
+    results: dict[str, Any] = {}
+    status = 0
+    for stem in chosen:
+        done = subprocess.run(
+            [sys.executable, str(scripts[stem]), *ctx.args], capture_output=True, text=True, check=False
+        )
+        if done.returncode != 0:
+            status = 1
+            typer.echo(f"brl bench: {stem} failed (exit {done.returncode}):\n{done.stderr.strip()[-2000:]}", err=True)
+        try:
+            results[stem] = json.loads(done.stdout)
+        except ValueError:
+            results[stem] = {"stdout": done.stdout, "returncode": done.returncode}
+    typer.echo(json.dumps(results[chosen[0]] if name else results, indent=2))
+    if status:
+        raise typer.Exit(status)
+
+
+@app.command()
+def reproduce(
+    quick: Annotated[
+        bool, typer.Option("--quick", help="The quick sweep (a laptop: 2 cores, well under 15 minutes).")
+    ] = False,
+    out: Annotated[
+        Path,
+        typer.Option(
+            "--out",
+            "-o",
+            file_okay=False,
+            help="The sweep folder; an existing one is resumed (finished runs are kept).",
+        ),
+    ] = Path("runs/reproduce"),
+    workers: Annotated[
+        int | None,
+        typer.Option("--workers", "-j", min=1, show_default=False, help="Parallel runs. (default: all cores)"),
+    ] = None,
+    ray_address: Annotated[
+        str | None,
+        typer.Option(
+            "--ray-address",
+            show_default=False,
+            help="Run on Ray: 'local', 'auto' or a cluster address. (default: local processes)",
+        ),
+    ] = None,
+    sweep_file: Annotated[
+        Path | None,
+        typer.Option(
+            "--sweep-file",
+            dir_okay=False,
+            exists=True,
+            show_default=False,
+            help="Another sweep file instead of the shipped one.",
+        ),
+    ] = None,
+    plots: Annotated[bool, typer.Option("--plots/--no-plots", help="Draw the learning curves.")] = True,
+    progress: Annotated[
+        bool | None,
+        typer.Option(
+            "--progress/--no-progress", show_default=False, help="Progress bar. (default: when stderr is a terminal)"
+        ),
+    ] = None,
+) -> None:
+    """Reproduce the results table (brl_mujoco.sweep.reproduce): the benchmark sweep, table, plots, results.md."""
+    try:
+        from brl_mujoco import sweep
+    except ModuleNotFoundError as e:
+        if e.name != "brl_mujoco.sweep":
+            raise
+        _fail("`brl reproduce` needs brl_mujoco.sweep, which this installation does not have")
+    fn = getattr(sweep, "reproduce", None)
+    if fn is None:
+        _fail("brl_mujoco.sweep has no reproduce() function in this installation")
+    from tqdm import tqdm
+
+    sweep_error = getattr(sweep, "SweepFileError", ValueError)
+    kwargs: dict[str, Any] = {"ray_address": ray_address, "workers": workers, "sweep_file": sweep_file, "plots": plots}
+    kwargs = {k: v for k, v in kwargs.items() if k in inspect.signature(fn).parameters}
+    with tqdm(desc="sweep", unit="run", disable=_progress_disabled(progress), dynamic_ncols=True) as bar:
+
+        def on_progress(done: int, total: int, _result: dict[str, Any]) -> None:
+            bar.total = total
+            bar.n = done
+            bar.refresh()
+
+        if "progress" in inspect.signature(fn).parameters:
+            kwargs["progress"] = on_progress
+        try:
+            report = fn(quick, out, **kwargs)
+        except sweep_error as e:
+            _fail(str(e))
+    fields = ("out", "ran", "skipped", "failed", "table_csv", "table_md", "results_md", "wall_seconds")
+    summary = {k: getattr(report, k) for k in fields if hasattr(report, k)}
+    typer.echo(json.dumps(summary, indent=2, default=str))
+    if summary.get("failed"):
+        raise typer.Exit(1)
+
+
+def main(argv: list[str] | None = None) -> None:
+    """The ``brl`` console script: usage errors and bad input become one line and exit status 2."""
+    argv = sys.argv[1:] if argv is None else argv
+    commands = {c.name or c.callback.__name__ for c in app.registered_commands if c.callback is not None}
+    sub = next((a for a in argv if not a.startswith("-")), None)
+    prog = f"brl {sub}" if sub in commands else "brl"
+    try:
+        code = app(args=argv, prog_name="brl", standalone_mode=False)
+    except UserError as e:
+        typer.echo(f"{prog}: error: {e}", err=True)
+        sys.exit(2)
+    except KeyboardInterrupt:  # outside the training loop's own handling (e.g. while loading)
+        typer.echo(f"{prog}: interrupted", err=True)
+        sys.exit(130)
+    except typer.Exit as e:
+        sys.exit(e.exit_code)
+    except typer.Abort:
+        sys.exit(130)
+    except typer.TyperException as e:  # typer's (vendored click) usage errors: bad options and values
+        if type(e).__name__ == "NoArgsIsHelpError":  # plain `brl`: the help is the answer
+            typer.echo(e.format_message())
+            sys.exit(0)
+        ctx = getattr(e, "ctx", None)
+        prog = getattr(ctx, "command_path", None) or prog
+        message = " ".join(e.format_message().split())
+        typer.echo(f"{prog}: error: {message} (see `{prog} --help`)", err=True)
+        sys.exit(getattr(e, "exit_code", 2))
+    sys.exit(code if isinstance(code, int) else 0)
+
+
+if __name__ == "__main__":
+    main()
