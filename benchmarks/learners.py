@@ -28,7 +28,7 @@ later degradation <= 1%; our run solves in fewer episodes than every peer on the
 our evaluation time <= 1/10 of MushroomRL's.
 
     python benchmarks/learners.py --quick                # 2 seeds, 5 episodes
-    python benchmarks/learners.py                        # 5 seeds, 20 episodes (hours on 2 cores)
+    python benchmarks/learners.py --budget-s 3600        # 5 seeds, 20 episodes; long on 2 cores
     python benchmarks/learners.py --peers-python /tmp/peers-venv/bin/python --jobs 2 --out result.json
 """
 
