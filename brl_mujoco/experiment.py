@@ -21,14 +21,22 @@ from typing import Any
 import gymnasium as gym
 import numpy as np
 
-from brl_mujoco.agents import EpsilonGreedyPolicy, GreedyPolicy
+from brl_mujoco.agents import (
+    BoltzmannPolicy,
+    EpsilonGreedyPolicy,
+    GPOptimismPolicy,
+    GreedyPolicy,
+    StateActionCounts,
+    UCB1Policy,
+)
 from brl_mujoco.data import Batch, collect_episodes
 from brl_mujoco.envs.registry import get_spec
 from brl_mujoco.evaluate import EvaluationResult, Evaluator
 from brl_mujoco.learn.fqi import FittedQIteration
 from brl_mujoco.learn.update_rules import make_update_rule
 
-__all__ = ["LEARNERS", "EpisodeMetrics", "Experiment", "ExperimentConfig", "LearnerConfig", "make_regressor"]
+__all__ = ["EXPLORATIONS", "LEARNERS", "EpisodeMetrics", "Experiment", "ExperimentConfig", "LearnerConfig",
+           "make_exploration", "make_regressor"]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -44,6 +52,12 @@ class LearnerConfig:
         epsilon, epsilon_decay, min_epsilon: epsilon-greedy exploration, decayed per episode.
         hint_to_goal: number of goal states sampled for NFQ's hint-to-goal (0: off).
         random_episodes: episodes collected with uniformly random actions before learning.
+        exploration: the exploring policy, a name in `EXPLORATIONS`: ``"epsilon_greedy"`` (the
+            epsilon fields above), ``"boltzmann"``, ``"ucb1"`` or ``"gp_optimism"`` (thesis eq. 2.18,
+            GP regressors only); `exploration_params` its parameters (see `make_exploration`).
+        model: model learning and planning (thesis Alg. 10) around the FQI: empty for model-free,
+            else the `brl_mujoco.learn.model_based.ModelBasedFQI.from_config` keys (``type``,
+            ``params``, ``planner``, ``synthetic_ratio``, ``horizon``, ``tau``, ...).
     """
 
     regressor: str = "neural"
@@ -58,27 +72,51 @@ class LearnerConfig:
     min_epsilon: float = 0.0
     hint_to_goal: int = 0
     random_episodes: int = 1
+    exploration: str = "epsilon_greedy"
+    exploration_params: dict[str, Any] = field(default_factory=dict)
+    model: dict[str, Any] = field(default_factory=dict)
 
 
 _NFQ = {"hidden_layer_sizes": (20, 20), "n_epochs": 200, "n_threads": 1}
+
+
+def _gp(regressor: str, length_scale: list[float], **params: Any) -> LearnerConfig:
+    kernel = f"C(1.0) * Matern(length_scale={length_scale}, nu=2.5) + WhiteKernel(1e-3)"
+    params = {"kernel": kernel, "hyperparameters": "fixed", "normalize_y": True, **params}
+    return LearnerConfig(regressor, params, "q_learning", action_encoding="per_action", iterations_per_episode=10,
+                         epsilon=0.5)  # fmt: skip
+
+
+# NFQ explores with epsilon 0.1: measured here against 0.3 (CLS2's demos use 0.5), it reached X+
+# from all 1000 mountain-car starts after 3-5 episodes instead of 9, at a lower best test cost.
 LEARNERS: dict[str, LearnerConfig] = {
-    "nfq": LearnerConfig("neural", _NFQ, "q_learning", hint_to_goal=100),
-    "nfq-qbatch": LearnerConfig("neural", _NFQ, "q_batch", hint_to_goal=100),
-    "nfq-watkins": LearnerConfig("neural", _NFQ, "watkins_q_lambda", {"lam": 0.8}, hint_to_goal=100),
+    "nfq": LearnerConfig("neural", _NFQ, "q_learning", hint_to_goal=100, epsilon=0.1),
+    "nfq-qbatch": LearnerConfig("neural", _NFQ, "q_batch", hint_to_goal=100, epsilon=0.1),
+    "nfq-watkins": LearnerConfig("neural", _NFQ, "watkins_q_lambda", {"lam": 0.8}, hint_to_goal=100, epsilon=0.1),
     "trees": LearnerConfig(
         "extra_trees", {"n_estimators": 50, "min_samples_leaf": 2}, "q_learning", action_encoding="per_action"
     ),
-    # CLS2's GP controller: one GP per action, Matern-5/2 + noise with fixed log-hyperparameters
-    # (0.7, 0.9, 0.05), 10 fitted-Q cycles after every episode, epsilon 0.5.
-    "gp": LearnerConfig(
-        "gp", {"kernel": "cls2", "optimizer": None}, "q_learning", action_encoding="per_action",
-        iterations_per_episode=10, epsilon=0.5,
-    ),
-    "local-gp": LearnerConfig(
-        "local_gp", {"kernel": "cls2", "optimizer": None, "max_region_size": 300}, "q_learning",
-        action_encoding="per_action", iterations_per_episode=10, epsilon=0.5,
-    ),
+    # GP-FQI as CLS2's GP controller (one GP per action, Matern-5/2 + noise, fixed hyperparameters,
+    # 10 fitted-Q cycles after every episode, epsilon 0.5), with hyperparameters tuned here: CLS2's
+    # (length scale e^0.7 on raw inputs, noise std e^0.05) smooth the mountain car's value away.
+    # Targets are standardised (normalize_y), so signal 1 and noise std ~0.03 are relative to their
+    # std; length scales are per input in its own units, one set per task ("gp": the mountain car,
+    # position and velocity; "gp-pendulum": angle and angular velocity).
+    "gp": _gp("gp", [0.3, 1.0]),
+    "gp-pendulum": _gp("gp", [0.5, 1.5]),
+    # Local GPs (thesis Alg. 8): the same kernels, regions of at most 300 transitions per action.
+    "local-gp": _gp("local_gp", [0.3, 1.0], max_region_size=300),
+    "local-gp-pendulum": _gp("local_gp", [0.5, 1.5], max_region_size=300),
+    # The marginal-likelihood variant: the kernel above as the optimiser's starting point.
+    "gp-ml": _gp("gp", [0.3, 1.0], hyperparameters="marginal_likelihood"),
 }
+# Model learning and planning (thesis Alg. 10): Extra-Trees FQI on real transitions plus synthetic
+# ones planned in a per-output GP model (benchmarks/model_based.py compares with model={}).
+_PLAN = {"type": "gp", "planner": "shooting", "synthetic_ratio": 3, "horizon": 40, "tau": 0.5,
+         "planner_params": {"n_candidates": 16}}  # fmt: skip
+LEARNERS["model-based"] = dataclasses.replace(LEARNERS["trees"], model=_PLAN)
+LEARNERS["model-based-pendulum"] = dataclasses.replace(LEARNERS["trees"], model={**_PLAN, "horizon": 20})
+LEARNERS["model-based-cartpole"] = dataclasses.replace(LEARNERS["trees"], model={**_PLAN, "horizon": 50})
 
 
 @dataclass(frozen=True)
@@ -120,20 +158,18 @@ class EpisodeMetrics:
     wall_seconds: float
 
 
-def _kernel(spec: Any, n_features: int) -> Any:
-    from brl_mujoco.learn.gp import cls2_kernel, parse_kernel
-
-    return cls2_kernel(n_features) if spec == "cls2" else parse_kernel(spec)
-
-
-def make_regressor(config: LearnerConfig, seed: int, n_features: int) -> Any:
+def make_regressor(config: LearnerConfig, seed: int, n_features: int, input_ranges: np.ndarray | None = None) -> Any:
     """The unfitted regressor a learner config names (`n_features`: the regressor's inputs).
 
-    A GP ``kernel`` is a `brl_mujoco.learn.gp.parse_kernel` spec, or ``"cls2"`` for CLS2's.
+    GP parameters (``kernel`` spec or ``"cls2"``, ``hyperparameters`` ``"fixed"`` or
+    ``"marginal_likelihood"``, ``length_scale_units``) are read by `brl_mujoco.learn.gp.gp_regressor_params`;
+    `input_ranges` (the width of each input's range) is what ``length_scale_units="range"`` scales by.
     """
     params = dict(config.regressor_params)
-    if "kernel" in params:
-        params["kernel"] = _kernel(params["kernel"], n_features)
+    if config.regressor in ("gp", "local_gp"):
+        from brl_mujoco.learn.gp import gp_regressor_params
+
+        params = gp_regressor_params(params, n_features, input_ranges)
     if config.regressor == "neural":
         from brl_mujoco.learn.neural import NeuralQRegressor  # torch only when asked for
 
@@ -158,6 +194,67 @@ def episode_seed(seed: int, k: int) -> int:
     return int(np.random.SeedSequence([seed, k]).generate_state(1)[0])
 
 
+#: Exploration names of `LearnerConfig.exploration` and the `exploration_params` each takes (defaults).
+EXPLORATIONS: dict[str, dict[str, float]] = {
+    "epsilon_greedy": {},
+    "boltzmann": {"temperature": 0.01},
+    "ucb1": {"c": 0.01, "bins": 10},
+    "gp_optimism": {"c": 0.1, "bins": 10},
+}
+
+
+def make_exploration(learner: LearnerConfig, fqi: FittedQIteration, spec: Any) -> tuple[Any, StateActionCounts | None]:
+    """The exploring policy a learner config names, and the visit counts N(s, a) it reads (or None).
+
+    The counts (a grid of ``bins`` cells per feature over the observation box) are the caller's to
+    update with every collected episode. GP optimism uses the GP's predictive std of Q in cost form,
+    argmin_a Q_mu - c Q_sigma / N(s, a); before the first fit Q_sigma is taken as 1.
+
+    Raises:
+        ValueError: unknown exploration or parameter, or GP optimism without a GP regressor.
+    """
+    name, given = learner.exploration, dict(learner.exploration_params)
+    if name not in EXPLORATIONS:
+        raise ValueError(f"unknown exploration {name!r}; allowed: {sorted(EXPLORATIONS)}")
+    unknown = set(given) - set(EXPLORATIONS[name])
+    if unknown:
+        raise ValueError(f"unknown exploration_params {sorted(unknown)} for {name!r}; allowed: {sorted(EXPLORATIONS[name])}")
+    p = {**EXPLORATIONS[name], **given}
+    if name == "epsilon_greedy":
+        policy = EpsilonGreedyPolicy(fqi, learner.epsilon, decay_rate=learner.epsilon_decay,
+                                     min_epsilon=learner.min_epsilon)  # fmt: skip
+        return policy, None
+    if name == "boltzmann":
+        return BoltzmannPolicy(fqi, p["temperature"]), None
+    counts = StateActionCounts(spec.observation_low, spec.observation_high, spec.n_actions, bins=int(p["bins"]))
+    if name == "ucb1":
+        return UCB1Policy(fqi, counts, c=p["c"]), counts
+    if learner.regressor not in ("gp", "local_gp"):
+        raise ValueError(f"exploration 'gp_optimism' needs a GP regressor ('gp' or 'local_gp'), got {learner.regressor!r}")
+
+    def q_mean_std(obs: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        std = fqi.q_std(obs)
+        return fqi.q_values(obs), (np.ones((len(obs), fqi.n_actions)) if std is None else std)
+
+    return GPOptimismPolicy(q_mean_std, counts, c=p["c"]), counts
+
+
+def _model_based(fqi: FittedQIteration, model: dict[str, Any], spec: Any, seed: int) -> Any:
+    """`fqi` wrapped in model learning and planning, with the task's (not learned) cost and terminal sets."""
+    from brl_mujoco.envs.domains import get_domain
+    from brl_mujoco.envs.task import Outcome
+    from brl_mujoco.learn.model_based import ModelBasedFQI
+
+    def outcome(states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        o = Outcome.of(spec, states)
+        return o.cost, o.terminal
+
+    features = get_domain(spec.domain).FEATURES
+    periodic = np.array([features[f].periodic for f in spec.features])
+    return ModelBasedFQI.from_config(fqi, model, outcome, periodic=periodic, observation_low=spec.observation_low,
+                                     observation_high=spec.observation_high, seed=seed)  # fmt: skip
+
+
 class Experiment:
     """A growing-batch run, one episode at a time (`run_episode`), or to its budget (`run`)."""
 
@@ -174,14 +271,18 @@ class Experiment:
             high = np.minimum(spec.goal.high, spec.observation_high)
             hints = rng.uniform(low, high, size=(learner.hint_to_goal, spec.n_features))
         n_inputs = spec.n_features + (spec.actions.shape[1] if learner.action_encoding == "input" else 0)
+        ranges = spec.observation_high - spec.observation_low  # per input: the observation box, then the actions
+        if learner.action_encoding == "input":
+            ranges = np.concatenate([ranges, np.ptp(spec.actions, axis=0)])
         self.fqi = FittedQIteration(
-            make_regressor(learner, config.seed, n_inputs), spec.n_actions, objective="cost",
+            make_regressor(learner, config.seed, n_inputs, ranges), spec.n_actions, objective="cost",
             update_rule=make_update_rule(learner.update_rule, **learner.update_params), gamma=learner.gamma,
             n_iterations=learner.iterations_per_episode, action_encoding=learner.action_encoding,
             action_features=spec.actions, hint_states=hints,
         )  # fmt: skip
-        self.exploration = EpsilonGreedyPolicy(self.fqi, learner.epsilon, decay_rate=learner.epsilon_decay,
-                                               min_epsilon=learner.min_epsilon)  # fmt: skip
+        if learner.model:  # plans in a learned model; self.batch stays real-only
+            self.fqi = _model_based(self.fqi, learner.model, spec, config.seed)
+        self.exploration, self.counts = make_exploration(learner, self.fqi, spec)
         self.batch = Batch.empty(spec.n_features)
         self.metrics: list[EpisodeMetrics] = []
         self.best: EpisodeMetrics | None = None
@@ -218,7 +319,9 @@ class Experiment:
         k = self.episode
         episode = self._collect(k)
         self.batch = self.batch.append(episode)
-        if k >= self.config.learner.random_episodes:
+        if self.counts is not None:
+            self.counts.add(episode.obs, episode.action)
+        if k >= self.config.learner.random_episodes and hasattr(self.exploration, "decay"):
             self.exploration.decay()
         self.fqi.update(self.batch)
         if evaluate is None:
@@ -287,7 +390,7 @@ class Experiment:
             self.batch = batch
             self.fqi.regressors_, self.fqi.losses_ = list(regressors), list(losses)
             self.fqi.n_updates_ = len(self.fqi.losses_)
-            counts = getattr(self, "counts", None)  # visit counts, where the exploration keeps them
+            counts = self.counts  # visit counts, where the exploration keeps them
             for k, episode in enumerate(episodes):  # the exploration state of `run_episode`
                 if counts is not None:
                     counts.add(episode.obs, episode.action)
