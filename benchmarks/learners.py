@@ -170,6 +170,7 @@ def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
         "final_success_rate": quantiles([r["final_success_rate"] for r in runs]),
         "max_later_degradation": quantiles([r["max_later_degradation"] for r in runs]),
         "worst_later_degradation": max((r["max_later_degradation"] or 0.0) for r in runs),
+        "evaluations_after_best": [r["n_later"] for r in runs],  # 0: the stability check had nothing to check
         "wall_s": quantiles([r["wall_s"] for r in runs]),
         "one_evaluation_wall_s": quantiles([r["one_evaluation_wall_s"] for r in runs]),
         "per_seed": {str(r["seed"]): {k: r[k] for k in ("solved_episode", "solved_interaction_s", "best_mean_test_cost",
@@ -338,7 +339,8 @@ def targets(summary: dict[str, Any], peers: dict[str, Any]) -> dict[str, Any]:
             name: {"median": s["best_mean_test_cost"]["median"],
                    "pass": (s["best_mean_test_cost"]["median"] or np.inf) <= 27.5} for name, s in mc.items()}  # fmt: skip
         out["later_degradation_le_1pct"] = {
-            name: {"worst": s["worst_later_degradation"], "pass": s["worst_later_degradation"] <= 0.01}
+            name: {"worst": s["worst_later_degradation"], "evaluations_after_best": s["evaluations_after_best"],
+                   "pass": s["worst_later_degradation"] <= 0.01 if any(s["evaluations_after_best"]) else None}
             for name, s in mc.items()}  # fmt: skip
     for task, p in peers.items():
         if "error" in p:
