@@ -81,3 +81,15 @@ def test_nfq_qbatch_solves_mountain_car_and_no_later_than_q_learning_on_the_same
     solved_q = first_solved(baseline, exp.batch, exp.evaluator, exp.batch.n_episodes)
     assert solved_q is None or solved_qbatch <= solved_q, (solved_qbatch, solved_q)
 
+
+
+def test_extra_trees_fqi_solves_mountain_car():
+    """Ernst's Extra-Trees FQI (50 trees, one forest per action) reaches X+ from >= 95% of the
+    1000 starts within 12 episodes (seed 0; measured: 98% at episode 11)."""
+    config = ExperimentConfig("brl/MountainCar-v0", LEARNERS["trees"], episodes=12, seed=0, eval_every=1)
+    exp = Experiment(config)
+    for _ in range(config.episodes):
+        m = exp.run_episode()
+        if m.success_rate >= 0.95:
+            break
+    assert exp.best.success_rate >= 0.95, [m.success_rate for m in exp.metrics]
