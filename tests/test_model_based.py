@@ -111,8 +111,6 @@ def _episodes_to(config: ExperimentConfig, rate: float, max_episodes: int) -> tu
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(reason="issue 5 target not reached yet: the tuned planner configs have not beaten model-free "
-                   "Extra-Trees FQI on seed 0 within 4 episodes (see the issue-5 report)", strict=False)
 def test_model_based_solves_mountain_car_with_fewer_real_episodes() -> None:
     learner = LEARNERS["model-based"]
     config = ExperimentConfig("brl/MountainCar-v0", learner, seed=0)
