@@ -42,15 +42,14 @@ import io
 import json
 import math
 import os
-import secrets
-from collections.abc import Callable, Iterator, Sequence
-from contextlib import contextmanager
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
 from brl_mujoco.data import Batch, BatchFileError, load_batch, save_batch
+from brl_mujoco.data.atomic import TMP_PREFIX, atomic_path, atomic_write_bytes, atomic_write_text
 from brl_mujoco.experiment import EpisodeMetrics, Experiment, ExperimentConfig
 from brl_mujoco.learn.fqi import FittedQIteration
 
@@ -73,58 +72,10 @@ __all__ = [
 METRIC_COLUMNS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(EpisodeMetrics))
 CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "brl_mujoco.checkpoint", 1
 POLICY_FORMAT, POLICY_VERSION = "brl_mujoco.best_policy", 1
-_TMP_PREFIX = ".tmp-"
 
 
 class RunDirError(ValueError):
     """A run directory that is missing, not one, inconsistent or corrupt (one-line message)."""
-
-
-# -- atomic files ----------------------------------------------------------------------------------
-def _fsync_dir(folder: Path) -> None:
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:  # Windows cannot open folders; the rename is still atomic there
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
-
-
-@contextmanager
-def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
-    """A temporary path beside `path` to write to; moved onto `path` when the block succeeds.
-
-    The temporary name is hidden and keeps `path`'s suffix (writers such as Rerun and matplotlib
-    look at it). On an exception, or a kill, `path` keeps its old content.
-    """
-    path = Path(path)
-    tmp = path.with_name(f"{_TMP_PREFIX}{os.getpid()}-{secrets.token_hex(4)}-{path.name}")
-    try:
-        yield tmp
-        if tmp.is_file():
-            with open(tmp, "rb+") as fh:
-                os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    _fsync_dir(path.parent)
-
-
-def atomic_write_bytes(path: str | os.PathLike[str], data: bytes) -> Path:
-    """Write `data` to `path` atomically (temporary file, fsync, ``os.replace``)."""
-    with atomic_path(path) as tmp:
-        tmp.write_bytes(data)
-    return Path(path)
-
-
-def atomic_write_text(path: str | os.PathLike[str], text: str) -> Path:
-    """Write `text` (UTF-8) to `path` atomically."""
-    return atomic_write_bytes(path, text.encode("utf-8"))
 
 
 def _sha256(data: bytes) -> str:
@@ -306,7 +257,7 @@ class RunDir:
         """Remove the temporary files a killed run left behind (they never replaced anything)."""
         for folder in (self.path, self.checkpoint_dir, self.recordings_dir, self.best_dir):
             if folder.is_dir():
-                for tmp in folder.glob(f"{_TMP_PREFIX}*"):
+                for tmp in folder.glob(f"{TMP_PREFIX}*"):
                     tmp.unlink(missing_ok=True)
                 for tmp in folder.glob(".*.npz.*.tmp"):  # save_batch's own temporaries
                     tmp.unlink(missing_ok=True)

@@ -59,7 +59,6 @@ import json
 import math
 import os
 import re
-import secrets
 import shlex
 import subprocess
 import sys
@@ -73,6 +72,7 @@ from typing import Any
 
 import numpy as np
 
+from brl_mujoco.data.atomic import atomic_path, atomic_write_text
 from brl_mujoco.envs.registry import get_spec
 from brl_mujoco.experiment import LEARNERS, EpisodeMetrics, ExperimentConfig, LearnerConfig
 
@@ -395,17 +395,7 @@ def run_cell(config_json: str) -> dict[str, Any]:
 # -- files -------------------------------------------------------------------------------------
 def _atomic_write(path: Path, text: str) -> None:
     """Write beside `path` under a hidden name, then ``os.replace``: a kill leaves old or new, never half."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".tmp-{os.getpid()}-{secrets.token_hex(4)}-{path.name}")
-    try:
-        with open(tmp, "w", encoding="utf-8", newline="") as fh:
-            fh.write(text)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
+    atomic_write_text(path, text)
 
 
 def _json(obj: Any) -> str:
@@ -730,14 +720,8 @@ def _plot_curves(path: Path, title: str, by_learner: Mapping[str, list[list[dict
     axes[0].set_ylabel("mean test cost (median, IQR band)")
     axes[0].legend(fontsize="small")
     fig.suptitle(title)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    tmp = path.with_name(f".tmp-{os.getpid()}-{secrets.token_hex(4)}-{path.name}")
-    try:
+    with atomic_path(path) as tmp:
         fig.savefig(tmp, format="png")
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
     return path
 
 

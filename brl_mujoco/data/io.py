@@ -30,13 +30,13 @@ import hashlib
 import json
 import math
 import os
-import secrets
 import zipfile
 from pathlib import Path
 from typing import Any
 
 import numpy as np
 
+from brl_mujoco.data.atomic import atomic_path
 from brl_mujoco.data.batch import FIELDS, Batch
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "BatchFileError", "load_batch", "read_header", "save_batch",
@@ -171,42 +171,16 @@ def save_batch(batch: Batch, path: str | os.PathLike, *, task_id: str, task_vers
         ) from None
     entries = {_HEADER: np.array(text), **arrays}
 
-    path = Path(path)
-    tmp = path.with_name(f".{path.name}.{os.getpid()}.{secrets.token_hex(4)}.tmp")
     method = zipfile.ZIP_DEFLATED if compress else zipfile.ZIP_STORED
-    # O_EXCL on a random name: never clobber; mode 0o666 lets the umask decide, as for open().
-    fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL | getattr(os, "O_BINARY", 0), 0o666)
-    try:
-        with os.fdopen(fd, "wb") as fh:
-            with zipfile.ZipFile(fh, "w", compression=method, allowZip64=True) as zf:
-                for name, arr in entries.items():
-                    info = zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_TIME)
-                    info.compress_type = method
-                    info.external_attr = 0o644 << 16
-                    with zf.open(info, "w", force_zip64=True) as entry:
-                        np.lib.format.write_array(entry, arr, allow_pickle=False)
-            fh.flush()
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
-        raise
-    _fsync_dir(path.parent)
+    path = Path(path)
+    with atomic_path(path) as tmp, zipfile.ZipFile(tmp, "w", compression=method, allowZip64=True) as zf:
+        for name, arr in entries.items():
+            info = zipfile.ZipInfo(f"{name}.npy", date_time=_ZIP_TIME)
+            info.compress_type = method
+            info.external_attr = 0o644 << 16
+            with zf.open(info, "w", force_zip64=True) as entry:
+                np.lib.format.write_array(entry, arr, allow_pickle=False)
     return path
-
-
-def _fsync_dir(folder: Path) -> None:
-    """Make the rename durable (POSIX); a no-op where folders cannot be opened (Windows)."""
-    try:
-        fd = os.open(folder, os.O_RDONLY)
-    except OSError:
-        return
-    try:
-        os.fsync(fd)
-    except OSError:
-        pass
-    finally:
-        os.close(fd)
 
 
 def _read(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
