@@ -116,9 +116,7 @@ class CostTask(base.Task):
         self.physics_warnings = ()
 
     def _set_state(self, physics: dm_mujoco.Physics, state: np.ndarray) -> None:
-        qpos, qvel = self.features.to_physics(np.asarray(state, dtype=float))
-        physics.data.qpos[:] = qpos
-        physics.data.qvel[:] = qvel
+        self._write_state(physics, np.asarray(state, dtype=float))
         physics.forward()
         self.state = self.features.from_physics(physics.data.qpos, physics.data.qvel)
         self.outcome = Outcome.of(self.spec, self.state)
@@ -141,13 +139,13 @@ class CostTask(base.Task):
         state = self.features.from_physics(data.qpos, data.qvel)
         if self.stochastic and self.spec.noise.state_noise.any():
             state = self.features.wrap(state + self.rng.normal(0.0, self.spec.noise.state_noise))
-            self._set_state_quiet(physics, state)
+            self._write_state(physics, state)
         self.diverged = bool(self.physics_warnings) or not np.all(np.isfinite(state))
         # A diverged step keeps the last sound state: MuJoCo resets or NaNs the data.
         self.state = previous if self.diverged else state
         self.outcome = Outcome.of(self.spec, state if not self.diverged else previous, self.diverged)
 
-    def _set_state_quiet(self, physics: dm_mujoco.Physics, state: np.ndarray) -> None:
+    def _write_state(self, physics: dm_mujoco.Physics, state: np.ndarray) -> None:
         qpos, qvel = self.features.to_physics(state)
         physics.data.qpos[:] = qpos
         physics.data.qvel[:] = qvel

@@ -37,7 +37,7 @@ __all__ = ["BrlVectorEnv", "replicated_model_xml"]
 
 # Attributes that name (or refer by name to) model elements, prefixed per replica.
 _NAME_ATTRS = ("name", "joint", "joint1", "joint2", "body", "body1", "body2", "site", "target",
-               "tendon", "tendon1", "tendon2", "geom", "geom1", "geom2", "childclass", "class")  # fmt: skip
+               "tendon", "tendon1", "tendon2", "geom", "geom1", "geom2")  # fmt: skip
 _SECTIONS = ("tendon", "equality", "actuator", "contact")
 
 
@@ -70,7 +70,7 @@ def replicated_model_xml(model_file: str, n: int, spacing: float = 5.0) -> str:
         for e in copy.iter():
             e.attrib.pop("material", None)
             for attr in _NAME_ATTRS:
-                if attr in e.attrib and attr not in ("class", "childclass"):
+                if attr in e.attrib:
                     e.set(attr, prefix + e.get(attr))
         return copy
 
