@@ -491,7 +491,14 @@ def _train_loop(run: Any, exp: Any, record_every: int, quiet: bool) -> dict[str,
                 dynamic_ncols=True,
             ) as bar:
                 while not finished():
-                    m = exp.run_episode(snapshot=snapshot_regressors)
+                    with tqdm(total=config.learner.iterations_per_episode, desc="  fitted-Q", unit="iter",
+                              leave=False, disable=quiet, dynamic_ncols=True) as fqi_bar:  # fmt: skip
+
+                        def iteration_done(i: int, loss: float, bar=fqi_bar) -> None:
+                            bar.update(1)
+                            bar.set_postfix(loss=f"{loss:.3g}")
+
+                        m = exp.run_episode(snapshot=snapshot_regressors, on_iteration=iteration_done)
                     with interrupts.deferred():
                         run.save_episode(exp, options)
                         if record_every and m.episode % record_every == 0:

@@ -307,13 +307,15 @@ class Experiment:
         return collect_episodes(self.env, policy, 1, seed=episode_seed(self.config.seed, k))
 
     def run_episode(self, snapshot: Callable[[FittedQIteration], Any] | None = None,
-                    evaluate: bool | None = None) -> EpisodeMetrics:  # fmt: skip
+                    evaluate: bool | None = None,
+                    on_iteration: Callable[[int, float], None] | None = None) -> EpisodeMetrics:  # fmt: skip
         """Collect one episode, refit, evaluate; returns (and keeps) the episode's metrics.
 
         Args:
             snapshot: called with the learner when it becomes the best policy; its result is
                 kept as `best_state` (the CLI saves the policy's weights there).
             evaluate: evaluate this episode (default: every `eval_every` episodes and the last).
+            on_iteration: called as ``on_iteration(i, loss)`` after each fitted-Q iteration.
         """
         start = time.perf_counter()
         k = self.episode
@@ -323,7 +325,7 @@ class Experiment:
             self.counts.add(episode.obs, episode.action)
         if k >= self.config.learner.random_episodes and hasattr(self.exploration, "decay"):
             self.exploration.decay()
-        self.fqi.update(self.batch)
+        self.fqi.update(self.batch, on_iteration=on_iteration)
         if evaluate is None:
             evaluate = (k + 1) % self.config.eval_every == 0 or k + 1 == self.config.episodes
         result = self.evaluator(GreedyPolicy(self.fqi)) if evaluate else None

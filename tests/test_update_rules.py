@@ -146,3 +146,10 @@ def test_fqi_refits_a_fresh_clone_and_validates():
         FittedQIteration(template, 3, objective="cost").fit(
             Batch.from_episode(np.zeros((2, 1), np.float32), np.array([5]), np.array([1.0]), terminal=True)
         )
+
+
+def test_update_reports_each_iteration():
+    calls = []
+    fqi = FittedQIteration(DecisionTreeRegressor(), 2, objective="cost", n_iterations=3)
+    fqi.update(chain_batch(), on_iteration=lambda i, loss: calls.append((i, loss)))
+    assert [i for i, _ in calls] == [0, 1, 2] and [loss for _, loss in calls] == fqi.losses_

@@ -15,6 +15,7 @@ Actions are discrete. They reach the regressor in one of two ways:
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any, Literal
 
 import numpy as np
@@ -130,9 +131,11 @@ class FittedQIteration:
         self.n_updates_ = 0
         return self.update(batch)
 
-    def update(self, batch: Batch, n_iterations: int | None = None) -> FittedQIteration:
+    def update(self, batch: Batch, n_iterations: int | None = None,
+               on_iteration: Callable[[int, float], None] | None = None) -> FittedQIteration:  # fmt: skip
         """Continue from the current Q-function for `n_iterations` more iterations (the
-        growing-batch loop calls this after every episode)."""
+        growing-batch loop calls this after every episode); `on_iteration(i, loss)` is called
+        after each (progress bars)."""
         if len(batch) == 0:
             raise ValueError("cannot fit a Q-function on an empty batch")
         if batch.obs.ndim != 2:
@@ -140,12 +143,14 @@ class FittedQIteration:
         if batch.action.max() >= self.n_actions or batch.action.min() < 0:
             raise ValueError(f"batch actions must lie in 0..{self.n_actions - 1}, got {np.unique(batch.action)}")
         obs = batch.obs.astype(float)
-        for _ in range(self.n_iterations if n_iterations is None else n_iterations):
+        for i in range(self.n_iterations if n_iterations is None else n_iterations):
             targets = self.update_rule(batch, self.q_values(batch.next_obs), self.gamma, self.minimize)
             self.regressors_ = self._fit_regressors(obs, batch.action, targets)
             fitted = self.q_values(obs)[np.arange(len(batch)), batch.action]
             self.losses_.append(float(np.mean((fitted - targets) ** 2)))
             self.n_updates_ += 1
+            if on_iteration is not None:
+                on_iteration(i, self.losses_[-1])
         return self
 
     def _fit_regressors(self, obs: np.ndarray, actions: np.ndarray, targets: np.ndarray) -> list[Any]:

@@ -14,6 +14,7 @@ attributes are read from the wrapped FQI.
 
 from __future__ import annotations
 
+from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -152,14 +153,15 @@ class ModelBasedFQI:
         self.fqi.n_updates_ = 0
         return self.update(batch)
 
-    def update(self, batch: Batch, n_iterations: int | None = None) -> ModelBasedFQI:
+    def update(self, batch: Batch, n_iterations: int | None = None,
+               on_iteration: Callable[[int, float], None] | None = None) -> ModelBasedFQI:  # fmt: skip
         """Refit the model on the real transitions, plan, and run FQI on real + synthetic."""
         real = batch.real()
         if len(real) < 2:
             raise ValueError(f"need at least 2 real transitions to learn a model, got {len(real)}")
         self.model_ = clone(self.model).fit(real.obs, real.action, real.next_obs)
         self.synthetic_ = self.plan(real)
-        self.fqi.update(real.append(self.synthetic_), n_iterations)
+        self.fqi.update(real.append(self.synthetic_), n_iterations, on_iteration)
         return self
 
     def plan(self, real: Batch) -> Batch:
