@@ -39,35 +39,46 @@ def best_of(fn, repeats: int = 3) -> float:
     return min(times)
 
 
-def per_step(step, reset, n: int, n_actions: int):
-    actions = np.random.default_rng(0).integers(0, n_actions, n)
+def step_time(step, reset, actions: np.ndarray) -> float:
+    """Seconds spent in `step` alone over `actions` (episodes that end are reset, untimed)."""
+    total = 0.0
+    reset()
+    for a in actions.tolist():
+        t = time.perf_counter()
+        done = step(a)
+        total += time.perf_counter() - t
+        if done:
+            reset()
+    return total
 
-    def run():
-        reset()
-        for a in actions:
-            if step(int(a)):
-                reset()
 
-    return best_of(run) / n
-
-
-def measure(env_id: str, n: int, vector_sizes: tuple[int, ...]) -> dict:
+def measure(env_id: str, n: int, vector_sizes: tuple[int, ...], repeats: int = 5) -> dict:
     spec = brl_mujoco.get_spec(env_id)
     model = mujoco.MjModel.from_xml_path(str(asset_path(get_domain(spec.domain).MODEL)))
     n_sub = round(spec.control_period / model.opt.timestep)
     data = mujoco.MjData(model)
     raw = best_of(lambda: [mujoco.mj_step(model, data, n_sub) for _ in range(n)]) / n
 
-    dm_env = brl_mujoco.load(env_id, seed=0)
-    dm = per_step(lambda a: dm_env.step(a).last(), dm_env.reset, n, spec.n_actions)
-
-    env = gym.make(env_id).unwrapped
-    ours = per_step(lambda a: (lambda r: r[2] or r[3])(env.step(a)), lambda: env.reset(seed=0), n, spec.n_actions)
-
     from shimmy.dm_control_compatibility import DmControlCompatibilityV0
 
+    # Each seeded once; later resets draw on from there, as in a collection loop.
+    dm_env = brl_mujoco.load(env_id, seed=0)
+    env = gym.make(env_id).unwrapped
+    env.reset(seed=0)
     shimmy_env = DmControlCompatibilityV0(brl_mujoco.load(env_id, seed=0))
-    shimmy = per_step(lambda a: (lambda r: r[2] or r[3])(shimmy_env.step(a)), lambda: shimmy_env.reset(seed=0), n, spec.n_actions)
+    shimmy_env.reset(seed=0)
+    variants = {
+        "dm_control": (lambda a: dm_env.step(a).last(), dm_env.reset),
+        "gymnasium": (lambda a: (lambda r: r[2] or r[3])(env.step(a)), env.reset),
+        "shimmy": (lambda a: (lambda r: r[2] or r[3])(shimmy_env.step(a)), shimmy_env.reset),
+    }
+    actions = np.random.default_rng(0).integers(0, spec.n_actions, n)
+    # Interleaved rounds, best per variant: slow drifts in machine load hit all three alike.
+    best = dict.fromkeys(variants, np.inf)
+    for _ in range(repeats):
+        for name, (step, reset) in variants.items():
+            best[name] = min(best[name], step_time(step, reset, actions) / n)
+    dm, ours, shimmy = best["dm_control"], best["gymnasium"], best["shimmy"]
 
     vector = {}
     for size in vector_sizes:

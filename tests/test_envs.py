@@ -194,3 +194,25 @@ def test_readme_task_table_lists_every_id():
     readme = (Path(__file__).resolve().parents[1] / "README.md").read_text()
     for env_id in all_ids():
         assert f"`{env_id}`" in readme, f"{env_id} missing from the README's task table"
+
+
+@pytest.mark.parametrize("spec", shipped_specs(), ids=lambda s: s.name)
+def test_single_state_outcome_matches_the_batched_rule(spec):
+    """`Outcome.of` on one state (the single env's scalar path) equals its batched numpy path,
+    on states inside, outside and on the border of every set, NaN and divergence included."""
+    from brl_mujoco.envs.task import Outcome
+
+    rng = np.random.default_rng(0)
+    lo = np.where(np.isfinite(spec.working.low), spec.working.low, -10.0)
+    hi = np.where(np.isfinite(spec.working.high), spec.working.high, 10.0)
+    span = hi - lo
+    states = rng.uniform(lo - 0.2 * span, hi + 0.2 * span, (400, spec.n_features))
+    edges = np.stack([np.where(np.isfinite(spec.goal.low), spec.goal.low, lo),
+                      np.where(np.isfinite(spec.goal.high), spec.goal.high, hi), lo, hi])  # fmt: skip
+    states = np.concatenate([states, edges, np.full((1, spec.n_features), np.nan)])
+    diverged = rng.random(len(states)) < 0.05
+    batched = Outcome.of(spec, states, diverged)
+    assert {0, 2} <= set(batched.entered.tolist())  # in-set and failed states both covered
+    for i, state in enumerate(states):
+        one = Outcome.of(spec, state, bool(diverged[i]))
+        assert (one.entered, one.cost, one.terminal) == (batched.entered[i], batched.cost[i], batched.terminal[i])

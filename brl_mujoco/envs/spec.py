@@ -45,7 +45,9 @@ from __future__ import annotations
 
 import math
 import tomllib
+from collections.abc import Sequence
 from dataclasses import dataclass, field
+from functools import cached_property
 from pathlib import Path
 from typing import Any
 
@@ -74,6 +76,15 @@ class Box:
     def contains(self, states: np.ndarray) -> np.ndarray:
         """Whether each state (last axis: features) lies in the box, bounds included."""
         return ((states >= self.low) & (states <= self.high)).all(axis=-1)
+
+    def contains_one(self, state: Sequence[float]) -> bool:
+        """`contains` for one state as Python floats: the single environment's per-step test,
+        where numpy's per-call overhead on a few features would cost more than the physics."""
+        return all(lo <= x <= hi for x, (lo, hi) in zip(state, self._bounds, strict=True))
+
+    @cached_property
+    def _bounds(self) -> tuple[tuple[float, float], ...]:
+        return tuple(zip(self.low.tolist(), self.high.tolist(), strict=True))
 
     @property
     def is_bounded(self) -> bool:

@@ -12,6 +12,7 @@ The sets, costs, observation and noise are computed here once per step from batc
 from __future__ import annotations
 
 import collections
+import math
 from dataclasses import dataclass
 from types import ModuleType
 
@@ -40,13 +41,15 @@ class TaskFeatures:
         self.index = np.array([names.index(f) for f in spec.features])
         self.periodic = np.array([domain.FEATURES[f].periodic for f in spec.features])
         self.n_domain = len(names)
+        self.all_in_order = self.index.tolist() == list(range(self.n_domain))
         # Values of the features a task omits: 0 unless the domain says otherwise (DEFAULTS).
         defaults = getattr(domain, "DEFAULTS", {})
         self.defaults = np.array([float(defaults.get(f, 0.0)) for f in names])
 
     def from_physics(self, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
         """Task features (float64, periodic ones wrapped) from batched qpos, qvel."""
-        return self.domain.features(qpos, qvel)[..., self.index]
+        values = self.domain.features(qpos, qvel)
+        return values if self.all_in_order else values[..., self.index]
 
     def to_physics(self, states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """(qpos, qvel) for batched task states; domain features the task omits take the defaults."""
@@ -60,14 +63,26 @@ class TaskFeatures:
 
 @dataclass(frozen=True)
 class Outcome:
-    """The sets entered and costs of a batch of transitions ending in `states`."""
+    """The sets entered and costs of a batch of transitions ending in `states`.
 
-    entered: np.ndarray  # NONE / GOAL / FAILURE per transition
-    cost: np.ndarray
-    terminal: np.ndarray
+    For one state (a 1-D `states`) the fields are Python scalars, computed without numpy:
+    a single environment's step would otherwise spend more in numpy's per-call overhead
+    than in its physics. Both paths follow the same rules (tests/test_envs.py checks it).
+    """
+
+    entered: np.ndarray | int  # NONE / GOAL / FAILURE per transition
+    cost: np.ndarray | float
+    terminal: np.ndarray | bool
 
     @classmethod
     def of(cls, spec: TaskSpec, states: np.ndarray, diverged: np.ndarray | bool = False) -> Outcome:
+        if states.ndim == 1 and np.ndim(diverged) == 0:
+            values = states.tolist()
+            if diverged or not spec.working.contains_one(values):
+                return cls(FAILURE, spec.failure_cost, True)
+            if spec.goal.contains_one(values):
+                return cls(GOAL, spec.goal_cost, spec.goal_terminal)
+            return cls(NONE, spec.step_cost, False)
         failure = ~spec.working.contains(states) | diverged
         goal = ~failure & spec.goal.contains(states)
         entered = np.where(failure, FAILURE, np.where(goal, GOAL, NONE))
@@ -140,7 +155,7 @@ class CostTask(base.Task):
         if self.stochastic and self.spec.noise.state_noise.any():
             state = self.features.wrap(state + self.rng.normal(0.0, self.spec.noise.state_noise))
             self._write_state(physics, state)
-        self.diverged = bool(self.physics_warnings) or not np.all(np.isfinite(state))
+        self.diverged = bool(self.physics_warnings) or not all(map(math.isfinite, state.tolist()))
         # A diverged step keeps the last sound state: MuJoCo resets or NaNs the data.
         self.state = previous if self.diverged else state
         self.outcome = Outcome.of(self.spec, state if not self.diverged else previous, self.diverged)

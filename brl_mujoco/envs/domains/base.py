@@ -47,7 +47,10 @@ class BrlPhysics(engine.Physics):
             for _ in range(nstep):
                 substep(model, data)
                 mujoco.mj_step(model, data)
-        new = data.warning.number > before
-        self.last_warnings = tuple(n for n, w in zip(_WARNING_NAMES, new, strict=True) if w) if new.any() else ()
+        after = data.warning.number
+        if after.tobytes() == before.tobytes():  # the common case, without numpy's per-call cost
+            self.last_warnings = ()
+        else:
+            self.last_warnings = tuple(n for n, b, a in zip(_WARNING_NAMES, before, after, strict=True) if a > b)
 
     last_warnings: tuple[str, ...] = ()

@@ -80,15 +80,16 @@ def substep(model: mujoco.MjModel, data: mujoco.MjData) -> None:
     eq, gear, h = model.eq_data, model.actuator_gear, model.opt.timestep
     # Constraint stiffness of MuJoCo's reference acceleration for solref (timeconst, 1) and
     # solimp with d = dmax: k = d / (dmax^2 timeconst^2) = 1 / (dmax timeconst^2).
-    stiffness = 1.0 / (model.eq_solimp[:, 1] * model.eq_solref[:, 0] ** 2)
     if model.neq == 1:
+        stiffness = 1.0 / (float(model.eq_solimp[0, 1]) * float(model.eq_solref[0, 0]) ** 2)
         x, v = float(data.qpos[0]), float(data.qvel[0])
         xm, vm = _midpoint(x, v, float(data.ctrl[0]), h, _derivatives_scalar)
         c0, c1, c2, c3 = _recentred(x, *_derivatives_scalar(x))
         _, h1m, h2m, _ = _derivatives_scalar(xm)
-        eq[0, :4] = (c0 + h2m * vm * vm / float(stiffness[0]), c1, c2, c3)
+        eq[0, :4] = (c0 + h2m * vm * vm / stiffness, c1, c2, c3)
         gear[0, 0] = (1 + h1m * h1m) ** 0.5
         return
+    stiffness = 1.0 / (model.eq_solimp[:, 1] * model.eq_solref[:, 0] ** 2)
     x, v = data.qpos[0::2], data.qvel[0::2]
     xm, vm = _midpoint(x, v, data.ctrl, h, hill_derivatives)
     c0, c1, c2, c3 = _recentred(x, *hill_derivatives(x))
