@@ -17,8 +17,8 @@ White(0.01)``; any `parse_kernel` spec via ``--kernel``), so only the localisati
 the optimiser. Reported per size: fit, predict and total seconds (best of ``--repeats`` runs; the
 exact GP runs once where its predicted time exceeds 10 s), the number of regions and the largest
 regional training set. The exact GP is skipped, with the reason recorded, where its n x n kernel
-matrix would exceed ``--exact-max-gb`` (default 1 GB) or where the cubic extrapolation of its last
-measured time exceeds ``--exact-max-s`` (default 120 s). Targets (printed with pass/fail): LocalGP
+matrix would exceed ``--exact-max-gb`` (default 8 GB) or where the cubic extrapolation of its last
+measured time exceeds ``--exact-max-s`` (default 600 s: the issue's 10 minutes). Targets (printed with pass/fail): LocalGP
 total time at 50k at most 5x its time at 10k (linear scaling), and at 5k the relative RMSE of
 LocalGP vs the exact GP's predictions, RMSE(local - exact) / std(exact), at most 5%.
 
@@ -282,8 +282,8 @@ def main() -> None:
     parser.add_argument("--kernel", default=DEFAULT_KERNEL, help="scaling: parse_kernel spec (keep it fixed)")
     parser.add_argument("--max-region-size", type=int, default=500)
     parser.add_argument("--repeats", type=int, default=3, help="scaling: LocalGP runs per size; the fastest counts")
-    parser.add_argument("--exact-max-gb", type=float, default=1.0, help="skip exact GP beyond this kernel matrix size")
-    parser.add_argument("--exact-max-s", type=float, default=120.0, help="skip exact GP beyond this predicted time")
+    parser.add_argument("--exact-max-gb", type=float, default=8.0, help="skip exact GP beyond this kernel matrix size")
+    parser.add_argument("--exact-max-s", type=float, default=600.0, help="skip exact GP beyond this predicted time")
     parser.add_argument("--blas-threads", type=int, default=None, help="scaling: limit BLAS threads")
     parser.add_argument("--seed", type=int, default=0, help="scaling data seed")
     args = parser.parse_args()

@@ -74,9 +74,14 @@ def test_region_sizes_bounded(split, balanced):
         np.testing.assert_array_equal(model.region_sizes_, np.full(15, 100))
     assert model.region_sizes_.sum() == len(X)
     assert len(model.estimators_) == len(model.region_sizes_) == len(model.region_centers_)
-    # Every training point belongs to exactly one region; the overlap halo adds at most 2 x max_region_size.
+    # Every training point belongs to exactly one region; each GP also sees a halo of exactly
+    # max_region_size outside points (fixed, so the fit cost is linear in n).
     np.testing.assert_array_equal(np.bincount(model.labels_), model.region_sizes_)
-    assert max(len(gp.X_train_) for gp in model.estimators_) <= 300
+    train_sizes = [len(gp.X_train_) for gp in model.estimators_]
+    np.testing.assert_array_equal(train_sizes, model.region_sizes_ + 100)
+    for label, gp in enumerate(model.estimators_):  # the region's own points are all in its training set
+        own = X[model.labels_ == label]
+        assert len(np.unique(np.concatenate([own, gp.X_train_]), axis=0)) == len(gp.X_train_)
 
 
 def test_duplicate_points_still_split():

@@ -24,6 +24,7 @@ from typing import Any
 import numpy as np
 from sklearn.base import BaseEstimator, RegressorMixin, clone
 from sklearn.gaussian_process import GaussianProcessRegressor
+from sklearn.neighbors import KDTree
 from sklearn.gaussian_process.kernels import (
     RBF,
     ConstantKernel,
@@ -526,14 +527,16 @@ class LocalGPRegressor(RegressorMixin, BaseEstimator):
 
     Overlap (``overlap=True``, on by default): a GP fitted on its region alone extrapolates near
     the region's border, and its border is exactly where queries blend it with a neighbour, so
-    each regional GP is also trained on the outside points that would consult it: the training
-    points whose ``n_neighbors_regions`` nearest centres include this region (at most
-    ``2 * max_region_size`` of them, the nearest to the centre; typically about one region's
-    worth). Every GP thus sees at most ``3 * max_region_size`` points. On a smooth 4-D function with 5,000 points this cuts the
-    disagreement with the exact GP about threefold (``benchmarks/gp.py``). Fit costs
-    O(n * max_region_size^2) time and O(n * max_region_size) memory: linear in n, plus the
-    O(n * n_regions) centre distances of the overlap and the O(n log n) recursion of the splits,
-    both cheap next to the GP fits at benchmark sizes.
+    each regional GP is also trained on a halo of ``h = max_region_size`` outside points: first
+    the training points that would consult it (whose ``n_neighbors_regions`` nearest centres
+    include this region), ranked by ``(d_nearest / d_region)^2`` (the order of their blend
+    weights); where fewer than h consult it, the other outside points nearest its centre fill
+    the halo. On a smooth 4-D function with 5,000 points this cuts the disagreement with the
+    exact GP sixfold (relative RMSE 0.010 against 0.065 without). The halo has a fixed size, not
+    the consulting set's (which grows as regions gain neighbours: its cubic cost grew 8% per
+    region from 10k to 50k uniform points in 4-D), so the GPs cost the same whatever n is. Fit
+    costs O(n * max_region_size^2) time and O(n * max_region_size) memory: linear in n, plus the
+    O(n log n) recursion of the splits and KD-tree queries, small next to the GP fits.
 
     Hyperparameters: with ``shared_hyperparameters=False`` every regional GP optimises its own
     kernel hyperparameters by marginal likelihood (``optimizer``); with ``True`` they are
@@ -566,7 +569,7 @@ class LocalGPRegressor(RegressorMixin, BaseEstimator):
             to keep the kernel's hyperparameters.
         n_restarts_optimizer: Optimiser restarts per GP (see `GaussianProcessRegressor`).
         shared_hyperparameters: Optimise hyperparameters once and share them (see above).
-        overlap: Train each regional GP on its region plus the overlap halo (see above); False
+        overlap: Train each regional GP on its region plus its halo (see above); False
             gives the plain partition of Alg. 8, one GP per region on exactly its own points.
         alpha: Value added to the kernel diagonal of each GP (jitter or known noise variance).
         normalize_y: Whether each regional GP standardises its own targets.
@@ -677,22 +680,42 @@ class LocalGPRegressor(RegressorMixin, BaseEstimator):
         return self
 
     def _with_overlap(self, X: np.ndarray, regions: list[np.ndarray]) -> list[np.ndarray]:
-        """Each region's points plus the outside points that would consult it (see the class docstring)."""
-        nearest = np.concatenate(
-            [self._neighbour_weights(X[start : start + 8192])[0] for start in range(0, len(X), 8192)]
-        )
-        flat_region = nearest.ravel()
-        order = np.argsort(flat_region, kind="stable")
-        bounds = np.searchsorted(flat_region[order], np.arange(len(regions) + 1))
+        """Each region's points plus its halo of ``h = max_region_size`` outside points (class docstring)."""
+        n = len(X)
+        labels = np.empty(n, dtype=np.int64)
+        for label, index in enumerate(regions):
+            labels[index] = label
+        k = min(self.n_neighbors_regions, len(regions))
+        distance, consulted = KDTree(self.region_centers_).query(X, k=k)
+        # How strongly a point consults each of its regions: (d_nearest / d_region)^2, 1 for the
+        # nearest, falling towards 0 deep inside another region (the blend weight's order).
+        closeness = ((distance[:, :1] ** 2 + 1e-300) / (distance**2 + 1e-300)).ravel()
+        consulted = consulted.ravel()
+        order = np.argsort(consulted, kind="stable")
+        bounds = np.searchsorted(consulted[order], np.arange(len(regions) + 1))
+        points = None  # a KD-tree over X, built only if some halo needs filling
         training_sets = []
         for label, index in enumerate(regions):
-            candidates = order[bounds[label] : bounds[label + 1]] // nearest.shape[1]
-            extra = np.setdiff1d(candidates, index)  # sorted, so the result is deterministic
-            # Bound the halo (typically ~1x, at most ~1.4x the region size on uniform data) so the
-            # cost stays bounded; keep the outside points nearest to this region's centre.
-            if len(extra) > 2 * self.max_region_size:
-                d2 = np.sum((X[extra] - self.region_centers_[label]) ** 2, axis=1)
-                extra = np.sort(extra[np.argsort(d2, kind="stable")[: 2 * self.max_region_size]])
+            centre = self.region_centers_[label]
+            halo = min(self.max_region_size, n - len(index))
+            slots = order[bounds[label] : bounds[label + 1]]
+            slots = slots[labels[slots // k] != label]
+            consulting = slots // k
+            if len(consulting) >= halo:  # keep the points that consult it most strongly
+                extra = consulting[np.argsort(-closeness[slots], kind="stable")[:halo]]
+            else:  # too few: fill with the other outside points nearest the centre
+                points = KDTree(X) if points is None else points
+                taken = labels == label
+                taken[consulting] = True
+                want = halo - len(consulting)
+                m = min(n, len(index) + halo)
+                while True:
+                    found = points.query(centre[None], k=m, return_distance=False)[0]
+                    fill = found[~taken[found]]
+                    if len(fill) >= want or m == n:
+                        break
+                    m = min(n, 2 * m)
+                extra = np.concatenate([consulting, fill[:want]])
             training_sets.append(np.union1d(index, extra))
         return training_sets
 
