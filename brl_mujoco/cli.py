@@ -11,7 +11,6 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
-import inspect
 import json
 import math
 import signal
@@ -768,22 +767,23 @@ def reproduce(
             "--progress/--no-progress", show_default=False, help="Progress bar. (default: when stderr is a terminal)"
         ),
     ] = None,
+    readme: Annotated[
+        Path | None,
+        typer.Option(
+            "--readme",
+            dir_okay=False,
+            exists=True,
+            show_default=False,
+            help="Also write the command, commit and table into this README, between its "
+            "'<!-- brl reproduce: begin/end -->' markers.",
+        ),
+    ] = None,
 ) -> None:
     """Reproduce the results table (brl_mujoco.sweep.reproduce): the benchmark sweep, table, plots, results.md."""
-    try:
-        from brl_mujoco import sweep
-    except ModuleNotFoundError as e:
-        if e.name != "brl_mujoco.sweep":
-            raise
-        _fail("`brl reproduce` needs brl_mujoco.sweep, which this installation does not have")
-    fn = getattr(sweep, "reproduce", None)
-    if fn is None:
-        _fail("brl_mujoco.sweep has no reproduce() function in this installation")
     from tqdm import tqdm
 
-    sweep_error = getattr(sweep, "SweepFileError", ValueError)
-    kwargs: dict[str, Any] = {"ray_address": ray_address, "workers": workers, "sweep_file": sweep_file, "plots": plots}
-    kwargs = {k: v for k, v in kwargs.items() if k in inspect.signature(fn).parameters}
+    from brl_mujoco import sweep
+
     with tqdm(desc="sweep", unit="run", disable=_progress_disabled(progress), dynamic_ncols=True) as bar:
 
         def on_progress(done: int, total: int, _result: dict[str, Any]) -> None:
@@ -791,14 +791,13 @@ def reproduce(
             bar.n = done
             bar.refresh()
 
-        if "progress" in inspect.signature(fn).parameters:
-            kwargs["progress"] = on_progress
         try:
-            report = fn(quick, out, **kwargs)
-        except sweep_error as e:
+            report = sweep.reproduce(quick, out, ray_address=ray_address, workers=workers, sweep_file=sweep_file,
+                                     plots=plots, progress=on_progress, readme=readme)  # fmt: skip
+        except ValueError as e:  # a bad sweep file (SweepFileError) or README
             _fail(str(e))
     fields = ("out", "ran", "skipped", "failed", "table_csv", "table_md", "results_md", "wall_seconds")
-    summary = {k: getattr(report, k) for k in fields if hasattr(report, k)}
+    summary = {k: getattr(report, k) for k in fields}
     typer.echo(json.dumps(summary, indent=2, default=str))
     if summary.get("failed"):
         raise typer.Exit(1)

@@ -744,7 +744,8 @@ def _git_commit() -> tuple[str, bool]:
 def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None = None, workers: int | None = None,
               *, sweep_file: str | os.PathLike[str] | None = None, overrides: Mapping[str, Any] | None = None,
               command: str | None = None, plots: bool = True,
-              progress: Callable[[int, int, dict[str, Any]], None] | None = None) -> SweepReport:  # fmt: skip
+              progress: Callable[[int, int, dict[str, Any]], None] | None = None,
+              readme: str | os.PathLike[str] | None = None) -> SweepReport:  # fmt: skip
     """Regenerate the project's results table: the benchmark sweep, its table, plots and ``results.md``.
 
     The full sweep (``benchmarks/sweeps/full.toml``): MountainCar, PendulumSwingup,
@@ -762,6 +763,8 @@ def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None 
         command: the command line to record in ``results.md`` (default: the ``brl reproduce`` equivalent).
         plots: draw the learning curves.
         progress: as `run_sweep`.
+        readme: a README whose block between `README_BEGIN` and `README_END` receives the
+            command, commit and table (`update_readme`); checked before the sweep starts.
 
     Returns:
         The `SweepReport`; ``results_md`` is ``OUT/results.md`` (the command, the git commit,
@@ -769,6 +772,8 @@ def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None 
     """
     path = Path(sweep_file) if sweep_file is not None else sweeps_dir() / ("quick.toml" if quick else "full.toml")
     sweep = load_sweep(path, overrides)
+    if readme is not None:
+        _readme_parts(Path(readme))  # a README without the markers fails now, not after hours of runs
     out = Path(out)
     report = run_sweep(sweep, out, ray_address=ray_address, workers=workers, plots=plots, progress=progress)
     commit, dirty = _git_commit()
@@ -776,6 +781,7 @@ def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None 
         parts = ["brl", "reproduce"] + (["--quick"] if quick else []) + ["--out", str(out)]
         parts += ["--ray-address", ray_address] if ray_address else []
         parts += ["--workers", str(workers)] if workers else []
+        parts += ["--readme", str(readme)] if readme is not None else []
         command = shlex.join(parts)
         if sweep_file is not None or overrides:
             command += f"  # sweep file {path}" + (f", overrides {json.dumps(dict(overrides))}" if overrides else "")
@@ -800,4 +806,35 @@ def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None 
     lines += ["", "## Results", "", table, "## Learning curves", "", plots_md, ""]
     report.results_md = out / "results.md"
     _atomic_write(report.results_md, "\n".join(lines))
+    if readme is not None:
+        # The README gets the provenance, description and table (its plots stay with the sweep).
+        body = lines[2 : lines.index("## Results")] + [table.rstrip(), ""]
+        update_readme(readme, "\n".join(body))
     return report
+
+
+README_BEGIN = "<!-- brl reproduce: begin -->"
+README_END = "<!-- brl reproduce: end -->"
+
+
+def update_readme(readme: str | os.PathLike[str], block: str) -> None:
+    """Replace the text between the `README_BEGIN` and `README_END` markers of `readme` with `block`.
+
+    Everything outside the markers is kept; the file is rewritten atomically.
+
+    Raises:
+        ValueError: the file lacks the markers, or has them out of order or more than once.
+    """
+    path = Path(readme)
+    head, tail = _readme_parts(path)
+    _atomic_write(path, f"{head}{README_BEGIN}\n{block.strip()}\n{README_END}{tail}")
+
+
+def _readme_parts(path: Path) -> tuple[str, str]:
+    """The text before the begin marker and after the end marker (see `update_readme`)."""
+    text = path.read_text(encoding="utf-8")
+    begin, end = text.find(README_BEGIN), text.find(README_END)
+    if text.count(README_BEGIN) != 1 or text.count(README_END) != 1 or begin > end:
+        raise ValueError(f"{path}: needs one {README_BEGIN!r} line followed by one {README_END!r} line "
+                         f"around the results block")  # fmt: skip
+    return text[:begin], text[end + len(README_END) :]

@@ -259,17 +259,17 @@ def test_bad_input_fails_with_exit_2_and_touches_nothing(runs, tmp_path):
     assert not (tmp_path / "runs").exists() and list(not_a_run.iterdir()) == []
 
 
-def test_reproduce_rejects_a_bad_sweep_file(tmp_path):
-    import importlib.util
-
-    if importlib.util.find_spec("brl_mujoco.sweep") is None:
-        done = brl("reproduce")
-        assert done.returncode == 2 and "brl_mujoco.sweep" in done.stderr
-        return
+def test_reproduce_rejects_a_bad_sweep_file_or_readme(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("tasks = 3\n")
     done = brl("reproduce", "--sweep-file", bad, "--out", tmp_path / "out")
     assert done.returncode == 2 and done.stderr.startswith("brl reproduce: error: ") and "bad.toml" in done.stderr
+    # A README without the markers fails before any run, and is left as it was.
+    readme = tmp_path / "README.md"
+    readme.write_text("# project\n\nno markers here\n")
+    done = brl("reproduce", "--quick", "--readme", readme, "--out", tmp_path / "out")
+    assert done.returncode == 2 and "brl reproduce: begin" in done.stderr, done.stderr
+    assert readme.read_text() == "# project\n\nno markers here\n" and not (tmp_path / "out").exists()
 
 
 def test_list_names_tasks_variants_and_learners():

@@ -13,6 +13,8 @@ import pytest
 from brl_mujoco.experiment import LEARNERS, ExperimentConfig
 from brl_mujoco.sweep import (
     METRIC_COLUMNS,
+    README_BEGIN,
+    README_END,
     SweepFileError,
     _quartiles,
     config_hash,
@@ -224,15 +226,23 @@ def test_table_and_plots(tiny):
 def test_reproduce_quick_with_a_tiny_budget(tmp_path):
     tiny = {"tasks": ["CartPoleBalance"], "variants": ["deterministic"], "seeds": [0], "episodes": 2,
             "learners": {"trees": {"iterations_per_episode": 2, "regressor_params": {"n_estimators": 5}}}}  # fmt: skip
-    report = reproduce(True, tmp_path, workers=1, overrides=tiny)
+    readme = tmp_path / "README.md"
+    readme.write_text(f"# title\n\nbefore\n{README_BEGIN}\nold table\n{README_END}\nafter\n")
+    out = tmp_path / "sweep"
+    report = reproduce(True, out, workers=1, overrides=tiny, readme=readme)
     assert (report.ran, report.failed) == (1, 0)
     for name in ("results.md", "table.csv", "table.md", "curves/CartPoleBalance-deterministic.png"):
-        assert (tmp_path / name).is_file(), name
+        assert (out / name).is_file(), name
     text = report.results_md.read_text()
     head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=Path(__file__).parent, capture_output=True, text=True,
                           check=False).stdout.strip() or "unknown"  # fmt: skip
     assert f"git commit: `{head}`" in text
     assert "brl reproduce --quick --out" in text and "quick.toml" in text
     assert "| CartPoleBalance | deterministic | trees | 1/1 |" in text
-    again = reproduce(True, tmp_path, workers=1, overrides=tiny)  # resumed: nothing to run
+    # The README's block between the markers now holds the provenance and table; the rest is kept.
+    text = readme.read_text()
+    assert text.startswith(f"# title\n\nbefore\n{README_BEGIN}\n- command: `brl reproduce --quick --out")
+    assert text.endswith(f"{README_END}\nafter\n") and "old table" not in text
+    assert f"git commit: `{head}`" in text and "| CartPoleBalance | deterministic | trees | 1/1 |" in text
+    again = reproduce(True, out, workers=1, overrides=tiny)  # resumed: nothing to run
     assert (again.ran, again.skipped) == (0, 1)
