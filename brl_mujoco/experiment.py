@@ -117,6 +117,17 @@ _PLAN = {"type": "gp", "planner": "shooting", "synthetic_ratio": 3, "horizon": 4
 LEARNERS["model-based"] = dataclasses.replace(LEARNERS["trees"], model=_PLAN)
 LEARNERS["model-based-pendulum"] = dataclasses.replace(LEARNERS["trees"], model={**_PLAN, "horizon": 20})
 LEARNERS["model-based-cartpole"] = dataclasses.replace(LEARNERS["trees"], model={**_PLAN, "horizon": 50})
+# NFQ + Q-Batch on the soccer-robot tasks (benchmarks/robot.py). Rotate: gamma 0.98 (0.95 discounts a
+# 60-step turn to within 5% of never arriving) and epsilon 0.03 (at 0.1 the random +-6 rad/s commands
+# kicked most exploring episodes out of the narrow goal, so Q-Batch saw few goal-reaching returns):
+# seeds 0 and 1 reached X+ from all 100 starts (49 and 62 steps on average; PD controller: 75) by
+# episodes 25 and 8.
+LEARNERS["nfq-qbatch-rotate"] = dataclasses.replace(LEARNERS["nfq-qbatch"], gamma=0.98, epsilon=0.03)
+# Dribble and ReceivePass: the Rotate settings (fewer hints: each is repeated for every action, 20 and
+# 45 of them). Not learned yet: seed 0 stayed at <= 14% success after 8-15 episodes (gamma 0.98 with
+# epsilon 0.1 or 0.03, 5 or 20 iterations); no exploring Dribble episode reached X+.
+LEARNERS["nfq-qbatch-dribble"] = dataclasses.replace(LEARNERS["nfq-qbatch-rotate"], hint_to_goal=50)
+LEARNERS["nfq-qbatch-receive"] = dataclasses.replace(LEARNERS["nfq-qbatch-rotate"], hint_to_goal=20)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,45 @@
+"""NFQ + Q-Batch learns the easiest soccer-robot task (issue 6), on a small seeded budget.
+
+Expected (measured on 2 cores, single-threaded torch): with `LEARNERS["nfq-qbatch-rotate"]`,
+seed 1, the best greedy policy of 10 growing-batch episodes (about 45 s) reaches X+ from all
+100 evaluation starts of ``brl/RobotRotate-v0`` (asserted: at least 95%) in 62 steps on
+average, faster than CAMBADA's PD rotation controller (75 steps, 1.51 s).
+"""
+
+from __future__ import annotations
+
+import copy
+
+import pytest
+
+from brl_mujoco.agents import GreedyPolicy
+from brl_mujoco.baselines import evaluate_controller
+from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig
+
+TASK = "brl/RobotRotate-v0"
+SEED = 1
+EPISODES = 10
+MIN_SUCCESS = 0.95
+
+
+@pytest.fixture(autouse=True)
+def one_thread():
+    torch = pytest.importorskip("torch")
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)
+
+
+def test_nfq_qbatch_learns_rotate():
+    exp = Experiment(ExperimentConfig(TASK, LEARNERS["nfq-qbatch-rotate"], episodes=EPISODES, seed=SEED))
+    try:
+        while exp.episode < EPISODES:
+            exp.run_episode(snapshot=copy.deepcopy)
+    finally:
+        exp.close()
+    learned = evaluate_controller(TASK, GreedyPolicy(exp.best_state))
+    hand = evaluate_controller(TASK)
+    assert learned.success_rate >= MIN_SUCCESS, [round(m.success_rate, 2) for m in exp.metrics]
+    assert learned.failure_rate == 0.0
+    assert learned.mean_time_to_goal < hand.mean_time_to_goal
