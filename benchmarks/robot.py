@@ -1,27 +1,110 @@
-"""Soccer-robot benchmark: hand-coded controllers and control-step speed, printed as JSON.
+"""Soccer-robot benchmark: learned (NFQ + Q-Batch) versus hand-coded controllers, printed as JSON.
 
-Run: ``python benchmarks/robot.py``. For each robot task (deterministic and stochastic
-twin) the hand-coded controller's success rate, failure rate and mean time to goal on the
-task's fixed evaluation start states; then the time of one 20 ms control step through the
-Gymnasium API on one core, against real time. The ``learned`` rows are left empty
-(``null``) until the NFQ and Q-Batch learners of `brl_mujoco.learn` are run on these tasks.
+For each robot task and twin (deterministic, stochastic):
+
+* ``hand_coded``: the task's controller from `brl_mujoco.baselines`, run by
+  `brl_mujoco.baselines.evaluate_controller` on the task's fixed evaluation start states:
+  success rate (X+ reached), failure rate and mean time to goal (over the successful starts).
+* ``learned``: one growing-batch `Experiment` per seed with the task's learner config from
+  `brl_mujoco.experiment.LEARNERS` (`LEARNER` below), evaluated after every episode; each seed's
+  best policy (highest success rate, then lowest mean test cost) is then run through the same
+  `evaluate_controller` as the
+  hand-coded row, so both rows are the same protocol and metrics (in a stochastic twin the
+  re-run draws the hand-coded row's noise, seed 0, not the noise the best policy was picked
+  on). Per seed and the median over seeds.
+* ``comparison``: the learned controller beats the hand-coded one when its median success rate
+  is higher, or equal and its median mean time to goal lower. The issue's target: it beats it
+  on at least 2 of the 3 tasks; ``target_met`` is judged per twin and overall (both twins).
+
+Then the time of one 20 ms control step through the Gymnasium API on one core.
+
+    python benchmarks/robot.py --quick                    # 2 seeds, a few episodes, deterministic only
+    python benchmarks/robot.py --seeds 5 --out robot.json # the full table (single core: long)
 """
 
 from __future__ import annotations
 
+import argparse
+import copy
 import json
 import os
 import time
+from concurrent.futures import ProcessPoolExecutor
+from typing import Any
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
+os.environ.setdefault("MKL_NUM_THREADS", "1")
 
 import gymnasium as gym
 import numpy as np
 
 import brl_mujoco  # noqa: F401  (registers the ids)
-from brl_mujoco.baselines import evaluate_controller
+from brl_mujoco.baselines import Evaluation, evaluate_controller
 
 TASKS = ("RobotRotate", "RobotDribble", "RobotReceivePass")
+TWINS = ("", "Stochastic")
+#: The LEARNERS entry and episode budget of each task (see the entries' comments in experiment.py).
+#: Dribble and ReceivePass have small budgets: on one core an episode costs about 11 s and 6 s there,
+#: and neither learned within 15 episodes in the tuning runs, so longer runs did not fit the session.
+LEARNER = {"RobotRotate": "nfq-qbatch-rotate", "RobotDribble": "nfq-qbatch-dribble",
+           "RobotReceivePass": "nfq-qbatch-receive"}  # fmt: skip
+EPISODES = {"RobotRotate": 25, "RobotDribble": 6, "RobotReceivePass": 10}
+QUICK_EPISODES = 4
+
+
+def _rounded(e: Evaluation) -> dict[str, Any]:
+    """The evaluation's fields, rounded; NaN (no start reached the goal) as None, for strict JSON."""
+    return {k: ((round(v, 4) if np.isfinite(v) else None) if isinstance(v, float) else v)
+            for k, v in e.as_dict().items() if k != "task"}  # fmt: skip
+
+
+def train_and_evaluate(env_id: str, learner: str, seed: int, episodes: int) -> dict[str, Any]:
+    """One growing-batch run; its best policy evaluated like the hand-coded controller.
+
+    Returns the seed's `Evaluation` fields plus the best episode, the training wall-clock and
+    the learning curve's success rates.
+    """
+    import torch
+
+    torch.set_num_threads(1)  # one core per run: the machine is shared
+    from brl_mujoco.agents import GreedyPolicy
+    from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig
+
+    start = time.perf_counter()
+    exp = Experiment(ExperimentConfig(env_id, LEARNERS[learner], episodes=episodes, seed=seed))
+    best_key, best_fqi, best_episode = None, None, 0
+    try:
+        while exp.episode < episodes:
+            m = exp.run_episode()
+            # The best policy by this benchmark's own criterion: success first, then (at equal
+            # success) the test cost, i.e. the steps to the goal. Experiment.best ranks by test cost
+            # alone, where a timed-out start costs only the horizon (150 steps in Rotate), so a
+            # faster policy missing 2% of the starts would outrank one reaching all of them.
+            key = (-m.success_rate, m.mean_test_cost)
+            if best_key is None or key < best_key:
+                best_key, best_fqi, best_episode = key, copy.deepcopy(exp.fqi), m.episode
+    finally:
+        exp.close()
+    e = evaluate_controller(env_id, GreedyPolicy(best_fqi))
+    return {"seed": seed, **_rounded(e), "best_episode": best_episode,
+            "train_seconds": round(time.perf_counter() - start, 1),
+            "curve_success": [round(m.success_rate, 2) for m in exp.metrics]}  # fmt: skip
+
+
+def _median(values: list[float]) -> float | None:
+    x = np.asarray([v for v in values if v is not None and np.isfinite(v)], dtype=float)
+    return round(float(np.median(x)), 4) if len(x) else None
+
+
+def beats(learned: dict[str, Any], hand: dict[str, Any]) -> bool:
+    """Higher success rate, or equal success and lower mean time to goal."""
+    ls, hs = learned["success_rate"], hand["success_rate"]
+    if ls is None:
+        return False
+    if ls != hs:
+        return ls > hs
+    lt, ht = learned["mean_time_to_goal"], hand["mean_time_to_goal"]
+    return lt is not None and (ht is None or not np.isfinite(ht) or lt < ht)
 
 
 def step_speed(env_id: str, n_steps: int = 2000) -> dict:
@@ -43,19 +126,62 @@ def step_speed(env_id: str, n_steps: int = 2000) -> dict:
             "x_real_time": round(period / per_step, 1)}  # fmt: skip
 
 
-def main() -> None:
-    rows = []
-    for name in TASKS:
-        for suffix in ("", "Stochastic"):
-            env_id = f"brl/{name}{suffix}-v0"
-            e = evaluate_controller(env_id)
-            rows.append({"task": env_id, "controller": "hand-coded", **{
-                k: (round(v, 4) if isinstance(v, float) else v) for k, v in e.as_dict().items() if k != "task"}})
-    learned = [{"task": f"brl/{name}{suffix}-v0", "controller": learner, "success_rate": None,
-                "mean_time_to_goal": None, "note": "to be filled by brl_mujoco.learn (not run yet)"}
-               for name in TASKS for suffix in ("", "Stochastic") for learner in ("NFQ", "NFQ+Q-Batch")]  # fmt: skip
-    speed = {f"brl/{name}-v0": step_speed(f"brl/{name}-v0") for name in TASKS}
-    print(json.dumps({"hand_coded": rows, "learned": learned, "control_step_speed": speed}, indent=2))
+def main(argv: list[str] | None = None) -> dict[str, Any]:
+    """Run the benchmark, print its JSON (and write it to ``--out``); returns the result."""
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("--seeds", type=int, default=5, help="training seeds per task and twin (0..N-1)")
+    parser.add_argument("--episodes", type=int, default=None, help="episode budget of every task (default: EPISODES)")
+    parser.add_argument("--jobs", type=int, default=1, help="training runs in parallel processes (one core each)")
+    parser.add_argument("--quick", action="store_true", help=f"2 seeds, {QUICK_EPISODES} episodes, deterministic only")
+    parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
+    parser.add_argument("--out", default=None, help="also write the JSON here")
+    args = parser.parse_args(argv)
+    seeds = list(range(2 if args.quick else args.seeds))
+    twins = ("",) if args.quick else TWINS
+    t0 = time.perf_counter()
+
+    ids = [(name, f"brl/{name}{twin}-v0") for name in args.tasks for twin in twins]
+    hand = {env_id: {"task": env_id, "controller": "hand-coded", **_rounded(evaluate_controller(env_id))}
+            for _, env_id in ids}  # fmt: skip
+    jobs = [(env_id, LEARNER[name], seed, QUICK_EPISODES if args.quick else (args.episodes or EPISODES[name]))
+            for name, env_id in ids for seed in seeds]  # fmt: skip
+    if args.jobs > 1:
+        with ProcessPoolExecutor(args.jobs) as pool:
+            runs = list(pool.map(train_and_evaluate, *zip(*jobs, strict=True)))
+    else:
+        runs = [train_and_evaluate(*job) for job in jobs]
+
+    learned, comparison = [], []
+    for name, env_id in ids:
+        per_seed = [r for (task, *_), r in zip(jobs, runs, strict=True) if task == env_id]
+        row = {"task": env_id, "controller": LEARNER[name], "episodes": jobs[[j[0] for j in jobs].index(env_id)][3],
+               "seeds": len(per_seed),
+               "success_rate": _median([r["success_rate"] for r in per_seed]),
+               "mean_time_to_goal": _median([r["mean_time_to_goal"] for r in per_seed]),
+               "failure_rate": _median([r["failure_rate"] for r in per_seed]),
+               "per_seed": per_seed}  # fmt: skip
+        learned.append(row)
+        h = hand[env_id]
+        comparison.append({"task": env_id, "hand_coded": [h["success_rate"], h["mean_time_to_goal"]],
+                           "learned_median": [row["success_rate"], row["mean_time_to_goal"]],
+                           "learned_beats_hand_coded": beats(row, h)})  # fmt: skip
+    target = {}
+    for twin in twins:
+        won = [c["task"] for c in comparison if c["task"].endswith(f"{twin}-v0") and
+               (twin or "Stochastic" not in c["task"]) and c["learned_beats_hand_coded"]]  # fmt: skip
+        target[twin or "deterministic"] = {"tasks_beaten": won, "target_met": len(won) >= 2}
+    result = {
+        "seeds": seeds, "hand_coded": list(hand.values()), "learned": learned, "comparison": comparison,
+        "target_met": {**target, "all_twins": all(t["target_met"] for t in target.values())},
+        "control_step_speed": {f"brl/{name}-v0": step_speed(f"brl/{name}-v0") for name in args.tasks},
+        "wall_seconds": round(time.perf_counter() - t0, 1),
+    }  # fmt: skip
+    text = json.dumps(result, indent=2)
+    print(text)
+    if args.out:
+        with open(args.out, "w") as f:
+            f.write(text + "\n")
+    return result
 
 
 if __name__ == "__main__":
