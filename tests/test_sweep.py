@@ -246,3 +246,17 @@ def test_reproduce_quick_with_a_tiny_budget(tmp_path):
     assert f"git commit: `{head}`" in text and "| CartPoleBalance | deterministic | trees | 1/1 |" in text
     again = reproduce(True, out, workers=1, overrides=tiny)  # resumed: nothing to run
     assert (again.ran, again.skipped) == (0, 1)
+
+
+@pytest.mark.parametrize("name", ["quick.toml", "full.toml"])
+def test_shipped_sweeps_build_every_learner_on_every_task(name):
+    """Every (task, learner) of the shipped sweeps builds its Experiment: a preset tuned for one
+    task (a kernel with one length scale per mountain-car input, say) would fail its cells."""
+    from brl_mujoco.experiment import Experiment
+
+    built = set()
+    for cell in load_sweep(sweeps_dir() / name).cells:
+        if (cell.config.task, cell.learner) not in built:
+            Experiment(cell.config).close()
+            built.add((cell.config.task, cell.learner))
+    assert len(built) >= 6
