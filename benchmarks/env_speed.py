@@ -52,12 +52,12 @@ def step_time(step, reset, actions: np.ndarray) -> float:
     return total
 
 
-def measure(env_id: str, n: int, vector_sizes: tuple[int, ...], repeats: int = 5) -> dict:
+def measure(env_id: str, n: int, vector_sizes: tuple[int, ...], repeats: int = 15) -> dict:
     spec = brl_mujoco.get_spec(env_id)
     model = mujoco.MjModel.from_xml_path(str(asset_path(get_domain(spec.domain).MODEL)))
     n_sub = round(spec.control_period / model.opt.timestep)
     data = mujoco.MjData(model)
-    raw = best_of(lambda: [mujoco.mj_step(model, data, n_sub) for _ in range(n)]) / n
+    raw = best_of(lambda: [mujoco.mj_step(model, data, n_sub) for _ in range(n)], repeats) / n
 
     from shimmy.dm_control_compatibility import DmControlCompatibilityV0
 
@@ -112,7 +112,7 @@ def measure(env_id: str, n: int, vector_sizes: tuple[int, ...], repeats: int = 5
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--steps", type=int, default=2000, help="control steps per single-env measurement")
+    parser.add_argument("--steps", type=int, default=1000, help="control steps per single-env round (15 rounds)")
     parser.add_argument("--quick", action="store_true", help="fewer steps, vector sizes 64 only")
     args = parser.parse_args()
     n = 300 if args.quick else args.steps
