@@ -39,6 +39,11 @@ def best_of(fn, repeats: int = 3) -> float:
     return min(times)
 
 
+def ended(step_result: tuple) -> bool:
+    """Whether a Gymnasium step tuple ends the episode."""
+    return step_result[2] or step_result[3]
+
+
 def step_time(step, reset, actions: np.ndarray) -> float:
     """Seconds spent in `step` alone over `actions` (episodes that end are reset, untimed)."""
     total = 0.0
@@ -69,8 +74,8 @@ def measure(env_id: str, n: int, vector_sizes: tuple[int, ...], repeats: int = 1
     shimmy_env.reset(seed=0)
     variants = {
         "dm_control": (lambda a: dm_env.step(a).last(), dm_env.reset),
-        "gymnasium": (lambda a: (lambda r: r[2] or r[3])(env.step(a)), env.reset),
-        "shimmy": (lambda a: (lambda r: r[2] or r[3])(shimmy_env.step(a)), shimmy_env.reset),
+        "gymnasium": (lambda a: ended(env.step(a)), env.reset),
+        "shimmy": (lambda a: ended(shimmy_env.step(a)), shimmy_env.reset),
     }
     actions = np.random.default_rng(0).integers(0, spec.n_actions, n)
     # Interleaved rounds, best per variant: slow drifts in machine load hit all three alike.

@@ -24,7 +24,6 @@ from typing import Any
 import numpy as np
 from sklearn.base import BaseEstimator, RegressorMixin, clone
 from sklearn.gaussian_process import GaussianProcessRegressor
-from sklearn.neighbors import KDTree
 from sklearn.gaussian_process.kernels import (
     RBF,
     ConstantKernel,
@@ -33,6 +32,7 @@ from sklearn.gaussian_process.kernels import (
     RationalQuadratic,
     WhiteKernel,
 )
+from sklearn.neighbors import KDTree
 from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted, validate_data
 
