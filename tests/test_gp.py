@@ -84,6 +84,18 @@ def test_region_sizes_bounded(split, balanced):
         assert len(np.unique(np.concatenate([own, gp.X_train_]), axis=0)) == len(gp.X_train_)
 
 
+def test_consulting_halo_is_exactly_the_consulting_points():
+    X, y = dataset(1500)
+    model = LocalGPRegressor(parse_kernel(FIXED_KERNEL), max_region_size=100, halo="consulting", optimizer=None).fit(X, y)
+    nearest, _ = model._neighbour_weights(X)
+    for label, gp in enumerate(model.estimators_):
+        consulting = np.flatnonzero((nearest == label).any(axis=1) & (model.labels_ != label))
+        expected = np.union1d(np.flatnonzero(model.labels_ == label), consulting)
+        if len(consulting) <= 200:  # beyond 2 x max_region_size the farthest are cut
+            np.testing.assert_array_equal(gp.X_train_, X[expected])
+        assert len(gp.X_train_) <= 300
+
+
 def test_duplicate_points_still_split():
     X = np.zeros((50, 2))
     y = np.arange(50.0)
@@ -162,7 +174,8 @@ def test_nan_input_raises():
 
 
 @pytest.mark.parametrize(
-    "params", [{"max_region_size": 1}, {"n_neighbors_regions": 0}, {"split": "random"}, {"kernel": "RBF()"}]
+    "params",
+    [{"max_region_size": 1}, {"n_neighbors_regions": 0}, {"split": "random"}, {"kernel": "RBF()"}, {"halo": "big"}],
 )
 def test_bad_hyperparameters_raise(params):
     X, y = dataset(20)

@@ -571,6 +571,10 @@ class LocalGPRegressor(RegressorMixin, BaseEstimator):
         shared_hyperparameters: Optimise hyperparameters once and share them (see above).
         overlap: Train each regional GP on its region plus its halo (see above); False
             gives the plain partition of Alg. 8, one GP per region on exactly its own points.
+        halo: ``"fixed"`` (the halo above: exactly ``max_region_size`` points, so the cost is
+            linear in n) or ``"consulting"`` (every training point that would consult the
+            region, the nearest ``2 * max_region_size`` to its centre where more do: larger
+            training sets where regions have many neighbours, so the cost per point grows with n).
         alpha: Value added to the kernel diagonal of each GP (jitter or known noise variance).
         normalize_y: Whether each regional GP standardises its own targets.
         random_state: Seed or `numpy.random.RandomState` for 2-means seeding, the shared
@@ -596,6 +600,7 @@ class LocalGPRegressor(RegressorMixin, BaseEstimator):
         n_restarts_optimizer: int = 0,
         shared_hyperparameters: bool = False,
         overlap: bool = True,
+        halo: str = "fixed",
         alpha: float = 1e-10,
         normalize_y: bool = True,
         random_state: int | np.random.RandomState | None = None,
@@ -609,6 +614,7 @@ class LocalGPRegressor(RegressorMixin, BaseEstimator):
         self.n_restarts_optimizer = n_restarts_optimizer
         self.shared_hyperparameters = shared_hyperparameters
         self.overlap = overlap
+        self.halo = halo
         self.alpha = alpha
         self.normalize_y = normalize_y
         self.random_state = random_state
@@ -623,6 +629,8 @@ class LocalGPRegressor(RegressorMixin, BaseEstimator):
             raise ValueError(f"n_neighbors_regions must be an integer >= 1, got {self.n_neighbors_regions!r}")
         if self.split not in ("kmeans", "pca"):
             raise ValueError(f"split must be 'kmeans' or 'pca', got {self.split!r}")
+        if self.halo not in ("fixed", "consulting"):
+            raise ValueError(f"halo must be 'fixed' or 'consulting', got {self.halo!r}")
         if self.kernel is not None and not isinstance(self.kernel, Kernel):
             raise ValueError(f"kernel must be a scikit-learn Kernel or None, got {self.kernel!r}; see parse_kernel")
 
@@ -701,7 +709,12 @@ class LocalGPRegressor(RegressorMixin, BaseEstimator):
             slots = order[bounds[label] : bounds[label + 1]]
             slots = slots[labels[slots // k] != label]
             consulting = slots // k
-            if len(consulting) >= halo:  # keep the points that consult it most strongly
+            if self.halo == "consulting":  # all of them, the farthest from the centre cut beyond 2 h
+                if len(consulting) > 2 * self.max_region_size:
+                    d2 = np.sum((X[consulting] - centre) ** 2, axis=1)
+                    consulting = consulting[np.argsort(d2, kind="stable")[: 2 * self.max_region_size]]
+                extra = consulting
+            elif len(consulting) >= halo:  # keep the points that consult it most strongly
                 extra = consulting[np.argsort(-closeness[slots], kind="stable")[:halo]]
             else:  # too few: fill with the other outside points nearest the centre
                 points = KDTree(X) if points is None else points

@@ -206,8 +206,12 @@ class GPTransitionModel(DeltaModel):
                 else:
                     from brl_mujoco.learn.gp import LocalGPRegressor
 
+                    # The consulting halo: a model's few thousand transitions make its cost small,
+                    # and model-based FQI on the mountain car (tests/test_model_based.py) solves at
+                    # episode 4 with it, not within 4 with the fixed one.
                     gp = LocalGPRegressor(k, max_region_size=self.max_region_size, split="pca", optimizer=None,
-                                          normalize_y=False, random_state=self.random_state)  # fmt: skip
+                                          halo="consulting", normalize_y=False,
+                                          random_state=self.random_state)  # fmt: skip
                 self.kernels_.append(k)
                 self.estimators_.append(gp.fit(x, z[:, j]))
         return self
