@@ -143,8 +143,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     ids = [(name, f"brl/{name}{twin}-v0") for name in args.tasks for twin in twins]
     hand = {env_id: {"task": env_id, "controller": "hand-coded", **_rounded(evaluate_controller(env_id))}
             for _, env_id in ids}  # fmt: skip
-    jobs = [(env_id, LEARNER[name], seed, QUICK_EPISODES if args.quick else (args.episodes or EPISODES[name]))
-            for name, env_id in ids for seed in seeds]  # fmt: skip
+    budget = {name: QUICK_EPISODES if args.quick else (args.episodes or EPISODES[name]) for name in args.tasks}
+    jobs = [(env_id, LEARNER[name], seed, budget[name]) for name, env_id in ids for seed in seeds]
     if args.jobs > 1:
         with ProcessPoolExecutor(args.jobs) as pool:
             runs = list(pool.map(train_and_evaluate, *zip(*jobs, strict=True)))
@@ -154,7 +154,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     learned, comparison = [], []
     for name, env_id in ids:
         per_seed = [r for (task, *_), r in zip(jobs, runs, strict=True) if task == env_id]
-        row = {"task": env_id, "controller": LEARNER[name], "episodes": jobs[[j[0] for j in jobs].index(env_id)][3],
+        row = {"task": env_id, "controller": LEARNER[name], "episodes": budget[name],
                "seeds": len(per_seed),
                "success_rate": _median([r["success_rate"] for r in per_seed]),
                "mean_time_to_goal": _median([r["mean_time_to_goal"] for r in per_seed]),

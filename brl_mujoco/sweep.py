@@ -789,8 +789,7 @@ def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None 
 
     table = report.table_md.read_text(encoding="utf-8") if report.table_md else ""
     plots_md = "\n".join(f"![{p.stem}]({p.relative_to(out).as_posix()})" for p in report.plots)
-    lines = [
-        f"# brl_mujoco benchmark results{' (quick)' if quick else ''}", "",
+    provenance = [
         f"- command: `{command}`",
         f"- git commit: `{commit}`" + (" (with uncommitted changes)" if dirty else ""),
         (f"- brl_mujoco {__version__}, Python {sys.version.split()[0]}, {os.cpu_count()} CPUs, "
@@ -800,16 +799,15 @@ def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None 
         f"- wall time this invocation: {report.wall_seconds:.0f} s",
     ]  # fmt: skip
     if sweep.unavailable:
-        lines.append(f"- not in this build's LEARNERS, skipped: {', '.join(sweep.unavailable)}")
+        provenance.append(f"- not in this build's LEARNERS, skipped: {', '.join(sweep.unavailable)}")
     if sweep.description:
-        lines += ["", sweep.description.strip()]
-    lines += ["", "## Results", "", table, "## Learning curves", "", plots_md, ""]
+        provenance += ["", sweep.description.strip()]
+    lines = [f"# brl_mujoco benchmark results{' (quick)' if quick else ''}", "", *provenance,
+             "", "## Results", "", table, "## Learning curves", "", plots_md, ""]  # fmt: skip
     report.results_md = out / "results.md"
     _atomic_write(report.results_md, "\n".join(lines))
-    if readme is not None:
-        # The README gets the provenance, description and table (its plots stay with the sweep).
-        body = lines[2 : lines.index("## Results")] + [table.rstrip(), ""]
-        update_readme(readme, "\n".join(body))
+    if readme is not None:  # the provenance and table; the plots stay with the sweep
+        update_readme(readme, "\n".join([*provenance, "", table]))
     return report
 
 
