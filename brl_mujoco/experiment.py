@@ -49,6 +49,7 @@ class LearnerConfig:
         update_rule: a name in `brl_mujoco.learn.update_rules.UPDATE_RULES`; `update_params` its arguments.
         action_encoding: ``"input"`` (the action's command as an extra input) or ``"per_action"``.
         gamma, iterations_per_episode: discount and fitted-Q iterations after each episode.
+        averaged_fits: the Q-function is the mean of this many latest fits (`FittedQIteration`).
         epsilon, epsilon_decay, min_epsilon: epsilon-greedy exploration, decayed per episode.
         hint_to_goal: number of goal states sampled for NFQ's hint-to-goal (0: off).
         random_episodes: episodes collected with uniformly random actions before learning.
@@ -67,6 +68,7 @@ class LearnerConfig:
     action_encoding: str = "input"
     gamma: float = 0.95
     iterations_per_episode: int = 5
+    averaged_fits: int = 1
     epsilon: float = 0.3
     epsilon_decay: float = 1.0
     min_epsilon: float = 0.0
@@ -289,7 +291,7 @@ class Experiment:
             make_regressor(learner, config.seed, n_inputs, ranges), spec.n_actions, objective="cost",
             update_rule=make_update_rule(learner.update_rule, **learner.update_params), gamma=learner.gamma,
             n_iterations=learner.iterations_per_episode, action_encoding=learner.action_encoding,
-            action_features=spec.actions, hint_states=hints,
+            action_features=spec.actions, hint_states=hints, averaged_fits=learner.averaged_fits,
         )  # fmt: skip
         if learner.model:  # plans in a learned model; self.batch stays real-only
             self.fqi = _model_based(self.fqi, learner.model, spec, config.seed)

@@ -320,6 +320,25 @@ def test_trees_resume_by_replaying_fqi_is_exact(tmp_path):
         exp.close()
 
 
+def test_averaged_nfq_saves_every_averaged_fit_and_loads_the_same_q(tmp_path):
+    """With averaged_fits the policy is several networks; the weights file holds them all."""
+    learner = LearnerConfig("neural", {"hidden_layer_sizes": (5,), "n_epochs": 5, "n_threads": 1},
+                            iterations_per_episode=2, averaged_fits=3)  # fmt: skip
+    config = ExperimentConfig(TASK, learner, episodes=2, seed=0, eval_every=1)
+    run, exp = RunDir.create(tmp_path / "run", config), Experiment(config)
+    while exp.episode < config.episodes:
+        exp.run_episode(snapshot=snapshot_regressors)
+        run.save_episode(exp)
+    assert len(exp.fqi.regressors_) == 3
+    policy = json.loads((tmp_path / "run" / "best_policy" / "policy.json").read_text())
+    assert policy["kind"] == "weights" and len(policy["regressors"]) == len(exp.best_state)
+    _, loaded, _ = RunDir(tmp_path / "run").load_best_policy()
+    starts = exp.spec.evaluation.start_states
+    np.testing.assert_array_equal(loaded.fqi.q_values(starts), best_q_function(exp).q_values(starts))
+    for e in (exp, loaded):
+        e.close()
+
+
 def test_atomic_writes_leave_the_old_file_on_failure(tmp_path, monkeypatch):
     target = tmp_path / "state.json"
     atomic_write_text(target, "old")

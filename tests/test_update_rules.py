@@ -153,3 +153,43 @@ def test_update_reports_each_iteration():
     fqi = FittedQIteration(DecisionTreeRegressor(), 2, objective="cost", n_iterations=3)
     fqi.update(chain_batch(), on_iteration=lambda i, loss: calls.append((i, loss)))
     assert [i for i, _ in calls] == [0, 1, 2] and [loss for _, loss in calls] == fqi.losses_
+
+
+@pytest.mark.parametrize("encoding", ["input", "per_action"])
+def test_averaged_fits_average_targets_and_policy_over_the_latest_fits(encoding):
+    """averaged_fits=2 is Averaged-DQN: every target and the Q-function are the mean of the last
+    two fits, rebuilt here fit by fit with a plain FittedQIteration."""
+    rng = np.random.default_rng(1)
+    obs = rng.integers(0, 6, 60).astype(np.float32)
+    act = rng.integers(0, 2, 60)
+    nxt = np.clip(obs + np.where(act == 1, 1, -1), 0, 6)
+    batch = Batch.from_arrays(obs=obs[:, None], action=act, cost=np.where(nxt == 6, 0.0, 1.0), next_obs=nxt[:, None],
+                              terminal=nxt == 6, truncated=nxt != 6, episode_id=np.arange(60),
+                              step=np.zeros(60, np.int64))  # fmt: skip
+    make = {"regressor": DecisionTreeRegressor(max_depth=2, random_state=0), "n_actions": 2, "objective": "cost",
+            "gamma": 0.9, "action_encoding": encoding}  # fmt: skip
+    averaged = FittedQIteration(**make, n_iterations=4, averaged_fits=2).fit(batch)
+
+    single = FittedQIteration(**make, n_iterations=1)
+    fits: list[list] = []
+
+    def mean_q(x: np.ndarray) -> np.ndarray:
+        if not fits:
+            return np.zeros((len(x), 2))
+        qs = []
+        for fit in fits[-2:]:
+            single.regressors_ = fit
+            qs.append(single.q_values(x))
+        return np.mean(qs, axis=0)
+
+    for _ in range(4):
+        targets = q_learning(batch, mean_q(batch.next_obs.astype(float)), 0.9, True)
+        fits.append(single._fit_regressors(batch.obs.astype(float), batch.action, targets))
+    x = np.arange(7, dtype=float)[:, None]
+    np.testing.assert_allclose(averaged.q_values(x), mean_q(x))
+    assert len(averaged.regressors_) == 2 * averaged.regressors_per_fit
+    # Depth-2 trees cannot fit the 6-step chain: the averaged Q differs from the last fit alone.
+    single.regressors_ = fits[-1]
+    assert not np.allclose(averaged.q_values(x), single.q_values(x))
+    with pytest.raises(ValueError, match="averaged_fits"):
+        FittedQIteration(**make, averaged_fits=0)

@@ -11,6 +11,13 @@ Actions are discrete. They reach the regressor in one of two ways:
   values, as CLS2's 3-20-20-1 mountain-car net takes the force as its third input);
 - ``action_encoding="per_action"``: one regressor per action over the state (CLS2's GP
   controller).
+
+With ``averaged_fits=k > 1`` the Q-function is the mean of the last k fits, for the targets as
+well as the policy (Averaged-DQN, Anschel, Baram and Shimkin 2017). A fresh refit is a noisy
+estimate of the backup; now and then a neural fit goes wrong everywhere, and a greedy policy read
+off it alone fails from every start (NFQ on the mountain car: test costs jumping from 28 to 300 or
+1000 late in a run). Averaging divides the noise's variance by about k, at the price of slower
+propagation: each average carries k - 1 older, less propagated fits.
 """
 
 from __future__ import annotations
@@ -41,12 +48,19 @@ class FittedQIteration:
         action_features: (n_actions, k) features of each action for ``"input"``; one-hot if None.
         hint_states: goal states for Riedmiller's hint-to-goal: passed, encoded with every
             action, as the regressor's ``hint_to_goal`` parameter (regressors that have one).
+        averaged_fits: how many of the latest fits the Q-function averages (module docstring).
+
+    Attributes:
+        regressors_: the fitted regressors of the last `averaged_fits` fits, oldest first, each
+            fit one regressor (``"input"``) or one per action (``"per_action"``); a flat list, so
+            that it saves and loads as one. None before the first fit.
     """
 
     def __init__(self, regressor: Any, n_actions: int, *, objective: Literal["cost", "reward"],
                  update_rule: UpdateRule = q_learning, gamma: float = 0.95, n_iterations: int = 5,
                  action_encoding: Literal["input", "per_action"] = "input",
-                 action_features: np.ndarray | None = None, hint_states: np.ndarray | None = None):  # fmt: skip
+                 action_features: np.ndarray | None = None, hint_states: np.ndarray | None = None,
+                 averaged_fits: int = 1):  # fmt: skip
         if objective not in ("cost", "reward"):
             raise ValueError(f"objective must be 'cost' or 'reward', got {objective!r}")
         if action_encoding not in ("input", "per_action"):
@@ -57,6 +71,8 @@ class FittedQIteration:
             raise ValueError(f"gamma must be a number in [0, 1], got {gamma!r}")
         if isinstance(n_iterations, bool) or not isinstance(n_iterations, int) or n_iterations < 1:
             raise ValueError(f"n_iterations must be an integer >= 1, got {n_iterations!r}")
+        if isinstance(averaged_fits, bool) or not isinstance(averaged_fits, int) or averaged_fits < 1:
+            raise ValueError(f"averaged_fits must be an integer >= 1, got {averaged_fits!r}")
         self.regressor = regressor
         self.n_actions = int(n_actions)
         self.objective = objective
@@ -71,13 +87,19 @@ class FittedQIteration:
             raise ValueError(f"action_features must have {n_actions} rows, got shape {features.shape}")
         self.action_features = features
         self.hint_states = None if hint_states is None else np.asarray(hint_states, dtype=float)
-        self.regressors_: list[Any] | None = None  # fitted: one, or one per action
+        self.averaged_fits = averaged_fits
+        self.regressors_: list[Any] | None = None
         self.losses_: list[float] = []  # mean squared Bellman residual after each iteration
         self.n_updates_ = 0
 
     @property
     def minimize(self) -> bool:
         return self.objective == "cost"
+
+    @property
+    def regressors_per_fit(self) -> int:
+        """Regressors one fit makes: 1 (``"input"``) or one per action."""
+        return 1 if self.action_encoding == "input" else self.n_actions
 
     def encode(self, obs: np.ndarray, actions: np.ndarray) -> np.ndarray:
         """Regressor inputs [state, action features] for ``action_encoding="input"``."""
@@ -94,7 +116,8 @@ class FittedQIteration:
         return self._predict(obs, return_std=False)[0]
 
     def q_std(self, obs: np.ndarray) -> np.ndarray | None:
-        """Predictive standard deviation of Q(s, a) (GP regressors), or None."""
+        """Predictive standard deviation of Q(s, a) (GP regressors; with `averaged_fits`, the fits'
+        mean), or None."""
         if self.regressors_ is None or not _supports_std(self.regressors_[0]):
             return None
         return self._predict(np.asarray(obs, dtype=float), return_std=True)[1]
@@ -107,16 +130,26 @@ class FittedQIteration:
         return q.argmin(axis=1) if self.minimize else q.argmax(axis=1)
 
     def _predict(self, obs: np.ndarray, return_std: bool) -> tuple[np.ndarray, np.ndarray | None]:
+        """Q (and its std) averaged over the fits in `regressors_`."""
+        per_fit = self.regressors_per_fit
+        fits = [self.regressors_[i : i + per_fit] for i in range(0, len(self.regressors_), per_fit)]
+        if len(fits) == 1:
+            return self._predict_fit(fits[0], obs, return_std)
+        outs = [self._predict_fit(regs, obs, return_std) for regs in fits]
+        q = np.mean([q for q, _ in outs], axis=0)
+        return q, (np.mean([std for _, std in outs], axis=0) if return_std else None)
+
+    def _predict_fit(self, regressors: list[Any], obs: np.ndarray, return_std: bool) -> tuple[np.ndarray, np.ndarray | None]:
         m = len(obs)
         if self.action_encoding == "input":
             actions = np.repeat(np.arange(self.n_actions)[None], m, axis=0).ravel()
             x = self.encode(np.repeat(obs, self.n_actions, axis=0), actions)
-            out = self.regressors_[0].predict(x, return_std=True) if return_std else (self.regressors_[0].predict(x), None)
+            out = regressors[0].predict(x, return_std=True) if return_std else (regressors[0].predict(x), None)
             q = np.asarray(out[0]).reshape(m, self.n_actions)
             std = None if out[1] is None else np.asarray(out[1]).reshape(m, self.n_actions)
             return q, std
         q, std = np.empty((m, self.n_actions)), np.empty((m, self.n_actions))
-        for a, reg in enumerate(self.regressors_):
+        for a, reg in enumerate(regressors):
             if return_std:
                 q[:, a], std[:, a] = reg.predict(obs, return_std=True)
             else:
@@ -145,7 +178,9 @@ class FittedQIteration:
         obs = batch.obs.astype(float)
         for i in range(self.n_iterations if n_iterations is None else n_iterations):
             targets = self.update_rule(batch, self.q_values(batch.next_obs), self.gamma, self.minimize)
-            self.regressors_ = self._fit_regressors(obs, batch.action, targets)
+            keep = (self.averaged_fits - 1) * self.regressors_per_fit  # regressors of the older fits kept
+            older = self.regressors_[-keep:] if keep and self.regressors_ is not None else []
+            self.regressors_ = older + self._fit_regressors(obs, batch.action, targets)
             fitted = self.q_values(obs)[np.arange(len(batch)), batch.action]
             self.losses_.append(float(np.mean((fitted - targets) ** 2)))
             self.n_updates_ += 1
