@@ -1,8 +1,8 @@
 """Learning benchmark (issue 3): our fitted-Q learners vs MushroomRL and d3rlpy on the same batch; prints JSON.
 
 Part 1, ours. For each task (``brl/MountainCar-v0``, ``brl/MountainCarStochastic-v0``,
-``brl/CartPoleBalance-v0``), learner (``nfq``, ``nfq-qbatch``, ``nfq-watkins``, ``trees``; their
-configs are read from `brl_mujoco.experiment.LEARNERS` when the run starts) and seed, one
+``brl/CartPoleBalance-v0``), learner (``nfq``, ``nfq-qbatch``, ``nfq-qbatch-averaged``,
+``nfq-watkins``, ``trees``; their configs are read from `brl_mujoco.experiment.LEARNERS` when the run starts) and seed, one
 growing-batch `Experiment` with an evaluation on the task's fixed start states after every
 episode. Per run: episodes and simulated interaction seconds until the first evaluation that
 reached X+ from every start (``solved``), the best mean test cost and its success rate, the final
@@ -52,7 +52,7 @@ from typing import Any, BinaryIO
 import numpy as np
 
 TASKS = ("brl/MountainCar-v0", "brl/MountainCarStochastic-v0", "brl/CartPoleBalance-v0")
-OURS = ("nfq", "nfq-qbatch", "nfq-watkins", "trees")
+OURS = ("nfq", "nfq-qbatch", "nfq-qbatch-averaged", "nfq-watkins", "trees")
 PEERS = ("mushroom-fqi", "d3rlpy-nfq", "d3rlpy-dqn")
 PEER_SERVER = Path(__file__).resolve().parent / "peers" / "server.py"
 DEFAULT_PEERS_PYTHON = "/tmp/peers-venv/bin/python"
