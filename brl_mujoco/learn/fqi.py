@@ -139,7 +139,9 @@ class FittedQIteration:
         q = np.mean([q for q, _ in outs], axis=0)
         return q, (np.mean([std for _, std in outs], axis=0) if return_std else None)
 
-    def _predict_fit(self, regressors: list[Any], obs: np.ndarray, return_std: bool) -> tuple[np.ndarray, np.ndarray | None]:
+    def _predict_fit(
+        self, regressors: list[Any], obs: np.ndarray, return_std: bool
+    ) -> tuple[np.ndarray, np.ndarray | None]:
         m = len(obs)
         if self.action_encoding == "input":
             actions = np.repeat(np.arange(self.n_actions)[None], m, axis=0).ravel()
