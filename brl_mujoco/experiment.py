@@ -96,7 +96,8 @@ LEARNERS: dict[str, LearnerConfig] = {
     "nfq-qbatch": LearnerConfig("neural", _NFQ, "q_batch", hint_to_goal=100, epsilon=0.1),
     # The same, its Q-function the mean of the last 5 fits (FittedQIteration's averaged_fits): on the
     # mountain car (seeds 0 and 1, 20 episodes) no late collapse (test cost <= 34 from episode 13 on,
-    # against 300-400 without), but solved at episodes 10 and 15 instead of 5 and 3.
+    # against 300-400 without), but slower to solve (benchmarks/learners.py, 5 seeds: median 10
+    # episodes against 6).
     "nfq-qbatch-averaged": LearnerConfig("neural", _NFQ, "q_batch", hint_to_goal=100, epsilon=0.1, averaged_fits=5),
     "nfq-watkins": LearnerConfig("neural", _NFQ, "watkins_q_lambda", {"lam": 0.8}, hint_to_goal=100, epsilon=0.1),
     "trees": LearnerConfig(
