@@ -2,9 +2,9 @@
 
 Part 1, ours. For each task (``brl/MountainCar-v0``, ``brl/MountainCarStochastic-v0``,
 ``brl/CartPoleBalance-v0``), learner (``nfq``, ``nfq-qbatch``, ``nfq-qbatch-averaged``,
-``nfq-watkins``, ``trees``; their configs are read from `brl_mujoco.experiment.LEARNERS` when the run starts) and seed, one
-growing-batch `Experiment` with an evaluation on the task's fixed start states after every
-episode. Per run: episodes and simulated interaction seconds until the first evaluation that
+``nfq-watkins``, ``trees``; their configs are read from `brl_mujoco.experiment.LEARNERS` when
+the run starts) and seed, one growing-batch `Experiment` with an evaluation on the task's fixed
+start states after every episode. Per run: episodes and simulated interaction seconds until the first evaluation that
 reached X+ from every start (``solved``), the best mean test cost and its success rate, the final
 success rate, the largest later degradation of the test cost relative to the best
 (``(cost_k - best) / best`` over evaluations after the best; the target is <= 1%), wall-clock
