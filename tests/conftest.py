@@ -6,7 +6,7 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before dm_control is imported anywhere
 
-import brl_mujoco  # noqa: E402  (registers the ids)
+import brl_mujoco  # registers the ids
 
 
 def all_ids() -> list[str]:

@@ -87,7 +87,7 @@ def test_mountain_car_matches_cls2_equation():
         start = [rng.uniform(-1.0, 0.4), rng.uniform(-1.5, 1.5)]
         actions = rng.integers(0, 2, 60)
         forces = np.array([-4.0, 4.0])[actions]
-        states, env = simulate("brl/MountainCar-v0", start, actions)
+        states, _ = simulate("brl/MountainCar-v0", start, actions)
         n = len(states)
         ref = integrate(mountain_car_ode, start, forces[:n], 0.05)
         worst_pos = max(worst_pos, np.abs(states[:, 0] - ref[:n, 0]).max())
@@ -135,7 +135,7 @@ def test_cartpole_matches_sutton_barto_equations():
     for _ in range(10):
         start = [rng.uniform(-0.5, 0.5), rng.uniform(-1, 1), rng.uniform(-0.5, 0.5), rng.uniform(-1, 1)]
         actions = rng.integers(0, 2, 100)
-        env_states, env = simulate("brl/CartPoleBalance-v0", start, actions)
+        env_states, _ = simulate("brl/CartPoleBalance-v0", start, actions)
         n = len(env_states)  # qpos = (slider, hinge), qvel = (slider, hinge)
         ref = integrate(cartpole_ode, start, np.array([-10.0, 10.0])[actions[:n]], 0.02)
         got = env_states[:, [1, 3, 0, 2]]

@@ -23,7 +23,7 @@ def rollout(env, seed, n=60, action_seed=0):
     rng = np.random.default_rng(action_seed)
     out = [obs]
     for _ in range(n):
-        obs, reward, terminated, truncated, info = env.step(int(rng.integers(env.action_space.n)))
+        obs, _, terminated, truncated, _ = env.step(int(rng.integers(env.action_space.n)))
         out.append(obs)
         if terminated or truncated:
             obs, _ = env.reset()
@@ -74,10 +74,10 @@ def test_stochastic_twin_differs_and_is_reproducible(env_id):
 def test_info_and_episode_end_mountain_car():
     env = gym.make("brl/MountainCar-v0")
     env.reset(options={"initial_state": [0.69, 1.0]})
-    obs, reward, terminated, truncated, info = env.step(1)
+    _, reward, terminated, truncated, info = env.step(1)
     assert info["entered"] == "goal" and terminated and not truncated and info["cost"] == 0.0 and reward == 0.0
     env.reset(options={"initial_state": [-1.19, -1.5]})
-    obs, reward, terminated, truncated, info = env.step(0)
+    _, reward, terminated, truncated, info = env.step(0)
     assert info["entered"] == "failure" and terminated and info["cost"] == 1.0
     env.reset(options={"initial_state": [-0.5, 0.0]})
     steps = 0
@@ -129,9 +129,9 @@ def test_bad_initial_states_are_refused(state, error, match):
 @pytest.mark.parametrize("corruption", ["nan", "huge"])
 def test_diverging_simulation_ends_the_episode_with_a_flag(corruption):
     env = gym.make("brl/CartPoleSwingup-v0").unwrapped
-    obs, _ = env.reset(seed=0)
+    env.reset(seed=0)
     env.physics.data.qvel[:] = np.nan if corruption == "nan" else 1e30
-    obs2, reward, terminated, truncated, info = env.step(0)
+    obs2, reward, terminated, _, info = env.step(0)
     assert info["diverged"] and terminated and info["entered"] == "failure"
     assert np.all(np.isfinite(obs2)) and reward == -env.task_spec.failure_cost
     if corruption == "huge":
@@ -183,7 +183,7 @@ def test_render_rgb_array_if_gl_available():
     env.reset(seed=0)
     try:
         frame = env.render()
-    except Exception as e:  # no GL backend on this machine: rendering is optional
+    except Exception as e:  # noqa: BLE001  (no GL backend raises differently per backend; rendering is optional)
         pytest.skip(f"no GL backend: {e}")
     assert frame.shape == (240, 320, 3) and frame.std() > 0
 

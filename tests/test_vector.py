@@ -62,9 +62,9 @@ def test_per_environment_seeding():
 def test_next_step_autoreset():
     venv = make("brl/MountainCar-v0", 2)
     venv.reset(options={"initial_state": [[0.69, 1.0], [-0.5, 0.0]]})
-    obs, reward, terminated, truncated, info = venv.step(np.array([1, 1]))
+    _, _, terminated, _, info = venv.step(np.array([1, 1]))
     assert terminated.tolist() == [True, False] and info["entered"].tolist() == [1, 0]
-    obs, reward, terminated, truncated, _ = venv.step(np.array([1, 1]))
+    obs, reward, terminated, _, _ = venv.step(np.array([1, 1]))
     # Copy 0 was reset on this step: a fresh start from the training distribution, no reward.
     assert reward[0] == 0.0 and not terminated[0] and -0.75 <= obs[0, 0] <= -0.25
     assert reward[1] == -0.01
@@ -73,7 +73,7 @@ def test_next_step_autoreset():
 def test_same_step_autoreset_returns_final_obs():
     venv = make("brl/MountainCar-v0", 2, autoreset_mode=AutoresetMode.SAME_STEP)
     venv.reset(seed=0, options={"initial_state": [[0.69, 1.0], [-0.5, 0.0]]})
-    obs, reward, terminated, _, info = venv.step(np.array([1, 1]))
+    obs, _, terminated, _, info = venv.step(np.array([1, 1]))
     assert terminated[0] and info["final_obs"][0, 0] >= 0.7 and obs[0, 0] < 0
     assert np.isnan(info["final_obs"][1]).all()
 
@@ -108,5 +108,5 @@ def test_diverging_copy_is_flagged():
     venv = make("brl/CartPoleSwingup-v0", 4, n_threads=2)
     venv.reset(seed=0)
     venv.unwrapped._chunks[1].qvel[0] = np.nan  # copy 2 (first of the second chunk) breaks down
-    obs, reward, terminated, _, info = venv.step(np.zeros(4, dtype=int))
+    obs, _, terminated, _, info = venv.step(np.zeros(4, dtype=int))
     assert info["diverged"][2] and terminated[2] and np.all(np.isfinite(obs))
