@@ -5,6 +5,8 @@ model), our dm_control `Environment.step`, our Gymnasium `step`, the same dm_con
 through Shimmy's `DmControlCompatibilityV0`, and the vector environment at 64 and 1000
 copies against `mujoco.rollout` on the same model (the same number of substeps per control
 step, its thread pool on every core). Ratios are what to read: the machines are noisy.
+``physics_step_us`` is our `Physics.step` alone (mj_step plus the domain's substep work, which
+every path pays) and ``added_over_physics_us`` what each API adds on top of it.
 
 Targets (issue 2): gym / dm_control <= 1.05, gym / shimmy <= 0.8, vector / rollout >= 0.5 at
 1000 copies. Usage: ``python benchmarks/env_speed.py [--steps N] [--quick]``.
@@ -57,12 +59,36 @@ def step_time(step, reset, actions: np.ndarray) -> float:
     return total
 
 
+def vector_speed(env_id: str, model: mujoco.MjModel, n_sub: int, size: int) -> dict:
+    """Our vector environment's control steps per second at `size` copies, against `mujoco.rollout`."""
+    n_actions = brl_mujoco.get_spec(env_id).n_actions
+    venv = gym.make_vec(env_id, num_envs=size, vectorization_mode="vector_entry_point")
+    venv.reset(seed=0)
+    acts = np.random.default_rng(0).integers(0, n_actions, (20, size))
+    ours_sps = 20 * size / best_of(lambda: [venv.step(a) for a in acts])
+    threads = os.cpu_count() or 1
+    datas = [mujoco.MjData(model) for _ in range(threads)]
+    state = np.zeros((size, mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS)))
+    mujoco.mj_getState(model, datas[0], state[0], mujoco.mjtState.mjSTATE_FULLPHYSICS)
+    state[:] = state[0]
+    ctrl = np.zeros((size, n_sub, model.nu))
+    with rollout.Rollout(nthread=threads) as pool:
+        rollout_sps = 20 * size / best_of(lambda: [pool.rollout(model, datas, state, ctrl) for _ in range(20)])
+    return {
+        "vector_steps_per_s": round(ours_sps), "rollout_steps_per_s": round(rollout_sps),
+        "vector_over_rollout": round(ours_sps / rollout_sps, 3),
+    }  # fmt: skip
+
+
 def measure(env_id: str, n: int, vector_sizes: tuple[int, ...], repeats: int = 15) -> dict:
     spec = brl_mujoco.get_spec(env_id)
     model = mujoco.MjModel.from_xml_path(str(asset_path(get_domain(spec.domain).MODEL)))
     n_sub = round(spec.control_period / model.opt.timestep)
     data = mujoco.MjData(model)
     raw = best_of(lambda: [mujoco.mj_step(model, data, n_sub) for _ in range(n)], repeats) / n
+    # Our Physics.step: the substeps every path below pays (mj_step plus any domain substep work).
+    physics = get_domain(spec.domain).Physics.from_xml_path(str(asset_path(get_domain(spec.domain).MODEL)))
+    physics_step = best_of(lambda: [physics.step(n_sub) for _ in range(n)], repeats) / n
 
     from shimmy.dm_control_compatibility import DmControlCompatibilityV0
 
@@ -85,32 +111,23 @@ def measure(env_id: str, n: int, vector_sizes: tuple[int, ...], repeats: int = 1
             best[name] = min(best[name], step_time(step, reset, actions) / n)
     dm, ours, shimmy = best["dm_control"], best["gymnasium"], best["shimmy"]
 
-    vector = {}
-    for size in vector_sizes:
-        venv = gym.make_vec(env_id, num_envs=size, vectorization_mode="vector_entry_point")
-        venv.reset(seed=0)
-        acts = np.random.default_rng(0).integers(0, spec.n_actions, (20, size))
-        ours_sps = 20 * size / best_of(lambda: [venv.step(a) for a in acts])
-        threads = os.cpu_count() or 1
-        datas = [mujoco.MjData(model) for _ in range(threads)]
-        state = np.zeros((size, mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_FULLPHYSICS)))
-        mujoco.mj_getState(model, data, state[0], mujoco.mjtState.mjSTATE_FULLPHYSICS)
-        state[:] = state[0]
-        ctrl = np.zeros((size, n_sub, model.nu))
-        with rollout.Rollout(nthread=threads) as pool:
-            rollout_sps = 20 * size / best_of(lambda: [pool.rollout(model, datas, state, ctrl) for _ in range(20)])
-        vector[str(size)] = {
-            "vector_steps_per_s": round(ours_sps), "rollout_steps_per_s": round(rollout_sps),
-            "vector_over_rollout": round(ours_sps / rollout_sps, 3),
-        }  # fmt: skip
+    vector = {str(size): vector_speed(env_id, model, n_sub, size) for size in vector_sizes}
     return {
         "substeps_per_control_step": n_sub,
         "raw_mj_step_us": round(raw * 1e6, 1),
+        "physics_step_us": round(physics_step * 1e6, 1),
         "dm_control_step_us": round(dm * 1e6, 1),
         "gymnasium_step_us": round(ours * 1e6, 1),
         "shimmy_step_us": round(shimmy * 1e6, 1),
         "gym_over_dm_control": round(ours / dm, 3),
         "gym_over_shimmy": round(ours / shimmy, 3),
+        # What each API adds to the shared physics step: the adapters' own cost, which the
+        # ratios above dilute (gym / shimmy <= 0.8 needs physics + ours <= 4 x Shimmy's extra).
+        "added_over_physics_us": {
+            "dm_control": round((dm - physics_step) * 1e6, 1),
+            "gymnasium": round((ours - physics_step) * 1e6, 1),
+            "shimmy": round((shimmy - physics_step) * 1e6, 1),
+        },
         "vector": vector,
     }
 
