@@ -241,15 +241,18 @@ class PeerClient:
         self._log.close()
 
 
-def peer_params(learner: str, quick: bool) -> dict[str, Any]:
-    """The peers' settings: theirs where they have examples, documented in peers/README.md; ours not copied."""
+def peer_params(learner: str, quick: bool, episodes: int) -> dict[str, Any]:
+    """The peers' settings for a batch of `episodes` episodes (documented in peers/README.md; ours not copied)."""
     from brl_mujoco.experiment import LEARNERS
 
     if learner == "mushroom-fqi":
-        # The policy size of our `trees` learner (read at run time), so evaluation times compare;
-        # 20 iterations as in MushroomRL's car-on-hill FQI figure (BENCHMARKS.md section 4).
-        trees = {k: v for k, v in LEARNERS["trees"].regressor_params.items() if k not in ("n_jobs", "random_state")}
-        return {"n_iterations": 20, "trees": {"n_jobs": 1, **trees}}
+        # The policy size of our `trees` learner (read at run time), so evaluation times compare, and
+        # as many fitted-Q iterations as that learner has run by episode k of its growing batch: with
+        # a fixed 20 (MushroomRL's car-on-hill figure) the value of the goal cannot reach states more
+        # than 20 steps from it, and measured here MushroomRL then never solved (best success 0.38).
+        trees = LEARNERS["trees"]
+        params = {k: v for k, v in trees.regressor_params.items() if k not in ("n_jobs", "random_state")}
+        return {"n_iterations": trees.iterations_per_episode * episodes, "trees": {"n_jobs": 1, **params}}
     steps = 1000 if quick else 10000
     config: dict[str, Any] = {"learning_rate": 1e-3, "batch_size": 256}
     if learner == "d3rlpy-dqn":
@@ -277,9 +280,9 @@ def run_peers(task: str, ours: dict[str, Any], python: str, args: argparse.Names
         out["versions"] = client.call({"cmd": "load", "path": ours["saved_batch"]})["versions"]
         policy = GreedyPolicy(client.q_costs)
         for learner in args.peers:
-            params = peer_params(learner, args.quick)
             rows = []
             for k in range(1, batch.n_episodes + 1):
+                params = peer_params(learner, args.quick, k)
                 reply = client.call({"cmd": "train", "learner": learner, "episodes": k, "gamma": gamma,
                                      "seed": ours["seed"], "params": params})  # fmt: skip
                 t = time.perf_counter()
@@ -288,6 +291,9 @@ def run_peers(task: str, ours: dict[str, Any], python: str, args: argparse.Names
                              "train_wall_s": reply["train_seconds"], "evaluation_wall_s": time.perf_counter() - t,
                              "mean_test_cost": res.mean_test_cost, "success_rate": res.success_rate,
                              "solved": res.solved})  # fmt: skip
+                print(f"[learners] peer {learner} on {k} episodes: success {res.success_rate:.3f}, "
+                      f"cost {res.mean_test_cost:.2f}, trained in {reply['train_seconds']:.1f} s", file=sys.stderr,
+                      flush=True)  # fmt: skip
             solved = next((r for r in rows if r["solved"]), None)
             costs = [r["mean_test_cost"] for r in rows]
             deg = later_degradation(costs)
@@ -317,6 +323,8 @@ def run_peers(task: str, ours: dict[str, Any], python: str, args: argparse.Names
                     entry["mushroom_core_evaluate"]["ours_trees_evaluation_wall_s"] = ours_trees_eval_s
                     entry["mushroom_core_evaluate"]["ratio_ours_over_mushroom"] = ours_trees_eval_s / per_1000
             out[learner] = entry
+            # The peers' part runs for about an hour on 2 cores: what is done survives an interruption.
+            Path(workdir, "peers-partial.json").write_text(json.dumps(out, indent=2, default=_json_default))
     finally:
         client.close()
         evaluator.close()
@@ -360,7 +368,8 @@ def targets(summary: dict[str, Any], peers: dict[str, Any]) -> dict[str, Any]:
 def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="2 seeds, 5 episodes, shorter peer training")
-    parser.add_argument("--seeds", type=int, help="number of seeds (0..n-1); default 5, quick 2")
+    parser.add_argument("--seeds", type=int, help="number of seeds; default 5, quick 2")
+    parser.add_argument("--first-seed", type=int, default=0, help="seeds first..first+n-1 (to split runs across machines)")
     parser.add_argument("--episodes", type=int, help="episodes per run; default 20, quick 5")
     parser.add_argument("--tasks", nargs="+", default=list(TASKS))
     parser.add_argument("--learners", nargs="+", default=list(OURS))
@@ -368,9 +377,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--peer-tasks", nargs="*", default=["brl/MountainCar-v0"])
     parser.add_argument("--batch-learner", default="nfq-qbatch", help="whose final batch (first seed) the peers get")
     parser.add_argument("--peers-python", default=DEFAULT_PEERS_PYTHON, help="the peers' virtualenv's python")
-    parser.add_argument(
-        "--mushroom-starts", type=int, help="starts for MushroomRL's Core.evaluate; default 1000, quick 100"
-    )
+    # One episode at a time, MushroomRL needs about 0.2 s a start here: all 1000 would add half an hour.
+    parser.add_argument("--mushroom-starts", type=int, default=100,
+                        help="starts for MushroomRL's Core.evaluate, its time scaled to all of them (default 100)")  # fmt: skip
     parser.add_argument("--jobs", type=int, default=1, help="runs in parallel processes")
     parser.add_argument("--budget-s", type=float, help="start no new run of ours after this many seconds")
     parser.add_argument("--workdir", help="where batches and the peer log go (default: a temporary folder)")
@@ -379,17 +388,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     args = parser.parse_args(argv)
     n_seeds = args.seeds or (2 if args.quick else 5)
     episodes = args.episodes or (5 if args.quick else 20)
-    if args.mushroom_starts is None:
-        args.mushroom_starts = 100 if args.quick else 1000
     workdir = args.workdir or tempfile.mkdtemp(prefix="brl-learners-")
     os.makedirs(workdir, exist_ok=True)
     started = time.perf_counter()
 
     # Seed-major order: with a budget, every (task, learner) gets its first seeds before any its later ones.
-    jobs = [(task, learner, seed) for seed in range(n_seeds) for task in args.tasks for learner in args.learners]
+    seeds = range(args.first_seed, args.first_seed + n_seeds)
+    jobs = [(task, learner, seed) for seed in seeds for task in args.tasks for learner in args.learners]
     runs: list[dict[str, Any]] = []
     skipped: list[list[Any]] = []
-    saving = {(t, args.batch_learner, 0) for t in args.peer_tasks}
+    saving = {(t, args.batch_learner, seeds[0]) for t in args.peer_tasks}
 
     def save_path(job: tuple[str, str, int]) -> str | None:
         return (
@@ -429,15 +437,15 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     peers: dict[str, Any] = {}
     for task in args.peer_tasks if args.peers else []:
         ours = next(
-            (r for r in ok if r["task"] == task and r["learner"] == args.batch_learner and r["seed"] == 0), None
+            (r for r in ok if r["task"] == task and r["learner"] == args.batch_learner and r["seed"] == seeds[0]), None
         )
         if ours is None:
-            peers[task] = {"error": f"no finished {args.batch_learner} seed-0 run on {task} to take the batch from"}
+            peers[task] = {"error": f"no finished {args.batch_learner} seed-{seeds[0]} run on {task} to take the batch from"}
             continue
         if not Path(args.peers_python).exists():
             peers[task] = {"error": f"no peers interpreter at {args.peers_python}; run benchmarks/peers/setup.sh"}
             continue
-        trees = next((r for r in ok if r["task"] == task and r["learner"] == "trees" and r["seed"] == 0), None)
+        trees = next((r for r in ok if r["task"] == task and r["learner"] == "trees" and r["seed"] == seeds[0]), None)
         try:
             p = run_peers(task, ours, args.peers_python, args, workdir, trees and trees["one_evaluation_wall_s"])
         except Exception as e:  # noqa: BLE001
@@ -453,7 +461,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         for r in ok:
             r.pop("curve", None)
     result = {
-        "benchmark": "learners", "mode": "quick" if args.quick else "full", "seeds": n_seeds, "episodes": episodes,
+        "benchmark": "learners", "mode": "quick" if args.quick else "full", "seeds": list(seeds), "episodes": episodes,
         "learner_configs": {name: dataclasses.asdict(experiment.LEARNERS[name]) for name in args.learners},
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform(),
                     "load_average_at_end": list(os.getloadavg())},
