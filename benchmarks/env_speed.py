@@ -82,12 +82,15 @@ def vector_speed(env_id: str, model: mujoco.MjModel, n_sub: int, size: int) -> d
 
 def measure(env_id: str, n: int, vector_sizes: tuple[int, ...], repeats: int = 15) -> dict:
     spec = brl_mujoco.get_spec(env_id)
-    model = mujoco.MjModel.from_xml_path(str(asset_path(get_domain(spec.domain).MODEL)))
+    domain = get_domain(spec.domain)
+    model_path = str(asset_path(domain.MODEL))
+    model = mujoco.MjModel.from_xml_path(model_path)
     n_sub = round(spec.control_period / model.opt.timestep)
     data = mujoco.MjData(model)
     raw = best_of(lambda: [mujoco.mj_step(model, data, n_sub) for _ in range(n)], repeats) / n
-    # Our Physics.step: the substeps every path below pays (mj_step plus any domain substep work).
-    physics = get_domain(spec.domain).Physics.from_xml_path(str(asset_path(get_domain(spec.domain).MODEL)))
+    # Our Physics.step: the substeps every path below pays (mj_step plus any domain substep work). A
+    # model of its own: the mountain car's substep rewrites its model's constraint data.
+    physics = domain.Physics.from_xml_path(model_path)
     physics_step = best_of(lambda: [physics.step(n_sub) for _ in range(n)], repeats) / n
 
     from shimmy.dm_control_compatibility import DmControlCompatibilityV0

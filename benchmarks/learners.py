@@ -434,18 +434,19 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             if mine:
                 summary.setdefault(task, {})[learner] = summarize(mine)
 
+    def first_seed_run(task: str, learner: str) -> dict[str, Any] | None:
+        return next((r for r in ok if (r["task"], r["learner"], r["seed"]) == (task, learner, seeds[0])), None)
+
     peers: dict[str, Any] = {}
     for task in args.peer_tasks if args.peers else []:
-        ours = next(
-            (r for r in ok if r["task"] == task and r["learner"] == args.batch_learner and r["seed"] == seeds[0]), None
-        )
+        ours = first_seed_run(task, args.batch_learner)
         if ours is None:
             peers[task] = {"error": f"no finished {args.batch_learner} seed-{seeds[0]} run on {task} to take the batch from"}
             continue
         if not Path(args.peers_python).exists():
             peers[task] = {"error": f"no peers interpreter at {args.peers_python}; run benchmarks/peers/setup.sh"}
             continue
-        trees = next((r for r in ok if r["task"] == task and r["learner"] == "trees" and r["seed"] == seeds[0]), None)
+        trees = first_seed_run(task, "trees")
         try:
             p = run_peers(task, ours, args.peers_python, args, workdir, trees and trees["one_evaluation_wall_s"])
         except Exception as e:  # noqa: BLE001
