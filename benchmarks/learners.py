@@ -4,7 +4,8 @@ Part 1, ours. For each task (``brl/MountainCar-v0``, ``brl/MountainCarStochastic
 ``brl/CartPoleBalance-v0``), learner (``nfq``, ``nfq-qbatch``, ``nfq-qbatch-averaged``,
 ``nfq-watkins``, ``trees``; their configs are read from `brl_mujoco.experiment.LEARNERS` when
 the run starts) and seed, one growing-batch `Experiment` with an evaluation on the task's fixed
-start states after every episode. Per run: episodes and simulated interaction seconds until the first evaluation that
+start states after every episode (on the 20 ms cart-pole, each learner's ``-cartpole`` entry, `TASK_VARIANT`,
+for 60 episodes, `TASK_EPISODES`). Per run: episodes and simulated interaction seconds until the first evaluation that
 reached X+ from every start (``solved``), the best mean test cost and its success rate, the final
 success rate, the largest later degradation of the test cost relative to the best
 (``(cost_k - best) / best`` over evaluations after the best; the target is <= 1%), wall-clock
@@ -54,6 +55,12 @@ import numpy as np
 TASKS = ("brl/MountainCar-v0", "brl/MountainCarStochastic-v0", "brl/CartPoleBalance-v0")
 OURS = ("nfq", "nfq-qbatch", "nfq-qbatch-averaged", "nfq-watkins", "trees")
 PEERS = ("mushroom-fqi", "d3rlpy-nfq", "d3rlpy-dqn")
+#: Tasks whose learners run as a LEARNERS variant: on the 20 ms cart-pole cycle each learner runs as its
+#: ``-cartpole`` entry (gamma 0.98, no hint-to-goal; the reason is at those entries in experiment.py).
+TASK_VARIANT = {"brl/CartPoleBalance-v0": "-cartpole"}
+#: Episode budgets other than the default 20 (``--episodes`` overrides every task's): NFQ needs 50-60
+#: episodes to balance the cart-pole, and fewer than 20 to solve the mountain car.
+TASK_EPISODES = {"brl/CartPoleBalance-v0": 60}
 PEER_SERVER = Path(__file__).resolve().parent / "peers" / "server.py"
 DEFAULT_PEERS_PYTHON = "/tmp/peers-venv/bin/python"
 NOT_REACHED = 1e18  # stands for "never solved" inside quantiles
@@ -108,6 +115,11 @@ class TimedEvaluator:
         self.evaluator.close()
 
 
+def learner_config_name(task: str, learner: str) -> str:
+    """The `LEARNERS` entry that `learner` runs as on `task` (`TASK_VARIANT`)."""
+    return learner + TASK_VARIANT.get(task, "")
+
+
 def run_ours(task: str, learner: str, seed: int, episodes: int, save_to: str | None) -> dict[str, Any]:
     """One growing-batch run of one of our learners; saves its final batch to `save_to` if given."""
     import torch
@@ -117,7 +129,7 @@ def run_ours(task: str, learner: str, seed: int, episodes: int, save_to: str | N
     from brl_mujoco.data import save_batch
     from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig
 
-    config = ExperimentConfig(task, LEARNERS[learner], episodes=episodes, seed=seed)
+    config = ExperimentConfig(task, LEARNERS[learner_config_name(task, learner)], episodes=episodes, seed=seed)
     exp = Experiment(config)
     timed = TimedEvaluator(exp.evaluator)
     exp.evaluator = timed
@@ -270,7 +282,7 @@ def run_peers(task: str, ours: dict[str, Any], python: str, args: argparse.Names
 
     batch, header = load_batch(ours["saved_batch"], expect_task_id=task)
     lengths = batch.episode_lengths()
-    gamma = LEARNERS[ours["learner"]].gamma
+    gamma = LEARNERS[learner_config_name(task, ours["learner"])].gamma
     evaluator = Evaluator(task, seed=ours["seed"])
     period = evaluator.spec.control_period
     client = PeerClient(python, os.path.join(workdir, "peers-server.log"))
@@ -370,7 +382,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--quick", action="store_true", help="2 seeds, 5 episodes, shorter peer training")
     parser.add_argument("--seeds", type=int, help="number of seeds; default 5, quick 2")
     parser.add_argument("--first-seed", type=int, default=0, help="seeds first..first+n-1 (to split runs across machines)")
-    parser.add_argument("--episodes", type=int, help="episodes per run; default 20, quick 5")
+    parser.add_argument("--episodes", type=int, help="episodes per run; default 20 (TASK_EPISODES: 60 on the "
+                        "cart-pole), quick 5")  # fmt: skip
     parser.add_argument("--tasks", nargs="+", default=list(TASKS))
     parser.add_argument("--learners", nargs="+", default=list(OURS))
     parser.add_argument("--peers", nargs="*", default=list(PEERS), help="peer learners (none: skip the peers)")
@@ -387,7 +400,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--curves", action="store_true", help="keep per-run learning curves in the JSON")
     args = parser.parse_args(argv)
     n_seeds = args.seeds or (2 if args.quick else 5)
-    episodes = args.episodes or (5 if args.quick else 20)
+    budget = {task: args.episodes or (5 if args.quick else TASK_EPISODES.get(task, 20)) for task in args.tasks}
     workdir = args.workdir or tempfile.mkdtemp(prefix="brl-learners-")
     os.makedirs(workdir, exist_ok=True)
     started = time.perf_counter()
@@ -413,7 +426,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 if args.budget_s is not None and time.perf_counter() - started > args.budget_s:
                     skipped.append(list(job))
                     continue
-                futures[ex.submit(run_ours, *job, episodes, save_path(job))] = job
+                futures[ex.submit(run_ours, *job, budget[job[0]], save_path(job))] = job
             if not futures:
                 break
             done = next(iter(as_completed(futures)))
@@ -462,8 +475,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         for r in ok:
             r.pop("curve", None)
     result = {
-        "benchmark": "learners", "mode": "quick" if args.quick else "full", "seeds": list(seeds), "episodes": episodes,
-        "learner_configs": {name: dataclasses.asdict(experiment.LEARNERS[name]) for name in args.learners},
+        "benchmark": "learners", "mode": "quick" if args.quick else "full", "seeds": list(seeds), "episodes": budget,
+        "learner_configs": {name: dataclasses.asdict(experiment.LEARNERS[name])
+                            for name in {learner_config_name(t, n) for t in args.tasks for n in args.learners}},
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform(),
                     "load_average_at_end": list(os.getloadavg())},
         "summary": summary, "peers": peers, "targets": targets(summary, peers),

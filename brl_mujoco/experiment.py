@@ -121,6 +121,18 @@ LEARNERS: dict[str, LearnerConfig] = {
 # ones planned in a per-output GP model (benchmarks/model_based.py compares with model={}).
 _PLAN = {"type": "gp", "planner": "shooting", "synthetic_ratio": 3, "horizon": 40, "tau": 0.5,
          "planner_params": {"n_candidates": 16}}  # fmt: skip
+# The cart-pole tasks' 20 ms cycle (CLS2; the mountain car's is 50 ms): gamma 0.98, the same
+# discount per second as 0.95 per 50 ms. At 0.95 per 20 ms the horizon is 0.4 s, shorter than a
+# fall takes to develop: NFQ + q_batch (seeds 0 and 1, 65-75 episodes, evaluated every 5) never
+# kept the pole up from more than 16% of the CartPoleBalance starts. At 0.98, in 60 episodes
+# (benchmarks/learners.py, seeds 0-4), the best evaluation of every NFQ variant balanced from
+# 74-100% of them (nfq-qbatch: 94-100%); Extra-Trees from 4-21% only. At 0.99, 0.01 per step
+# forever costs as much as failing (1.0). No hint-to-goal: X+ is not terminal and bounds only angle
+# and position, so hint states get any velocity in the observation box (states about to fail,
+# labelled cost-to-go 0). Measured at 0.98 with hints: seed 0 still failed from >= 58% of the starts
+# up to episode 50 (0% without); seed 1 balanced from 96% by episode 40 (without: 100% by 50).
+LEARNERS.update({f"{name}-cartpole": dataclasses.replace(LEARNERS[name], gamma=0.98, hint_to_goal=0)
+                 for name in ("nfq", "nfq-qbatch", "nfq-qbatch-averaged", "nfq-watkins", "trees")})
 LEARNERS["model-based"] = dataclasses.replace(LEARNERS["trees"], model=_PLAN)
 LEARNERS["model-based-pendulum"] = dataclasses.replace(LEARNERS["trees"], model={**_PLAN, "horizon": 20})
 LEARNERS["model-based-cartpole"] = dataclasses.replace(LEARNERS["trees"], model={**_PLAN, "horizon": 50})
@@ -132,7 +144,9 @@ LEARNERS["model-based-cartpole"] = dataclasses.replace(LEARNERS["trees"], model=
 LEARNERS["nfq-qbatch-rotate"] = dataclasses.replace(LEARNERS["nfq-qbatch"], gamma=0.98, epsilon=0.03)
 # Dribble and ReceivePass: the Rotate settings (fewer hints: each is repeated for every action, 20 and
 # 45 of them). Not learned yet: seed 0 stayed at <= 14% success after 8-15 episodes (gamma 0.98 with
-# epsilon 0.1 or 0.03, 5 or 20 iterations); no exploring Dribble episode reached X+.
+# epsilon 0.1 or 0.03, 5 or 20 iterations); no exploring Dribble episode reached X+. Nor offline from
+# hand-coded episodes with 30% random actions, most of them reaching X+ (benchmarks/robot_offline.py:
+# <= 14% success; the greedy action is the hand-coded one on 1-4% of the batch's states).
 LEARNERS["nfq-qbatch-dribble"] = dataclasses.replace(LEARNERS["nfq-qbatch-rotate"], hint_to_goal=50)
 LEARNERS["nfq-qbatch-receive"] = dataclasses.replace(LEARNERS["nfq-qbatch-rotate"], hint_to_goal=20)
 
