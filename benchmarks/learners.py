@@ -58,8 +58,8 @@ PEERS = ("mushroom-fqi", "d3rlpy-nfq", "d3rlpy-dqn")
 #: Tasks whose learners run as a LEARNERS variant: on the 20 ms cart-pole cycle each learner runs as its
 #: ``-cartpole`` entry (gamma 0.98, no hint-to-goal; the reason is at those entries in experiment.py).
 TASK_VARIANT = {"brl/CartPoleBalance-v0": "-cartpole"}
-#: Episode budgets other than the default 20 (``--episodes`` overrides every task's): NFQ needs 50-60
-#: episodes to balance the cart-pole, and fewer than 20 to solve the mountain car.
+#: Episode budgets other than the default 20 (``--episodes`` overrides every task's): NFQ took 16-59
+#: episodes to first balance the cart-pole from every start; most runs solve the mountain car within 20.
 TASK_EPISODES = {"brl/CartPoleBalance-v0": 60}
 PEER_SERVER = Path(__file__).resolve().parent / "peers" / "server.py"
 DEFAULT_PEERS_PYTHON = "/tmp/peers-venv/bin/python"
@@ -477,7 +477,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     result = {
         "benchmark": "learners", "mode": "quick" if args.quick else "full", "seeds": list(seeds), "episodes": budget,
         "learner_configs": {name: dataclasses.asdict(experiment.LEARNERS[name])
-                            for name in {learner_config_name(t, n) for t in args.tasks for n in args.learners}},
+                            for name in sorted({learner_config_name(t, n) for t in args.tasks for n in args.learners})},
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform(),
                     "load_average_at_end": list(os.getloadavg())},
         "summary": summary, "peers": peers, "targets": targets(summary, peers),
