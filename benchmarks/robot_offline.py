@@ -92,13 +92,15 @@ def main() -> None:
     args = parser.parse_args()
     if not 0.0 <= args.random_fraction <= 1.0:
         parser.error(f"--random-fraction must lie in [0, 1], got {args.random_fraction}")
-    results = [run(t, args.episodes or DEFAULT_EPISODES[t], args.random_fraction, args.rounds, args.iterations,
-                   args.seed) for t in args.tasks]  # fmt: skip
-    hand = {}
+    for name in ("episodes", "rounds", "iterations"):
+        value = getattr(args, name)
+        if value is not None and value < 1:
+            parser.error(f"--{name} must be at least 1, got {value}")
     from brl_mujoco.baselines import evaluate_controller
 
-    for t in args.tasks:
-        hand[t] = evaluate_controller(f"brl/{t}-v0").as_dict()
+    results = [run(t, args.episodes or DEFAULT_EPISODES[t], args.random_fraction, args.rounds, args.iterations,
+                   args.seed) for t in args.tasks]  # fmt: skip
+    hand = {t: evaluate_controller(f"brl/{t}-v0").as_dict() for t in args.tasks}
     text = json.dumps({"benchmark": "robot_offline", "random_fraction": args.random_fraction, "seed": args.seed,
                        "results": results, "hand_coded": hand}, indent=2, default=float)  # fmt: skip
     if args.out:
