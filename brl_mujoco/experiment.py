@@ -131,6 +131,8 @@ _PLAN = {"type": "gp", "planner": "shooting", "synthetic_ratio": 3, "horizon": 4
 # and position, so hint states get any velocity in the observation box (states about to fail,
 # labelled cost-to-go 0). Measured at 0.98 with hints: seed 0 still failed from >= 58% of the starts
 # up to episode 50 (0% without); seed 1 balanced from 96% by episode 40 (without: 100% by 50).
+# (model-based-cartpole below is the swing-up's planner config and keeps 0.95: without the model,
+# Extra-Trees on the swing-up, seed 0, failed about as often at 0.98 and swung up at neither.)
 LEARNERS.update({f"{name}-cartpole": dataclasses.replace(LEARNERS[name], gamma=0.98, hint_to_goal=0)
                  for name in ("nfq", "nfq-qbatch", "nfq-qbatch-averaged", "nfq-watkins", "trees")})
 LEARNERS["model-based"] = dataclasses.replace(LEARNERS["trees"], model=_PLAN)
