@@ -28,7 +28,6 @@ from typing import Any
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
-import gymnasium as gym
 import numpy as np
 
 DEFAULT_EPISODES = {"RobotDribble": 30, "RobotReceivePass": 60}
@@ -54,9 +53,7 @@ def run(task_name: str, episodes: int, random_fraction: float, rounds: int, iter
         actions = controller(obs)
         return np.where(rng.random(len(actions)) < random_fraction, rng.integers(0, n_actions, len(actions)), actions)
 
-    env = gym.make(task)
-    batch = collect_episodes(env, perturbed, episodes, seed=seed)
-    env.close()
+    batch = collect_episodes(exp.env, perturbed, episodes, seed=seed)  # the experiment's own environment
     ends = batch.episode_bounds()[1] - 1
     goal_episodes = int(np.sum(batch.terminal[ends] & (batch.cost[ends] == exp.spec.goal_cost)))
     out: dict[str, Any] = {"task": task, "learner": LEARNER[task_name], "episodes": episodes,
