@@ -85,7 +85,7 @@ def train_and_evaluate(env_id: str, learner: str, seed: int, episodes: int) -> d
                 best_key, best_fqi, best_episode = key, copy.deepcopy(exp.fqi), m.episode
     finally:
         exp.close()
-    e = evaluate_controller(env_id, GreedyPolicy(best_fqi))
+    e = evaluate_controller(env_id, GreedyPolicy(best_fqi), action_repeat=LEARNERS[learner].action_repeat)
     return {"seed": seed, **_rounded(e), "best_episode": best_episode,
             "train_seconds": round(time.perf_counter() - start, 1),
             "curve_success": [round(m.success_rate, 2) for m in exp.metrics]}  # fmt: skip

@@ -6,20 +6,20 @@ velocity command (vx, vy, omega in the robot frame) and picks the nearest action
 command component scaled by the spread of that component over the action set (so that
 1 rad/s and 1 m/s weigh alike only where the set spans them alike).
 
-`evaluate_controller` runs one on a task's fixed evaluation start states with the same
-protocol as the learners (vector environment, ``reset(options={"initial_state": starts})``).
+`evaluate_controller` runs one on a task's fixed evaluation start states with the learners'
+`brl_mujoco.evaluate.Evaluator`.
 """
 
 from __future__ import annotations
 
 from dataclasses import dataclass
 
-import gymnasium as gym
 import numpy as np
 
 from brl_mujoco.envs.domains.soccer import GRAB_X
 from brl_mujoco.envs.registry import get_spec
 from brl_mujoco.envs.spec import TaskSpec
+from brl_mujoco.evaluate import Evaluator
 
 __all__ = [
     "CONTROLLERS", "DribbleController", "Evaluation", "InterceptController", "RotateController",
@@ -169,42 +169,24 @@ class Evaluation:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
 
 
-def evaluate_controller(task: str, controller=None, *, seed: int = 0) -> Evaluation:
+def evaluate_controller(task: str, controller=None, *, seed: int = 0, action_repeat: int = 1) -> Evaluation:
     """Run `controller` (default: the task's hand-coded one) on the fixed evaluation starts.
 
-    Every start runs in one vector environment until it terminates or the evaluation horizon
-    ends; success is entering X+ (``info["entered"] == 1``).
+    The learners' protocol: `brl_mujoco.evaluate.Evaluator` (one vector environment, every
+    start until it terminates or the evaluation horizon ends, CLS2 test costs), with the
+    controller's decision period `action_repeat` (a learned policy's `LearnerConfig.action_repeat`).
     """
-    import brl_mujoco  # noqa: F401  (registers the ids)
-
     spec = get_spec(task)
-    controller = controller or controller_for(task)
-    starts = spec.evaluation.start_states
-    n = len(starts)
-    horizon = spec.evaluation.horizon
     env_id = task if task.startswith("brl/") else f"brl/{task}"
-    env = gym.make_vec(env_id, num_envs=n, vectorization_mode="vector_entry_point", horizon=horizon)
+    evaluator = Evaluator(env_id, seed=seed, action_repeat=action_repeat)
     try:
-        obs, _ = env.reset(seed=seed, options={"initial_state": starts})
-        done = np.zeros(n, dtype=bool)
-        entered = np.zeros(n, dtype=int)
-        steps = np.full(n, horizon)
-        for t in range(horizon):
-            obs, _, terminated, truncated, info = env.step(controller(obs))
-            new = ~done & (terminated | truncated)
-            entered[new & terminated] = info["entered"][new & terminated]
-            steps[new] = t + 1
-            done |= new
-            if done.all():
-                break
+        result = evaluator(controller or controller_for(task))
     finally:
-        env.close()
-    success = entered == 1
-    failure = entered == 2
-    cost = np.where(failure, spec.evaluation.failure_cost, steps * spec.evaluation.step_cost)
-    mean_steps = float(steps[success].mean()) if success.any() else float("nan")
+        evaluator.close()
+    success = result.success
+    mean_steps = float(result.steps[success].mean()) if success.any() else float("nan")
     return Evaluation(
-        task=env_id, n_starts=n, success_rate=float(success.mean()), failure_rate=float(failure.mean()),
+        task=env_id, n_starts=len(success), success_rate=result.success_rate, failure_rate=result.failure_rate,
         mean_steps_to_goal=mean_steps, mean_time_to_goal=mean_steps * spec.control_period,
-        test_cost=float(cost.mean()),
+        test_cost=result.mean_test_cost,
     )  # fmt: skip

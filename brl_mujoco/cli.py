@@ -594,7 +594,8 @@ def evaluate(
         exp.close()
         _fail(f"--starts {starts}: {config.task} has {len(all_starts)} evaluation start states")
     chosen = all_starts if starts is None else all_starts[:starts]
-    evaluator = Evaluator(config.task, start_states=chosen, seed=config.seed)
+    evaluator = Evaluator(config.task, start_states=chosen, seed=config.seed,
+                          action_repeat=config.learner.action_repeat)  # fmt: skip
     try:
         result = evaluator(GreedyPolicy(exp.fqi))
     finally:

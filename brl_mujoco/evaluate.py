@@ -60,15 +60,19 @@ class Evaluator:
         start_states: (n, n_features); default: the spec's evaluation start states.
         horizon: steps per test episode; default: the spec's evaluation horizon.
         seed: seed of the noise in a stochastic twin.
+        action_repeat: the policy's decision period: it chooses at steps 0, k, 2k, ... and its
+            action is held in between (costs and steps still count per control step).
     """
 
     def __init__(self, task: str, start_states: np.ndarray | None = None, horizon: int | None = None,
-                 seed: int = 0):  # fmt: skip
+                 seed: int = 0, action_repeat: int = 1):  # fmt: skip
+        if isinstance(action_repeat, bool) or not isinstance(action_repeat, int | np.integer) or action_repeat < 1:
+            raise ValueError(f"Evaluator: action_repeat must be an integer >= 1, got {action_repeat!r}")
         spec = get_spec(task)
         self.spec = spec
         self.start_states = spec.evaluation.start_states if start_states is None else np.asarray(start_states, float)
         self.horizon = spec.evaluation.horizon if horizon is None else horizon
-        self.seed = seed
+        self.seed, self.action_repeat = seed, int(action_repeat)
         self.env = gym.make_vec(task, num_envs=len(self.start_states), vectorization_mode="vector_entry_point",
                                 horizon=self.horizon)  # fmt: skip
 
@@ -81,8 +85,11 @@ class Evaluator:
         steps = np.zeros(n, dtype=np.int64)
         success = np.zeros(n, dtype=bool)
         failure = np.zeros(n, dtype=bool)
+        t = 0
         while active.any():
-            actions = np.asarray(policy(obs), dtype=np.int64)
+            if t % self.action_repeat == 0:  # every start began at step 0: all decide together
+                actions = np.asarray(policy(obs), dtype=np.int64)
+            t += 1
             obs, _, terminated, truncated, info = self.env.step(actions)
             entered = info["entered"]
             cost += np.where(active & (entered != GOAL), spec.evaluation.step_cost, 0.0)

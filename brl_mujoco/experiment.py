@@ -48,7 +48,7 @@ class LearnerConfig:
         regressor_params: keyword arguments of that regressor.
         update_rule: a name in `brl_mujoco.learn.update_rules.UPDATE_RULES`; `update_params` its arguments.
         action_encoding: ``"input"`` (the action's command as an extra input) or ``"per_action"``.
-        gamma, iterations_per_episode: discount and fitted-Q iterations after each episode.
+        gamma, iterations_per_episode: discount per control step and fitted-Q iterations after each episode.
         averaged_fits: the Q-function is the mean of this many latest fits (`FittedQIteration`).
         epsilon, epsilon_decay, min_epsilon: epsilon-greedy exploration, decayed per episode.
         hint_to_goal: number of goal states sampled for NFQ's hint-to-goal (0: off).
@@ -59,6 +59,9 @@ class LearnerConfig:
         model: model learning and planning (thesis Alg. 10) around the FQI: empty for model-free,
             else the `brl_mujoco.learn.model_based.ModelBasedFQI.from_config` keys (``type``,
             ``params``, ``planner``, ``synthetic_ratio``, ``horizon``, ``tau``, ...).
+        action_repeat: the decision period in control steps: every policy of the run (exploring,
+            greedy, evaluated) holds its action this long, and the FQI learns on one row per decision
+            (`Batch.decisions`) with discount ``gamma ** action_repeat``. The batch keeps every step.
     """
 
     regressor: str = "neural"
@@ -77,6 +80,7 @@ class LearnerConfig:
     exploration: str = "epsilon_greedy"
     exploration_params: dict[str, Any] = field(default_factory=dict)
     model: dict[str, Any] = field(default_factory=dict)
+    action_repeat: int = 1
 
 
 _NFQ = {"hidden_layer_sizes": (20, 20), "n_epochs": 200, "n_threads": 1}
@@ -297,12 +301,17 @@ class Experiment:
         learner = config.learner
         self.spec = spec = get_spec(config.task)
         self.env = gym.make(config.task)
-        self.evaluator = Evaluator(config.task, seed=config.seed)
+        self.evaluator = Evaluator(config.task, seed=config.seed, action_repeat=learner.action_repeat)
         hints = None
         if learner.hint_to_goal:
+            # Goal states inside the working set (itself inside the observation box): failure wins
+            # over the goal, so a hint outside it would label a failure state cost-to-go 0.
             rng = np.random.default_rng([config.seed, 2**31])
-            low = np.maximum(spec.goal.low, spec.observation_low)
-            high = np.minimum(spec.goal.high, spec.observation_high)
+            low = np.maximum(spec.goal.low, spec.working.low)
+            high = np.minimum(spec.goal.high, spec.working.high)
+            if np.any(low > high):
+                raise ValueError(f"hint_to_goal: {config.task}'s goal and working set do not overlap in "
+                                 f"{[f for f, bad in zip(spec.features, low > high) if bad]}; set hint_to_goal=0")  # fmt: skip
             hints = rng.uniform(low, high, size=(learner.hint_to_goal, spec.n_features))
         n_inputs = spec.n_features + (spec.actions.shape[1] if learner.action_encoding == "input" else 0)
         ranges = spec.observation_high - spec.observation_low  # per input: the observation box, then the actions
@@ -310,7 +319,8 @@ class Experiment:
             ranges = np.concatenate([ranges, np.ptp(spec.actions, axis=0)])
         self.fqi = FittedQIteration(
             make_regressor(learner, config.seed, n_inputs, ranges), spec.n_actions, objective="cost",
-            update_rule=make_update_rule(learner.update_rule, **learner.update_params), gamma=learner.gamma,
+            update_rule=make_update_rule(learner.update_rule, **learner.update_params),
+            gamma=learner.gamma**learner.action_repeat,
             n_iterations=learner.iterations_per_episode, action_encoding=learner.action_encoding,
             action_features=spec.actions, hint_states=hints, averaged_fits=learner.averaged_fits,
         )  # fmt: skip
@@ -338,7 +348,8 @@ class Experiment:
                 return rng.integers(0, self.spec.n_actions, len(obs))
         else:
             policy = self.exploration
-        return collect_episodes(self.env, policy, 1, seed=episode_seed(self.config.seed, k))
+        return collect_episodes(self.env, policy, 1, seed=episode_seed(self.config.seed, k),
+                                action_repeat=self.config.learner.action_repeat)  # fmt: skip
 
     def run_episode(self, snapshot: Callable[[FittedQIteration], Any] | None = None,
                     evaluate: bool | None = None,
@@ -359,7 +370,8 @@ class Experiment:
             self.counts.add(episode.obs, episode.action)
         if k >= self.config.learner.random_episodes and hasattr(self.exploration, "decay"):
             self.exploration.decay()
-        self.fqi.update(self.batch, on_iteration=on_iteration)
+        learner = self.config.learner
+        self.fqi.update(self.batch.decisions(learner.action_repeat, learner.gamma), on_iteration=on_iteration)
         if evaluate is None:
             evaluate = (k + 1) % self.config.eval_every == 0 or k + 1 == self.config.episodes
         result = self.evaluator(GreedyPolicy(self.fqi)) if evaluate else None

@@ -601,11 +601,19 @@ def record_policy(config: ExperimentConfig, fqi: Any, path: str | os.PathLike[st
     if not 0 <= start < len(starts):
         raise RunDirError(f"no evaluation start {start}: {config.task} has starts 0..{len(starts) - 1}")
     env = gym.make(config.task, horizon=spec.evaluation.horizon)
+    period, held = config.learner.action_repeat, {"step": 0, "action": 0}
+
+    def greedy(obs: np.ndarray) -> int:  # chooses every `period` steps, as in evaluation
+        if held["step"] % period == 0:
+            held["action"] = int(fqi.greedy_actions(np.asarray(obs)[None])[0])
+        held["step"] += 1
+        return held["action"]
+
     try:
         with atomic_path(path) as tmp:
             result = record_rollout(
                 env,
-                lambda obs: int(fqi.greedy_actions(np.asarray(obs)[None])[0]),
+                greedy,
                 tmp,
                 seed=config.seed,
                 initial_state=starts[start],

@@ -72,6 +72,24 @@ def test_gp_optimism_prefers_uncertain_rarely_tried_actions():
     assert policy(OBS).tolist() == [1, 2]  # bonus shrinks with N(s, a) = 10
 
 
+def test_evaluator_holds_actions_for_the_decision_period():
+    starts = np.array([[-0.8, 0.0], [-0.5, 0.0]])
+    asked = []
+
+    def pump(obs):
+        asked.append(len(obs))
+        return np.where(obs[:, 1] >= 0, 1, 0)
+
+    every_step = Evaluator("brl/MountainCar-v0", start_states=starts, horizon=300)(pump)
+    n_asked, asked[:] = len(asked), []
+    held = Evaluator("brl/MountainCar-v0", start_states=starts, horizon=300, action_repeat=4)(pump)
+    assert n_asked == every_step.steps.max() and len(asked) == np.ceil(held.steps.max() / 4)
+    assert held.success[0] and not np.array_equal(held.steps, every_step.steps)  # a different controller
+    assert held.test_cost[0] == held.steps[0] - 1  # costs still count control steps
+    with pytest.raises(ValueError, match="action_repeat must be an integer >= 1"):
+        Evaluator("brl/MountainCar-v0", start_states=starts, action_repeat=0)
+
+
 def test_evaluator_counts_cls2_test_costs():
     starts = np.array([[0.69, 1.0], [-1.19, -1.5], [-0.8, 0.0], [-0.5, 0.0]])
     ev = Evaluator("brl/MountainCar-v0", start_states=starts, horizon=300)

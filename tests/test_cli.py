@@ -200,6 +200,44 @@ def test_best_policy_loads_and_reproduces_its_evaluation(runs):
     second.close()
 
 
+def test_a_decision_period_carries_into_evaluate_and_the_best_policy_recording(tmp_path):
+    from brl_mujoco.agents import GreedyPolicy
+    from brl_mujoco.evaluate import Evaluator
+    from brl_mujoco.rundir import record_policy
+
+    run = tmp_path / "held"
+    done = brl("train", TASK, "--learner", "nfq", "--episodes", "2", "--seed", "0", "--set",
+               "learner.regressor_params.n_epochs=20", "--set", "learner.action_repeat=3", "--out", run)  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    evaluated = brl("evaluate", run)
+    assert evaluated.returncode == 0, evaluated.stderr
+    best = json.loads((run / "best_policy" / "policy.json").read_text())
+    assert json.loads(evaluated.stdout)["mean_test_cost"] == best["metrics"]["mean_test_cost"]
+    _, exp, _ = RunDir(run).load_best_policy()
+
+    class CountingGreedy:  # the loaded FQI, counting its greedy decisions
+        calls = 0
+
+        def greedy_actions(self, obs):
+            self.calls += 1
+            return exp.fqi.greedy_actions(obs)
+
+        def q_values(self, obs):
+            return exp.fqi.q_values(obs)
+
+        def q_std(self, obs):
+            return exp.fqi.q_std(obs)
+
+    counting = CountingGreedy()
+    try:
+        starts = exp.spec.evaluation.start_states[:1]
+        held = Evaluator(TASK, start_states=starts, seed=0, action_repeat=3)(GreedyPolicy(exp.fqi))
+        recorded = record_policy(exp.config, counting, tmp_path / "best.rrd", start=0)
+    finally:
+        exp.close()
+    assert recorded["steps"] == held.steps[0] and counting.calls == -(-recorded["steps"] // 3)  # one per decision
+
+
 def test_replay_writes_a_training_episode_recording(runs, tmp_path):
     from brl_mujoco.record import verify_recording
 

@@ -207,6 +207,31 @@ def test_equality_and_digest_see_every_bit():
     assert a != c and a.digest() != c.digest()
 
 
+def test_decisions_are_the_semi_mdp_transitions_of_the_holds():
+    held = Batch.from_episode(np.arange(7.0)[:, None], [1, 1, 1, 0, 0, 0], [1.0, 2, 3, 4, 5, 6], terminal=True)
+    cut = Batch.from_episode(np.arange(10.0, 15.0)[:, None], [2, 2, 2, 1], [1.0, 1, 1, 1], truncated=True)
+    d = held.append(cut).decisions(3, 0.5)
+    assert d.obs[:, 0].tolist() == [0, 3, 10, 13] and d.next_obs[:, 0].tolist() == [3, 6, 13, 14]
+    assert d.action.tolist() == [1, 0, 2, 1] and d.step.tolist() == [0, 1, 0, 1]
+    assert d.cost.tolist() == [1 + 0.5 * 2 + 0.25 * 3, 4 + 0.5 * 5 + 0.25 * 6, 1.75, 1.0]  # discounted within the hold
+    assert d.terminal.tolist() == [False, True, False, False] and d.truncated.tolist() == [False, False, False, True]
+    assert d.episode_id.tolist() == [0, 0, 1, 1]
+    check_episode_structure(d)
+    assert held.decisions(1, 0.5) is held
+
+
+def test_decisions_refuse_a_batch_not_collected_with_that_period():
+    b = Batch.from_episode(np.arange(5.0)[:, None], [1, 1, 0, 0], [1.0] * 4)
+    assert len(b.decisions(2, 0.9)) == 2
+    with pytest.raises(ValueError, match=r"action changes inside a hold of period 3 at row 2 \(episode 0, step 2\)"):
+        b.decisions(3, 0.9)
+    for period in (0, 1.5, True):
+        with pytest.raises(ValueError, match="period must be an integer >= 1"):
+            b.decisions(period, 0.9)
+    with pytest.raises(ValueError, match=r"gamma must be a number in \[0, 1\]"):
+        b.decisions(2, 1.5)
+
+
 # ---------------------------------------------------------------- collection
 class Counter(gym.Env):
     """Test env whose observations say where they are: ``[episode tag, t]``.
@@ -265,6 +290,26 @@ def test_collect_vector_counter_every_autoreset_mode(mode):
     check_counter_batch(b)
     assert b == collect_episodes(SyncVectorEnv([Counter for _ in range(3)], autoreset_mode=mode), random_policy, 10,
                                  seed=5)  # fmt: skip
+
+
+@pytest.mark.parametrize("vector", [False, True])
+def test_collect_holds_each_action_for_the_decision_period(vector):
+    env = SyncVectorEnv([Counter for _ in range(3)]) if vector else Counter()
+    calls = []
+
+    def policy(obs, rng):
+        calls.append(len(obs))
+        return rng.integers(0, 2, len(obs))
+
+    b = collect_episodes(env, policy, 12, seed=3, action_repeat=3)
+    check_counter_batch(b)  # every control step is still a row
+    d = b.decisions(3, 1.0)  # raises if an action changed inside a hold
+    assert len(d) == int(np.sum(np.ceil(b.episode_lengths() / 3)))
+    assert len(set(d.action.tolist())) == 2  # the holds do choose afresh
+    if not vector:
+        assert len(calls) == len(d)  # the policy is asked once per decision
+    with pytest.raises(ValueError, match="action_repeat must be an integer >= 1"):
+        collect_episodes(Counter(), random_policy, 1, action_repeat=0)
 
 
 def test_collect_mountain_car_single():

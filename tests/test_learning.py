@@ -51,6 +51,29 @@ def test_metrics_count_interaction_and_keep_the_best():
     assert np.isfinite(metrics[-1].fqi_loss) and 0 <= metrics[-1].success_rate <= 1
 
 
+def test_a_decision_period_holds_actions_and_learns_one_row_per_decision():
+    learner = dataclasses.replace(LEARNERS["trees"], iterations_per_episode=1, action_repeat=3)
+    exp = Experiment(ExperimentConfig("brl/CartPoleBalance-v0", learner, episodes=2, seed=0))
+    metrics = exp.run()
+    decisions = exp.batch.decisions(3, learner.gamma)  # raises if an action changed inside a hold
+    assert len(exp.batch) > 2 * len(decisions)  # the batch keeps every control step...
+    assert metrics[-1].interaction_seconds == pytest.approx(len(exp.batch) * 0.02)
+    fitted_rows = sum(int(r.estimators_[0].tree_.n_node_samples[0]) for r in exp.fqi.regressors_)
+    assert fitted_rows == len(decisions)  # ...and the FQI fits one row per decision (one tree set per action)
+    assert exp.fqi.gamma == pytest.approx(learner.gamma**3) and exp.evaluator.action_repeat == 3
+    assert ExperimentConfig.from_json(exp.config.to_json()).learner.action_repeat == 3
+
+
+def test_hint_to_goal_states_are_goal_states_inside_the_working_set():
+    exp = Experiment(ExperimentConfig("brl/RobotDribble-v0", LEARNERS["nfq-qbatch-dribble"], episodes=1))
+    try:
+        hints, spec = exp.fqi.hint_states, exp.spec
+        assert len(hints) == 50
+        assert spec.goal.contains(hints).all() and spec.working.contains(hints).all()  # not ball-lost states
+    finally:
+        exp.close()
+
+
 def first_solved(fqi, batch, evaluator, n_episodes) -> int | None:
     """Replays the growing-batch loop on fixed data: FQI after each episode, then evaluate."""
     from brl_mujoco.agents import GreedyPolicy

@@ -268,6 +268,51 @@ class Batch:
         starts, _ = self.episode_bounds()
         return self.select_episodes(~self.synthetic[starts])
 
+    def decisions(self, period: int, gamma: float) -> Batch:
+        """The batch one decision per row, for a policy that held each action `period` steps.
+
+        A policy with a decision period (`brl_mujoco.data.collect_episodes`'s ``action_repeat``)
+        chooses at steps 0, period, 2 period, ... of each episode and holds the action in between.
+        Its hold from step t is one transition of the semi-MDP (Sutton, Precup and Singh 1999):
+        ``obs[t]``, the held action, the cost ``sum_i gamma^i cost[t + i]`` over the held steps,
+        and the observation where the hold ended, with that step's terminal and truncated flags;
+        a fitted-Q backup with discount ``gamma ** period`` on these rows is then exact. (A hold
+        cut short by the time limit bootstraps with ``gamma ** period`` too; a terminal one does
+        not bootstrap.) ``step`` becomes the decision's index in its episode.
+
+        Args:
+            period: the decision period in steps (>= 1; 1 returns this batch).
+            gamma: the discount per step, in [0, 1].
+
+        Raises:
+            ValueError: a bad `period` or `gamma`, or an action that changes inside a hold (the
+                batch was not collected with this decision period); the message names the row.
+        """
+        if isinstance(period, bool) or not isinstance(period, int | np.integer) or period < 1:
+            raise ValueError(f"Batch.decisions: period must be an integer >= 1, got {period!r}")
+        if not isinstance(gamma, int | float | np.floating) or not 0.0 <= gamma <= 1.0:
+            raise ValueError(f"Batch.decisions: gamma must be a number in [0, 1], got {gamma!r}")
+        if period == 1 or len(self) == 0:
+            return self
+        phase = self.step % period
+        first = np.flatnonzero(phase == 0)  # each hold's first row; an episode's rows start at step 0
+        hold = np.cumsum(phase == 0) - 1  # row -> its hold
+        changed = self.action != self.action[first][hold]
+        if changed.any():
+            r = int(np.flatnonzero(changed)[0])
+            raise ValueError(f"Batch.decisions: the action changes inside a hold of period {period} at row {r} "
+                             f"(episode {int(self.episode_id[r])}, step {int(self.step[r])}): this batch was not "
+                             f"collected with action_repeat={period}")  # fmt: skip
+        last = np.r_[first[1:], len(self)] - 1
+        arrays = {"obs": self.obs[first], "action": self.action[first],
+                  "cost": np.add.reduceat(self.cost * float(gamma) ** phase, first), "next_obs": self.next_obs[last],
+                  "terminal": self.terminal[last], "truncated": self.truncated[last],
+                  "episode_id": self.episode_id[first], "step": self.step[first] // period,
+                  "synthetic": self.synthetic[first]}  # fmt: skip
+        for arr in arrays.values():
+            arr.setflags(write=False)
+        return Batch._trusted(arrays)
+
     @property
     def n_synthetic(self) -> int:
         """The number of synthetic transitions."""

@@ -21,6 +21,7 @@ different ``num_envs`` is a different experiment.
 
 from __future__ import annotations
 
+import itertools
 from collections.abc import Callable
 from typing import Any
 
@@ -106,7 +107,7 @@ def _obs_dim(space: Any) -> int:
 
 
 def collect_episodes(env: Any, policy: Policy, n_episodes: int, *, seed: int | None = None,
-                     initial_states: Any = None, on_step: Callable[[int], None] | None = None,
+                     initial_states: Any = None, action_repeat: int = 1, on_step: Callable[[int], None] | None = None,
                      on_episode: Callable[[Batch], None] | None = None) -> Batch:  # fmt: skip
     """Run `n_episodes` whole episodes of `policy` in `env` and return them as one `Batch`.
 
@@ -124,6 +125,9 @@ def collect_episodes(env: Any, policy: Policy, n_episodes: int, *, seed: int | N
             i through ``reset(options={"initial_state": ...})`` (the brl_mujoco reset option;
             a vector env receives ``(num_envs, k)`` arrays and runs the episodes in waves of
             ``num_envs``).
+        action_repeat: the decision period: the policy chooses at steps 0, k, 2k, ... of each
+            episode and its action is held in between (every step is still one row; see
+            `Batch.decisions`). The policy is called only when some copy decides.
         on_step: called after every ``env.step`` with the number of transitions it recorded
             (for a progress bar).
         on_episode: called with each finished episode (a one-episode `Batch` carrying its
@@ -135,24 +139,26 @@ def collect_episodes(env: Any, policy: Policy, n_episodes: int, *, seed: int | N
         Gymnasium's ``terminated``; ``truncated`` is set only where not terminated.
 
     Raises:
-        ValueError: a bad `n_episodes` or `initial_states`, or an unsupported autoreset mode.
+        ValueError: a bad `n_episodes`, `initial_states` or `action_repeat`, or an unsupported
+            autoreset mode.
         TypeError: non-flat observations, or a policy returning the wrong actions.
     """
     if isinstance(n_episodes, bool) or not isinstance(n_episodes, int | np.integer) or n_episodes < 0:
         raise ValueError(f"collect_episodes: n_episodes must be an integer >= 0, got {n_episodes!r}")
     n_episodes = int(n_episodes)
+    if isinstance(action_repeat, bool) or not isinstance(action_repeat, int | np.integer) or action_repeat < 1:
+        raise ValueError(f"collect_episodes: action_repeat must be an integer >= 1, got {action_repeat!r}")
     if initial_states is not None:
         initial_states = np.asarray(initial_states, dtype=np.float64)
         if initial_states.ndim != 2 or initial_states.shape[0] != n_episodes:
             raise ValueError(f"collect_episodes: initial_states must have shape (n_episodes, k) = ({n_episodes}, k), "
                              f"got shape {initial_states.shape}")  # fmt: skip
     rng = policy_rng(seed)
-    if hasattr(env, "num_envs"):
-        return _collect_vector(env, policy, n_episodes, seed, initial_states, rng, on_step, on_episode)
-    return _collect_single(env, policy, n_episodes, seed, initial_states, rng, on_step, on_episode)
+    collect = _collect_vector if hasattr(env, "num_envs") else _collect_single
+    return collect(env, policy, n_episodes, seed, initial_states, rng, int(action_repeat), on_step, on_episode)
 
 
-def _collect_single(env, policy, n_episodes, seed, initial_states, rng, on_step, on_episode) -> Batch:
+def _collect_single(env, policy, n_episodes, seed, initial_states, rng, repeat, on_step, on_episode) -> Batch:
     d = _obs_dim(env.observation_space)
     episodes = _Episodes(d, on_episode)
     for i in range(n_episodes):
@@ -160,8 +166,9 @@ def _collect_single(env, policy, n_episodes, seed, initial_states, rng, on_step,
         obs, _ = env.reset(seed=seed if i == 0 else None, options=options)
         obs = _flat_obs(obs, (d,), "the observation")
         episodes.start(i)
-        while True:
-            action = _actions(policy, obs[None], rng)[0]
+        for t in itertools.count():
+            if t % repeat == 0:
+                action = _actions(policy, obs[None], rng)[0]
             next_obs, reward, terminated, truncated, info = env.step(action)
             next_obs = _flat_obs(next_obs, (d,), "the observation")
             cost = float(_costs(info, np.asarray([reward]))[0])
@@ -175,7 +182,7 @@ def _collect_single(env, policy, n_episodes, seed, initial_states, rng, on_step,
     return episodes.batch()
 
 
-def _collect_vector(env, policy, n_episodes, seed, initial_states, rng, on_step, on_episode) -> Batch:
+def _collect_vector(env, policy, n_episodes, seed, initial_states, rng, repeat, on_step, on_episode) -> Batch:
     n_envs = int(env.num_envs)
     d = _obs_dim(getattr(env, "single_observation_space", None))
     mode = AutoresetMode(env.metadata.get("autoreset_mode", AutoresetMode.NEXT_STEP))
@@ -185,8 +192,8 @@ def _collect_vector(env, policy, n_episodes, seed, initial_states, rng, on_step,
     if initial_states is None:
         obs, _ = env.reset(seed=seed)
         first = min(n_envs, n_episodes)
-        _run_vector(env, policy, rng, mode, obs, list(range(first)) + [-1] * (n_envs - first), n_episodes - first,
-                    episodes, on_step)  # fmt: skip
+        _run_vector(env, policy, rng, repeat, mode, obs, list(range(first)) + [-1] * (n_envs - first),
+                    n_episodes - first, episodes, on_step)  # fmt: skip
     else:
         # Start states can only be set through reset, so the episodes run in waves of num_envs;
         # copies beyond the last wave's states repeat its last state and are ignored.
@@ -195,12 +202,12 @@ def _collect_vector(env, policy, n_episodes, seed, initial_states, rng, on_step,
             m = len(states)
             padded = np.concatenate([states, np.repeat(states[-1:], n_envs - m, axis=0)])
             obs, _ = env.reset(seed=seed if w == 0 else None, options={"initial_state": padded})
-            _run_vector(env, policy, rng, mode, obs, [w + j for j in range(m)] + [-1] * (n_envs - m), 0,
+            _run_vector(env, policy, rng, repeat, mode, obs, [w + j for j in range(m)] + [-1] * (n_envs - m), 0,
                         episodes, on_step)  # fmt: skip
     return episodes.batch()
 
 
-def _run_vector(env, policy, rng, mode: AutoresetMode, obs, episode_of: list[int], budget: int,
+def _run_vector(env, policy, rng, repeat: int, mode: AutoresetMode, obs, episode_of: list[int], budget: int,
                 episodes: _Episodes, on_step) -> None:  # fmt: skip
     """Step `env` until every episode in `episode_of` (copy -> id, -1 idle) has finished.
 
@@ -214,8 +221,12 @@ def _run_vector(env, policy, rng, mode: AutoresetMode, obs, episode_of: list[int
         if e >= 0:
             episodes.start(e)
     resetting = np.zeros(n_envs, dtype=bool)  # NEXT_STEP: this step only resets the copy
+    age = np.zeros(n_envs, dtype=np.int64)  # steps into each copy's episode
+    actions = np.zeros(n_envs, dtype=np.int64)
     while any(e >= 0 for e in episode_of):
-        actions = _actions(policy, obs, rng)
+        decide = age % repeat == 0
+        if decide.any():
+            actions = np.where(decide, _actions(policy, obs, rng), actions)
         next_obs, rewards, terminated, truncated, info = env.step(actions)
         next_obs = _flat_obs(next_obs, shape, "the vector observations")
         costs = _costs(info, np.asarray(rewards))
@@ -243,6 +254,7 @@ def _run_vector(env, policy, rng, mode: AutoresetMode, obs, episode_of: list[int
                     episodes.start(episode_of[i])
         if on_step is not None:
             on_step(recorded)
+        age = np.where(ended | resetting, 0, age + 1)
         if mode == AutoresetMode.NEXT_STEP:
             resetting = ended
         elif mode == AutoresetMode.DISABLED and ended.any():
