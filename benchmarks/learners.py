@@ -56,7 +56,8 @@ TASKS = ("brl/MountainCar-v0", "brl/MountainCarStochastic-v0", "brl/CartPoleBala
 OURS = ("nfq", "nfq-qbatch", "nfq-qbatch-averaged", "nfq-watkins", "trees")
 PEERS = ("mushroom-fqi", "d3rlpy-nfq", "d3rlpy-dqn")
 #: Tasks whose learners run as a LEARNERS variant: on the 20 ms cart-pole cycle each learner runs as its
-#: ``-cartpole`` entry (gamma 0.98, no hint-to-goal; the reason is at those entries in experiment.py).
+#: ``-cartpole`` entry (gamma 0.98, no hint-to-goal, a decision every 3 cycles; the reasons are at those
+#: entries in experiment.py).
 TASK_VARIANT = {"brl/CartPoleBalance-v0": "-cartpole"}
 #: Episode budgets other than the default 20 (``--episodes`` overrides every task's): NFQ took 16-59
 #: episodes to first balance the cart-pole from every start; most runs solve the mountain car within 20.

@@ -62,6 +62,7 @@ class LearnerConfig:
         action_repeat: the decision period in control steps: every policy of the run (exploring,
             greedy, evaluated) holds its action this long, and the FQI learns on one row per decision
             (`Batch.decisions`) with discount ``gamma ** action_repeat``. The batch keeps every step.
+            Model-free learners only (a `model` plans one control step per synthetic transition).
     """
 
     regressor: str = "neural"
@@ -137,7 +138,12 @@ _PLAN = {"type": "gp", "planner": "shooting", "synthetic_ratio": 3, "horizon": 4
 # up to episode 50 (0% without); seed 1 balanced from 96% by episode 40 (without: 100% by 50).
 # (model-based-cartpole below is the swing-up's planner config and keeps 0.95: without the model,
 # Extra-Trees on the swing-up, seed 0, failed about as often at 0.98 and swung up at neither.)
-LEARNERS.update({f"{name}-cartpole": dataclasses.replace(LEARNERS[name], gamma=0.98, hint_to_goal=0)
+# Decisions every 3 cycles (action_repeat=3, 60 ms): a 20 ms push barely changes the state, so the
+# fitted Q hardly tells the two actions apart. NFQ + q_batch, seeds 0-4, 60 episodes, evaluated
+# every 5: best success (in X+ at the end) 76, 85, 7, 33, 9% and best test cost 251, 189, 470, 428,
+# 493, against 4, 11, 0, 2, 0% and 498-604 deciding every cycle; every 2 cycles: 1, 96, 6, 85, 1%;
+# every 5 (seeds 0, 1): <= 4%, too coarse to stay in the goal box.
+LEARNERS.update({f"{name}-cartpole": dataclasses.replace(LEARNERS[name], gamma=0.98, hint_to_goal=0, action_repeat=3)
                  for name in ("nfq", "nfq-qbatch", "nfq-qbatch-averaged", "nfq-watkins", "trees")})
 LEARNERS["model-based"] = dataclasses.replace(LEARNERS["trees"], model=_PLAN)
 LEARNERS["model-based-pendulum"] = dataclasses.replace(LEARNERS["trees"], model={**_PLAN, "horizon": 20})
@@ -300,6 +306,9 @@ class Experiment:
         self.config = config
         learner = config.learner
         self.spec = spec = get_spec(config.task)
+        if learner.model and learner.action_repeat != 1:  # its synthetic transitions are one control step each
+            raise ValueError(f"a model-based learner plans one control step per transition: action_repeat must be 1, "
+                             f"got {learner.action_repeat!r}")  # fmt: skip
         self.env = gym.make(config.task)
         self.evaluator = Evaluator(config.task, seed=config.seed, action_repeat=learner.action_repeat)
         hints = None
