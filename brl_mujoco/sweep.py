@@ -41,7 +41,9 @@ The sweep file::
     grid = {epsilon = [0.1, 0.3], "regressor_params.n_epochs" = [50, 100]}  # cartesian product
 
     [learners.trees-small]
-    base = "trees"                              # a custom label over a preset
+    base = "trees"                              # a custom label over a preset, or per task:
+    [learners.nfq-qbatch]                       # {default = name, <Task> = name}, like episodes
+    base = {default = "nfq-qbatch", CartPoleBalance = "nfq-qbatch-cartpole"}
     [learners.model-based]
     if_available = true                         # skipped (and noted) where LEARNERS lacks it
 
@@ -171,15 +173,32 @@ def _str_list(name: str, key: str, v: Any, allowed: Sequence[str] | None = None)
     return v
 
 
-def _learner_points(name: str, label: str, table: Any) -> list[tuple[str, LearnerConfig]] | None:
-    """The (label, config) grid points of one ``[learners.<label>]`` table; None if unavailable."""
+def _bases(name: str, label: str, table: Any, tasks: Sequence[str]) -> dict[str, str]:
+    """Task -> the LEARNERS preset of one ``[learners.<label>]`` table (``base``: a name, or a table
+    ``{default = name, <Task> = name}``; default: the label itself)."""
     key = f"learners.{label}"
     if not isinstance(table, dict):
         raise _err(name, key, f"expected a table, got {table!r}")
+    base = table.get("base", label)
+    if isinstance(base, str):
+        return dict.fromkeys(tasks, base)
+    if not isinstance(base, dict) or not all(isinstance(v, str) for v in base.values()):
+        raise _err(name, f"{key}.base", f"expected a learner name or a table of them, got {base!r}")
+    bad = sorted(set(base) - set(tasks) - {"default"})
+    if bad:
+        raise _err(name, f"{key}.base.{bad[0]}", f"not a task of this sweep; allowed: {['default', *tasks]}")
+    missing = sorted(set(tasks) - set(base)) if "default" not in base else []
+    if missing:
+        raise _err(name, f"{key}.base", f"no learner for {missing}; add default = NAME")
+    return {task: base.get(task, base.get("default")) for task in tasks}
+
+
+def _learner_points(name: str, label: str, table: dict[str, Any], base: str) -> list[tuple[str, LearnerConfig]] | None:
+    """The (label, config) grid points of one ``[learners.<label>]`` table over preset `base`; None if unavailable."""
+    key = f"learners.{label}"
     unknown = sorted(set(table) - _LEARNER_KEYS - _LEARNER_FIELDS)
     if unknown:
         raise _err(name, f"{key}.{unknown[0]}", f"unknown key; allowed: {sorted(_LEARNER_KEYS | _LEARNER_FIELDS)}")
-    base = table.get("base", label)
     available = table.get("if_available", False)
     if not isinstance(available, bool):
         raise _err(name, f"{key}.if_available", f"expected true or false, got {available!r}")
@@ -281,15 +300,17 @@ def parse_sweep(text: str, name: str = "<string>", overrides: Mapping[str, Any] 
     if not isinstance(learners, dict) or not learners:
         raise _err(name, "learners", "expected a non-empty table of [learners.<name>] tables")
 
-    points: list[tuple[str, LearnerConfig]] = []
+    points: dict[str, list[tuple[str, LearnerConfig]]] = {task: [] for task in tasks}  # per task
     unavailable = []
     for label, table in learners.items():
-        p = _learner_points(name, label, table)
-        if p is None:
+        bases = _bases(name, label, table, tasks)
+        per_base = {base: _learner_points(name, label, table, base) for base in sorted(set(bases.values()))}
+        if any(p is None for p in per_base.values()):
             unavailable.append(label)
-        else:
-            points.extend(p)
-    if not points:
+            continue
+        for task in tasks:
+            points[task].extend(per_base[bases[task]])
+    if not any(points.values()):
         raise _err(name, "learners", f"none available (unavailable: {unavailable}); known: {sorted(LEARNERS)}")
     cells = []
     for task in tasks:
@@ -301,7 +322,7 @@ def parse_sweep(text: str, name: str = "<string>", overrides: Mapping[str, Any] 
             stochastic = variant == "stochastic"
             if stochastic and spec.noise is None:
                 raise _err(name, "variants", f"task {task!r} has no stochastic variant")
-            for label, learner in points:
+            for label, learner in points[task]:
                 for seed in seeds:
                     config = ExperimentConfig(spec.env_id(stochastic), learner, episodes.get(spec.name, episodes.get(
                         task, episodes.get("default"))), seed, eval_every, stop)  # fmt: skip

@@ -109,6 +109,10 @@ GOOD = {"tasks": '["PendulumSwingup"]', "seeds": "2", "episodes": "2"}
     ({}, "[learners.trees]\ngrid = { epsilon = 0.1 }", "'learners.trees.grid.epsilon'", "non-empty list"),
     ({}, "[learners.trees]\ncolour = 1", "'learners.trees.colour'", "allowed: ["),
     ({}, "[learners.trees]\nregressor_params = 3", "'learners.trees.regressor_params'", "expected a table"),
+    ({}, '[learners.t]\nbase = { CartPoleBalance = "trees" }', "'learners.t.base.CartPoleBalance'",
+     "allowed: ['default', 'PendulumSwingup']"),
+    ({}, '[learners.t]\nbase = { PendulumSwingup = "nosuch" }', "'learners.t.base'", "allowed: ['gp'"),
+    ({}, "[learners.t]\nbase = 3", "'learners.t.base'", "a learner name or a table of them"),
 ])  # fmt: skip
 def test_parse_errors_name_the_file_the_key_and_what_is_allowed(top, learner, key, allowed):
     lines = [f"{k} = {v}" for k, v in {**GOOD, **top}.items()]
@@ -117,6 +121,24 @@ def test_parse_errors_name_the_file_the_key_and_what_is_allowed(top, learner, ke
         parse_sweep(text, "bad.toml")
     msg = str(e.value)
     assert msg.startswith("bad.toml: key ") and key in msg and allowed in msg, msg
+
+
+def test_parse_picks_each_tasks_base_preset():
+    text = """
+    tasks = ["CartPoleBalance", "PendulumSwingup"]
+    seeds = 1
+    [learners.nfq-qbatch]
+    base = { default = "nfq-qbatch", CartPoleBalance = "nfq-qbatch-cartpole" }
+    regressor_params = { n_epochs = 30 }
+    """
+    cells = {c.task: c for c in parse_sweep(text, "bases.toml").cells}
+    assert {c.learner for c in cells.values()} == {"nfq-qbatch"}  # one label, one row of the table
+    cart, pendulum = cells["CartPoleBalance"].config.learner, cells["PendulumSwingup"].config.learner
+    assert cart.action_repeat == LEARNERS["nfq-qbatch-cartpole"].action_repeat == 3 and cart.gamma == 0.98
+    assert pendulum.action_repeat == 1 and pendulum.gamma == LEARNERS["nfq-qbatch"].gamma
+    assert cart.regressor_params["n_epochs"] == pendulum.regressor_params["n_epochs"] == 30  # fields apply to every base
+    with pytest.raises(SweepFileError, match=r"'learners.nfq-qbatch.base': no learner for \['PendulumSwingup'\]"):
+        parse_sweep(text.replace('default = "nfq-qbatch", ', ""), "bases.toml")
 
 
 def test_bad_toml_and_missing_file():
