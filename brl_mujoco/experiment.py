@@ -141,8 +141,9 @@ _PLAN = {"type": "gp", "planner": "shooting", "synthetic_ratio": 3, "horizon": 4
 # Decisions every 3 cycles (action_repeat=3, 60 ms): a 20 ms push barely changes the state, so the
 # fitted Q hardly tells the two actions apart. NFQ + q_batch, seeds 0-4, 60 episodes, evaluated
 # every 5: best success (in X+ at the end) 76, 85, 7, 33, 9% and best test cost 251, 189, 470, 428,
-# 493, against 4, 11, 0, 2, 0% and 498-604 deciding every cycle; every 2 cycles: 1, 96, 6, 85, 1%;
-# every 5 (seeds 0, 1): <= 4%, too coarse to stay in the goal box.
+# 493, against 4, 11, 0, 2, 0% and 493-604 deciding every cycle; every 2 cycles: 3, 96, 6, 85, 1%;
+# every 5 (seeds 0, 1): <= 4%, too coarse to stay in the goal box. benchmarks/learners.py, 5 seeds: median
+# best success nfq 39%, nfq-qbatch 83%, -averaged 54%, -watkins 13%, trees 1% (every cycle: 11, 4, 6, 12, 1%).
 LEARNERS.update({f"{name}-cartpole": dataclasses.replace(LEARNERS[name], gamma=0.98, hint_to_goal=0, action_repeat=3)
                  for name in ("nfq", "nfq-qbatch", "nfq-qbatch-averaged", "nfq-watkins", "trees")})
 LEARNERS["model-based"] = dataclasses.replace(LEARNERS["trees"], model=_PLAN)
