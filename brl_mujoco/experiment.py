@@ -63,6 +63,11 @@ class LearnerConfig:
             greedy, evaluated) holds its action this long, and the FQI learns on one row per decision
             (`Batch.decisions`) with discount ``gamma ** action_repeat``. The batch keeps every step.
             Model-free learners only (a `model` plans one control step per synthetic transition).
+        start_curriculum: a reverse curriculum (Florensa et al. 2017) over the first N training
+            episodes, for goals that random exploration never reaches: episode k < N starts at
+            ``c + (k + 1) / N * (x - c)``, x uniform in the task's start box and c the middle of the
+            goal box within the working set; later episodes start as the task says. Evaluation
+            always uses the task's fixed start states. 0: off.
     """
 
     regressor: str = "neural"
@@ -82,6 +87,7 @@ class LearnerConfig:
     exploration_params: dict[str, Any] = field(default_factory=dict)
     model: dict[str, Any] = field(default_factory=dict)
     action_repeat: int = 1
+    start_curriculum: int = 0
 
 
 _NFQ = {"hidden_layer_sizes": (20, 20), "n_epochs": 200, "n_threads": 1}
@@ -307,6 +313,9 @@ class Experiment:
         self.config = config
         learner = config.learner
         self.spec = spec = get_spec(config.task)
+        n = learner.start_curriculum
+        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
+            raise ValueError(f"start_curriculum must be an integer >= 0 (episodes; 0: off), got {n!r}")
         if learner.model and learner.action_repeat != 1:  # its synthetic transitions are one control step each
             raise ValueError(f"a model-based learner plans one control step per transition: action_repeat must be 1, "
                              f"got {learner.action_repeat!r}")  # fmt: skip
@@ -358,8 +367,19 @@ class Experiment:
                 return rng.integers(0, self.spec.n_actions, len(obs))
         else:
             policy = self.exploration
-        return collect_episodes(self.env, policy, 1, seed=episode_seed(self.config.seed, k),
+        seed = episode_seed(self.config.seed, k)
+        return collect_episodes(self.env, policy, 1, seed=seed, initial_states=self._curriculum_start(k, seed),
                                 action_repeat=self.config.learner.action_repeat)  # fmt: skip
+
+    def _curriculum_start(self, k: int, seed: int) -> np.ndarray | None:
+        """Episode k's start state under `LearnerConfig.start_curriculum` (None: the task's own reset)."""
+        n = self.config.learner.start_curriculum
+        if k >= n:
+            return None
+        spec = self.spec
+        centre = (np.maximum(spec.goal.low, spec.working.low) + np.minimum(spec.goal.high, spec.working.high)) / 2
+        x = np.random.default_rng([seed, 1]).uniform(spec.start.low, spec.start.high)
+        return (centre + (k + 1) / n * (x - centre))[None]  # inside the working set: both ends are
 
     def run_episode(self, snapshot: Callable[[FittedQIteration], Any] | None = None,
                     evaluate: bool | None = None,

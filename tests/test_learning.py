@@ -76,6 +76,33 @@ def test_hint_to_goal_states_are_goal_states_inside_the_working_set():
         exp.close()
 
 
+def test_start_curriculum_widens_the_training_starts_from_the_goal_to_the_task_start_box():
+    from brl_mujoco.experiment import episode_seed
+
+    # Random actions in every episode (random_episodes=5): no Q-function queries while collecting.
+    learner = dataclasses.replace(LEARNERS["trees"], iterations_per_episode=1, start_curriculum=4, random_episodes=5,
+                                  regressor_params={"n_estimators": 5})  # fmt: skip
+    config = ExperimentConfig("brl/RobotDribble-v0", learner, episodes=5, seed=3)
+    exp = Experiment(config)
+    try:
+        for _ in range(5):
+            exp.run_episode(evaluate=False)
+        spec, starts = exp.spec, exp.batch.obs[exp.batch.episode_bounds()[0]]
+        centre = np.zeros(spec.n_features)
+        centre[spec.features.index("ball_x")] = 0.35  # the goal box within the working set: ball held, at target
+        for k in range(4):
+            x = np.random.default_rng([episode_seed(3, k), 1]).uniform(spec.start.low, spec.start.high)
+            np.testing.assert_allclose(starts[k], centre + (k + 1) / 4 * (x - centre), atol=1e-6)
+        target = np.abs(starts[:4, [spec.features.index("target_x"), spec.features.index("target_y")]])
+        assert np.all(target.max(axis=1) <= 3.0 * np.arange(1, 5) / 4 + 1e-6)  # within (k + 1) / 4 of the 3 m box
+        env = exp.env.unwrapped
+        assert np.array_equal(starts[4], env.reset(seed=episode_seed(3, 4))[0])  # then the task's own reset
+    finally:
+        exp.close()
+    with pytest.raises(ValueError, match="start_curriculum must be an integer >= 0"):
+        Experiment(dataclasses.replace(config, learner=dataclasses.replace(learner, start_curriculum=-1)))
+
+
 def first_solved(fqi, batch, evaluator, n_episodes) -> int | None:
     """Replays the growing-batch loop on fixed data: FQI after each episode, then evaluate."""
     from brl_mujoco.agents import GreedyPolicy
