@@ -319,19 +319,20 @@ class Experiment:
         if learner.model and learner.action_repeat != 1:  # its synthetic transitions are one control step each
             raise ValueError(f"a model-based learner plans one control step per transition: action_repeat must be 1, "
                              f"got {learner.action_repeat!r}")  # fmt: skip
+        # Goal states inside the working set (itself inside the observation box): failure wins over
+        # the goal, so a hint outside it would label a failure state cost-to-go 0.
+        self._goal_low = np.maximum(spec.goal.low, spec.working.low)
+        self._goal_high = np.minimum(spec.goal.high, spec.working.high)
+        if (learner.hint_to_goal or learner.start_curriculum) and np.any(self._goal_low > self._goal_high):
+            bad = [f for f, empty in zip(spec.features, self._goal_low > self._goal_high) if empty]
+            raise ValueError(f"{config.task}'s goal and working set do not overlap in {bad}: hint_to_goal and "
+                             f"start_curriculum need goal states; set them to 0")  # fmt: skip
+        self.evaluator = Evaluator(config.task, seed=config.seed, action_repeat=learner.action_repeat)  # validates it
         self.env = gym.make(config.task)
-        self.evaluator = Evaluator(config.task, seed=config.seed, action_repeat=learner.action_repeat)
         hints = None
         if learner.hint_to_goal:
-            # Goal states inside the working set (itself inside the observation box): failure wins
-            # over the goal, so a hint outside it would label a failure state cost-to-go 0.
             rng = np.random.default_rng([config.seed, 2**31])
-            low = np.maximum(spec.goal.low, spec.working.low)
-            high = np.minimum(spec.goal.high, spec.working.high)
-            if np.any(low > high):
-                raise ValueError(f"hint_to_goal: {config.task}'s goal and working set do not overlap in "
-                                 f"{[f for f, bad in zip(spec.features, low > high) if bad]}; set hint_to_goal=0")  # fmt: skip
-            hints = rng.uniform(low, high, size=(learner.hint_to_goal, spec.n_features))
+            hints = rng.uniform(self._goal_low, self._goal_high, size=(learner.hint_to_goal, spec.n_features))
         n_inputs = spec.n_features + (spec.actions.shape[1] if learner.action_encoding == "input" else 0)
         ranges = spec.observation_high - spec.observation_low  # per input: the observation box, then the actions
         if learner.action_encoding == "input":
@@ -376,9 +377,8 @@ class Experiment:
         n = self.config.learner.start_curriculum
         if k >= n:
             return None
-        spec = self.spec
-        centre = (np.maximum(spec.goal.low, spec.working.low) + np.minimum(spec.goal.high, spec.working.high)) / 2
-        x = np.random.default_rng([seed, 1]).uniform(spec.start.low, spec.start.high)
+        centre = (self._goal_low + self._goal_high) / 2
+        x = np.random.default_rng([seed, 1]).uniform(self.spec.start.low, self.spec.start.high)
         return (centre + (k + 1) / n * (x - centre))[None]  # inside the working set: both ends are
 
     def run_episode(self, snapshot: Callable[[FittedQIteration], Any] | None = None,
