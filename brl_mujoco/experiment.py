@@ -62,7 +62,7 @@ class LearnerConfig:
         action_repeat: the decision period in control steps: every policy of the run (exploring,
             greedy, evaluated) holds its action this long, and the FQI learns on one row per decision
             (`Batch.decisions`) with discount ``gamma ** action_repeat``. The batch keeps every step.
-            Model-free learners only (a `model` plans one control step per synthetic transition).
+            With a `model`, the model too learns decisions, and the planner plans in decisions.
         start_curriculum: a reverse curriculum (Florensa et al. 2017) over the first N training
             episodes, for goals that random exploration never reaches: episode k < N starts at
             ``c + (k + 1) / N * (x - c)``, x uniform in the task's start box and c the middle of the
@@ -290,15 +290,26 @@ def make_exploration(learner: LearnerConfig, fqi: FittedQIteration, spec: Any) -
     return GPOptimismPolicy(q_mean_std, counts, c=p["c"]), counts
 
 
-def _model_based(fqi: FittedQIteration, model: dict[str, Any], spec: Any, seed: int) -> Any:
-    """`fqi` wrapped in model learning and planning, with the task's (not learned) cost and terminal sets."""
+def _model_based(fqi: FittedQIteration, model: dict[str, Any], spec: Any, seed: int, *, action_repeat: int = 1,
+                 gamma: float = 1.0) -> Any:  # fmt: skip
+    """`fqi` wrapped in model learning and planning, with the task's (not learned) cost and terminal sets.
+
+    With a decision period k > 1 the model learns one decision per transition (it is fitted on
+    `Batch.decisions`) and only sees where a hold ends; such a transition is costed as if the
+    set its end state lies in had held for the whole hold (``sum_{i<k} gamma^i`` step or goal
+    costs), and a terminal one pays its terminal cost once.
+    """
     from brl_mujoco.envs.domains import get_domain
     from brl_mujoco.envs.task import Outcome
     from brl_mujoco.learn.model_based import ModelBasedFQI
 
+    hold = float(sum(gamma**i for i in range(action_repeat)))
+
     def outcome(states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         o = Outcome.of(spec, states)
-        return o.cost, o.terminal
+        if action_repeat == 1:
+            return o.cost, o.terminal
+        return np.where(o.terminal, o.cost, hold * o.cost), o.terminal
 
     features = get_domain(spec.domain).FEATURES
     periodic = np.array([features[f].periodic for f in spec.features])
@@ -316,9 +327,6 @@ class Experiment:
         n = learner.start_curriculum
         if isinstance(n, bool) or not isinstance(n, int) or n < 0:
             raise ValueError(f"start_curriculum must be an integer >= 0 (episodes; 0: off), got {n!r}")
-        if learner.model and learner.action_repeat != 1:  # its synthetic transitions are one control step each
-            raise ValueError(f"a model-based learner plans one control step per transition: action_repeat must be 1, "
-                             f"got {learner.action_repeat!r}")  # fmt: skip
         # Goal states inside the working set (itself inside the observation box): failure wins over
         # the goal, so a hint outside it would label a failure state cost-to-go 0.
         self._goal_low = np.maximum(spec.goal.low, spec.working.low)
@@ -345,7 +353,8 @@ class Experiment:
             action_features=spec.actions, hint_states=hints, averaged_fits=learner.averaged_fits,
         )  # fmt: skip
         if learner.model:  # plans in a learned model; self.batch stays real-only
-            self.fqi = _model_based(self.fqi, learner.model, spec, config.seed)
+            self.fqi = _model_based(self.fqi, learner.model, spec, config.seed, action_repeat=learner.action_repeat,
+                                    gamma=learner.gamma)  # fmt: skip
         self.exploration, self.counts = make_exploration(learner, self.fqi, spec)
         self.batch = Batch.empty(spec.n_features)
         self.metrics: list[EpisodeMetrics] = []

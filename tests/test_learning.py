@@ -62,8 +62,6 @@ def test_a_decision_period_holds_actions_and_learns_one_row_per_decision():
     assert fitted_rows == len(decisions)  # ...and the FQI fits one row per decision (one tree set per action)
     assert exp.fqi.gamma == pytest.approx(learner.gamma**3) and exp.evaluator.action_repeat == 3
     assert ExperimentConfig.from_json(exp.config.to_json()).learner.action_repeat == 3
-    with pytest.raises(ValueError, match="model-based learner plans one control step per transition"):
-        Experiment(ExperimentConfig("brl/MountainCar-v0", dataclasses.replace(LEARNERS["model-based"], action_repeat=3)))
 
 
 def test_hint_to_goal_states_are_goal_states_inside_the_working_set():

@@ -91,6 +91,32 @@ def test_wrapper_plans_on_real_transitions_only() -> None:
         ModelBasedFQI(fqi, GPTransitionModel(), goal_at_one, planner="mcts")
 
 
+def test_with_a_decision_period_the_model_learns_and_costs_whole_decisions() -> None:
+    gamma = LEARNERS["model-based"].gamma
+    model = {**LEARNERS["model-based"].model, "synthetic_ratio": 1, "horizon": 5}
+    learner = dataclasses.replace(LEARNERS["model-based"], action_repeat=3, iterations_per_episode=1, model=model,
+                                  regressor_params={"n_estimators": 5})  # fmt: skip
+    exp = Experiment(ExperimentConfig("brl/MountainCar-v0", learner, episodes=1, seed=0))
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")
+            exp.run_episode(evaluate=False)
+        decisions = exp.batch.decisions(3, gamma)
+        assert exp.fqi.model_.estimators_[0].X_train_.shape[0] == len(decisions) < len(exp.batch)
+        assert exp.fqi.gamma == pytest.approx(gamma**3)
+        synthetic, spec = exp.fqi.synthetic_, exp.spec
+        assert len(synthetic) > 0
+        # A synthetic decision costs what a real one costs: the step cost over the hold...
+        hold = 1 + gamma + gamma**2
+        outside = ~synthetic.terminal
+        assert np.allclose(synthetic.cost[outside], spec.step_cost * hold)
+        assert np.allclose(decisions.cost[~decisions.terminal], spec.step_cost * hold)
+        # ...and a terminal one its terminal cost, once.
+        assert set(np.round(synthetic.cost[synthetic.terminal], 9)) <= {spec.goal_cost, spec.failure_cost}
+    finally:
+        exp.close()
+
+
 def _episodes_to(config: ExperimentConfig, rate: float, max_episodes: int) -> tuple[int | None, list[float]]:
     """Episodes until the greedy policy reaches X+ from `rate` of the evaluation starts (None: never)."""
     exp = Experiment(dataclasses.replace(config, episodes=max_episodes))

@@ -54,7 +54,7 @@ class ModelBasedFQI:
         synthetic_ratio: synthetic transitions per real one (the planner runs from about
             ``synthetic_ratio * n_real / horizon`` start states per round, rounds repeat until
             the quota is met or ``max_rounds`` have run).
-        horizon: model steps per rollout.
+        horizon: model steps per rollout (decisions, where the batch holds decisions: `Batch.decisions`).
         tau: rollouts stop where the model's normalised std exceeds it (see `planners`).
         observation_low, observation_high: the task's observation box; rollouts stop outside it.
         planner_params: further keyword arguments of the planner (``n_candidates``, ...).
