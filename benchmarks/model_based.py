@@ -18,6 +18,15 @@ model-free on every task; cart-pole swing-up solved with at most 64 s of simulat
 
     python benchmarks/model_based.py --quick           # 5 seeds, small budgets, 2 processes
     python benchmarks/model_based.py --seeds 10 --episodes 20 --jobs 2 --out result.json
+
+``--ceiling`` asks instead what FQI could learn on the cart-pole swing-up from a perfect model:
+each learner in `CEILING_LEARNERS` fits on a large batch from the true simulator (random held
+actions from broad starts, half of them near upright, far more data than any model-based run
+plans), and its greedy policy is evaluated every 10 iterations from the task's start states
+and from upright starts; the peer is a bang-bang LQR controller with the same actions and
+decision period, from the same upright starts.
+
+    python benchmarks/model_based.py --ceiling         # about 5 minutes on 2 processes
 """
 
 from __future__ import annotations
@@ -71,6 +80,94 @@ def run(task: str, variant: str, seed: int, episodes: int) -> dict[str, Any]:
     return out
 
 
+CEILING_LEARNERS = ("trees-cartpole", "nfq-qbatch-cartpole")
+
+
+def _upright_starts(n: int, rng: np.random.Generator) -> np.ndarray:
+    """Cart-pole states (angle, angular velocity, position, velocity) near upright at rest."""
+    return np.column_stack([rng.uniform(-0.1, 0.1, n), np.zeros(n), rng.uniform(-0.2, 0.2, n), np.zeros(n)])
+
+
+def lqr_bang_bang(deadband: float = 3.0) -> Any:
+    """A policy pushing -10/0/+10 N by the sign of the LQR force of the linearised cart-pole.
+
+    Sutton-Barto dynamics about upright (cart 1.0 kg, pole 0.1 kg, half-length 0.5 m), LQR with
+    Q = diag(10, 1, 1, 1) on (angle, angular velocity, position, velocity) and R = 0.1; a force
+    within `deadband` newtons of zero becomes "none".
+    """
+    from scipy.linalg import solve_continuous_are
+
+    g, mass_cart, mass_pole, half = 9.81, 1.0, 0.1, 0.5
+    total = mass_cart + mass_pole
+    den = half * (4 / 3 - mass_pole / total)
+    a, b = np.zeros((4, 4)), np.zeros((4, 1))
+    a[0, 1] = a[2, 3] = 1.0
+    a[1, 0], b[1, 0] = g / den, -1 / (total * den)
+    a[3, 0], b[3, 0] = -mass_pole * half * g / (den * total), 1 / total + mass_pole * half / (total**2 * den)
+    r = np.array([[0.1]])
+    gain = np.linalg.solve(r, b.T @ solve_continuous_are(a, b, np.diag([10.0, 1, 1, 1]), r))[0]
+
+    def policy(obs: np.ndarray) -> np.ndarray:
+        force = -np.asarray(obs) @ gain
+        return np.where(force > deadband, 2, np.where(force < -deadband, 0, 1))
+
+    return policy
+
+
+def ceiling(name: str, n_episodes: int = 1000, length: int = 100, iterations: int = 60,
+            seed: int = 0) -> dict[str, Any]:  # fmt: skip
+    """FQI with the `LEARNERS` entry `name` on a true-simulator batch of the cart-pole swing-up."""
+    os.environ.setdefault("OMP_NUM_THREADS", "1")
+    import gymnasium as gym
+    import torch
+
+    from brl_mujoco.agents import GreedyPolicy
+    from brl_mujoco.data import collect_episodes
+    from brl_mujoco.evaluate import Evaluator
+    from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig
+
+    torch.set_num_threads(1)
+    task, learner = "brl/CartPoleSwingup-v0", LEARNERS[name]
+    k = learner.action_repeat
+    rng = np.random.default_rng(seed)
+    starts = np.column_stack([rng.uniform(-np.pi, np.pi, n_episodes), rng.uniform(-8, 8, n_episodes),
+                              rng.uniform(-2, 2, n_episodes), rng.uniform(-2, 2, n_episodes)])  # fmt: skip
+    near = rng.random(n_episodes) < 0.5
+    starts[near] = np.column_stack([rng.uniform(-0.4, 0.4, near.sum()), rng.uniform(-2, 2, near.sum()),
+                                    starts[near, 2], rng.uniform(-1, 1, near.sum())])  # fmt: skip
+    env = gym.make(task, max_episode_steps=length)
+    try:
+        batch = collect_episodes(env, lambda obs, r: r.integers(0, 3, len(obs)), n_episodes, seed=seed,
+                                 initial_states=starts, action_repeat=k)  # fmt: skip
+    finally:
+        env.close()
+    exp = Experiment(ExperimentConfig(task, learner, episodes=1, seed=seed))  # its FQI and evaluator
+    upright = Evaluator(task, start_states=_upright_starts(50, np.random.default_rng(seed + 1)), action_repeat=k)
+    out: dict[str, Any] = {"learner": name, "action_repeat": k, "gamma": learner.gamma, "transitions": len(batch),
+                           "curve": []}  # fmt: skip
+    start = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        try:
+            decisions = batch.decisions(k, learner.gamma)
+            for done in range(10, iterations + 1, 10):
+                exp.fqi.update(decisions, n_iterations=10)
+                policy = GreedyPolicy(exp.fqi)
+                task_starts, up = exp.evaluator(policy), upright(policy)
+                out["curve"].append({"iterations": done, "success_rate": task_starts.success_rate,
+                                     "mean_test_cost": round(task_starts.mean_test_cost, 1),
+                                     "upright_success_rate": up.success_rate,
+                                     "upright_failure_rate": up.failure_rate})  # fmt: skip
+        finally:
+            exp.close()
+    lqr = Evaluator(task, start_states=_upright_starts(50, np.random.default_rng(seed + 1)), action_repeat=k)
+    out["lqr_upright_success_rate"] = lqr(lqr_bang_bang()).success_rate
+    out["best_success_rate"] = max(c["success_rate"] for c in out["curve"])
+    out["best_upright_success_rate"] = max(c["upright_success_rate"] for c in out["curve"])
+    out["wall_seconds"] = round(time.perf_counter() - start, 1)
+    return out
+
+
 def _quantiles(values: list[float | None]) -> dict[str, float | None]:
     """Median and IQR, an unreached figure (None) counting as never (infinite)."""
     x = np.array([np.inf if v is None else v for v in values], dtype=float)
@@ -116,7 +213,16 @@ def main() -> None:
     parser.add_argument("--tasks", nargs="*", default=list(TASKS))
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--out", default=None, help="also write the JSON here")
+    parser.add_argument("--ceiling", action="store_true",
+                        help="FQI on a true-simulator swing-up batch instead (module docstring)")
     args = parser.parse_args()
+    if args.ceiling:
+        start = time.perf_counter()
+        with ProcessPoolExecutor(args.jobs) as pool:
+            runs = list(pool.map(ceiling, CEILING_LEARNERS))
+        _print({"benchmark": "model_based_ceiling", "task": "brl/CartPoleSwingup-v0", "runs": runs,
+                "wall_seconds": round(time.perf_counter() - start, 1)}, args.out)  # fmt: skip
+        return
     budgets = {"brl/MountainCar-v0": 6, "brl/PendulumSwingup-v0": 10, "brl/CartPoleSwingup-v0": 10}
     if not args.quick:
         budgets = {t: 20 for t in TASKS}
@@ -132,10 +238,14 @@ def main() -> None:
     result = {"benchmark": "model_based", "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
               "budgets": budgets, "summary": summarise(runs), "runs": runs,
               "wall_seconds": round(time.perf_counter() - start, 1)}  # fmt: skip
+    _print(result, args.out)
+
+
+def _print(result: dict[str, Any], out: str | None) -> None:
     text = json.dumps(result, indent=2)
     print(text)
-    if args.out:
-        with open(args.out, "w") as f:
+    if out:
+        with open(out, "w") as f:
             f.write(text + "\n")
 
 
