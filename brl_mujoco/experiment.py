@@ -307,9 +307,7 @@ def _model_based(fqi: FittedQIteration, model: dict[str, Any], spec: Any, seed: 
 
     def outcome(states: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         o = Outcome.of(spec, states)
-        if action_repeat == 1:
-            return o.cost, o.terminal
-        return np.where(o.terminal, o.cost, hold * o.cost), o.terminal
+        return np.where(o.terminal, o.cost, hold * o.cost), o.terminal  # hold == 1 without a decision period
 
     features = get_domain(spec.domain).FEATURES
     periodic = np.array([features[f].periodic for f in spec.features])
