@@ -20,6 +20,7 @@ Then the time of one 20 ms control step through the Gymnasium API on one core.
 
     python benchmarks/robot.py --quick                    # 2 seeds, a few episodes, deterministic only
     python benchmarks/robot.py --seeds 5 --out robot.json # the full table (single core: long)
+    python benchmarks/robot.py --tasks RobotDribble --deterministic-only --jobs 2
 """
 
 from __future__ import annotations
@@ -44,11 +45,12 @@ from brl_mujoco.baselines import Evaluation, evaluate_controller
 TASKS = ("RobotRotate", "RobotDribble", "RobotReceivePass")
 TWINS = ("", "Stochastic")
 #: The LEARNERS entry and episode budget of each task (see the entries' comments in experiment.py).
-#: Dribble and ReceivePass have small budgets: on one core an episode costs about 11 s and 6 s there,
-#: and neither learned within 15 episodes in the tuning runs, so longer runs did not fit the session.
+#: Dribble's learner needs its 20-episode start curriculum and then about 25 more episodes (tuning
+#: runs: best success >= 90% from episodes 45-55). ReceivePass has a small budget: it did not learn
+#: within 15 episodes in the tuning runs.
 LEARNER = {"RobotRotate": "nfq-qbatch-rotate", "RobotDribble": "nfq-qbatch-dribble",
            "RobotReceivePass": "nfq-qbatch-receive"}  # fmt: skip
-EPISODES = {"RobotRotate": 25, "RobotDribble": 6, "RobotReceivePass": 10}
+EPISODES = {"RobotRotate": 25, "RobotDribble": 60, "RobotReceivePass": 10}
 QUICK_EPISODES = 4
 
 
@@ -134,10 +136,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--jobs", type=int, default=1, help="training runs in parallel processes (one core each)")
     parser.add_argument("--quick", action="store_true", help=f"2 seeds, {QUICK_EPISODES} episodes, deterministic only")
     parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
+    parser.add_argument("--deterministic-only", action="store_true", help="skip the Stochastic twins")
     parser.add_argument("--out", default=None, help="also write the JSON here")
     args = parser.parse_args(argv)
     seeds = list(range(2 if args.quick else args.seeds))
-    twins = ("",) if args.quick else TWINS
+    twins = ("",) if args.quick or args.deterministic_only else TWINS
     t0 = time.perf_counter()
 
     ids = [(name, f"brl/{name}{twin}-v0") for name in args.tasks for twin in twins]

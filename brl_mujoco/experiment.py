@@ -161,12 +161,18 @@ LEARNERS["model-based-cartpole"] = dataclasses.replace(LEARNERS["trees"], model=
 # seeds 0 and 1 reached X+ from all 100 starts (49 and 62 steps on average; PD controller: 75) by
 # episodes 25 and 8.
 LEARNERS["nfq-qbatch-rotate"] = dataclasses.replace(LEARNERS["nfq-qbatch"], gamma=0.98, epsilon=0.03)
-# Dribble and ReceivePass: the Rotate settings (fewer hints: each is repeated for every action, 20 and
-# 45 of them). Not learned yet: seed 0 stayed at <= 14% success after 8-15 episodes (gamma 0.98 with
-# epsilon 0.1 or 0.03, 5 or 20 iterations); no exploring Dribble episode reached X+. Nor offline from
-# hand-coded episodes with 30% random actions, most of them reaching X+ (benchmarks/robot_offline.py:
-# <= 14% success; the greedy action is the hand-coded one on 1-4% of the batch's states).
-LEARNERS["nfq-qbatch-dribble"] = dataclasses.replace(LEARNERS["nfq-qbatch-rotate"], hint_to_goal=50)
+# Dribble and ReceivePass start from the Rotate settings, with 50 and 20 hint states (each is repeated
+# for every one of the 20 and 45 actions). At gamma 0.98, ReceivePass reached <= 14% success (seed 0,
+# 8-15 episodes, epsilon 0.1 or 0.03, 5 or 20 iterations), and 6-13% deciding every 5 cycles; so did
+# NFQ offline from hand-coded episodes with 30% random actions (benchmarks/robot_offline.py).
+# Dribble: exploring episodes never reached its goal until they started near it (start_curriculum:
+# 20 episodes) with a decision every 5 cycles (100 ms: a 20 ms command hardly changes the state).
+# Even then, at gamma 0.98, seeds 0-3 reached only 8, 7, 54 and 23% success in 60 episodes. At 0.985
+# the best evaluation (every 5 episodes) of seeds 0-3 reached 99, 90, 73, 100%. The reason: a 3 s
+# dribble discounted at 0.98 per 20 ms is within 5% of never arriving. Going higher is bounded: at
+# 0.99, never arriving (0.01 / (1 - gamma)) costs as much as losing the ball (1).
+LEARNERS["nfq-qbatch-dribble"] = dataclasses.replace(LEARNERS["nfq-qbatch-rotate"], hint_to_goal=50, gamma=0.985,
+                                                     action_repeat=5, start_curriculum=20)  # fmt: skip
 LEARNERS["nfq-qbatch-receive"] = dataclasses.replace(LEARNERS["nfq-qbatch-rotate"], hint_to_goal=20)
 
 
