@@ -127,6 +127,7 @@ def ceiling(name: str, n_episodes: int = 1000, length: int = 100, iterations: in
     from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig
 
     torch.set_num_threads(1)
+    start = time.perf_counter()
     task, learner = "brl/CartPoleSwingup-v0", LEARNERS[name]
     k = learner.action_repeat
     rng = np.random.default_rng(seed)
@@ -145,7 +146,6 @@ def ceiling(name: str, n_episodes: int = 1000, length: int = 100, iterations: in
     upright = Evaluator(task, start_states=_upright_starts(50, np.random.default_rng(seed + 1)), action_repeat=k)
     out: dict[str, Any] = {"learner": name, "action_repeat": k, "gamma": learner.gamma, "transitions": len(batch),
                            "curve": []}  # fmt: skip
-    start = time.perf_counter()
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:
@@ -158,10 +158,10 @@ def ceiling(name: str, n_episodes: int = 1000, length: int = 100, iterations: in
                                      "mean_test_cost": round(task_starts.mean_test_cost, 1),
                                      "upright_success_rate": up.success_rate,
                                      "upright_failure_rate": up.failure_rate})  # fmt: skip
+            out["lqr_upright_success_rate"] = upright(lqr_bang_bang()).success_rate
         finally:
             exp.close()
-    lqr = Evaluator(task, start_states=_upright_starts(50, np.random.default_rng(seed + 1)), action_repeat=k)
-    out["lqr_upright_success_rate"] = lqr(lqr_bang_bang()).success_rate
+            upright.close()
     out["best_success_rate"] = max(c["success_rate"] for c in out["curve"])
     out["best_upright_success_rate"] = max(c["upright_success_rate"] for c in out["curve"])
     out["wall_seconds"] = round(time.perf_counter() - start, 1)
