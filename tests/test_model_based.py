@@ -111,8 +111,10 @@ def test_with_a_decision_period_the_model_learns_and_costs_whole_decisions() -> 
         outside = ~synthetic.terminal
         assert np.allclose(synthetic.cost[outside], spec.step_cost * hold)
         assert np.allclose(decisions.cost[~decisions.terminal], spec.step_cost * hold)
-        # ...and a terminal one its terminal cost, once.
-        assert set(np.round(synthetic.cost[synthetic.terminal], 9)) <= {spec.goal_cost, spec.failure_cost}
+        # ...and a terminal one its terminal cost, once: past the left wall (failure), in the goal, neither.
+        cost, terminal = exp.fqi.outcome(np.array([[-1.3, 0.0], [0.8, 1.0], [-0.5, 0.0]]))
+        assert terminal.tolist() == [True, True, False]
+        np.testing.assert_allclose(cost, [spec.failure_cost, spec.goal_cost, spec.step_cost * hold])
     finally:
         exp.close()
 
