@@ -173,6 +173,21 @@ def _str_list(name: str, key: str, v: Any, allowed: Sequence[str] | None = None)
     return v
 
 
+def _per_task(name: str, key: str, table: dict[str, Any], tasks: Sequence[str], check: Callable[[str, Any], Any],
+              what: str, example: str) -> dict[str, Any]:  # fmt: skip
+    """Task -> value of a ``{default = value, <Task> = value}`` table (``episodes``, a learner's
+    ``base``): keys are tasks of the sweep or ``default``, `check(key, value)` validates each value,
+    and every task must get one."""
+    bad = sorted(set(table) - set(tasks) - {"default"})
+    if bad:
+        raise _err(name, f"{key}.{bad[0]}", f"not a task of this sweep; allowed: {['default', *tasks]}")
+    table = {k: check(f"{key}.{k}", v) for k, v in table.items()}
+    missing = [] if "default" in table else sorted(set(tasks) - set(table))
+    if missing:
+        raise _err(name, key, f"no {what} for {missing}; add default = {example}")
+    return {task: table.get(task, table.get("default")) for task in tasks}
+
+
 def _bases(name: str, label: str, table: Any, tasks: Sequence[str]) -> dict[str, str]:
     """Task -> the LEARNERS preset of one ``[learners.<label>]`` table (``base``: a name, or a table
     ``{default = name, <Task> = name}``; default: the label itself)."""
@@ -184,13 +199,7 @@ def _bases(name: str, label: str, table: Any, tasks: Sequence[str]) -> dict[str,
         return dict.fromkeys(tasks, base)
     if not isinstance(base, dict) or not all(isinstance(v, str) for v in base.values()):
         raise _err(name, f"{key}.base", f"expected a learner name or a table of them, got {base!r}")
-    bad = sorted(set(base) - set(tasks) - {"default"})
-    if bad:
-        raise _err(name, f"{key}.base.{bad[0]}", f"not a task of this sweep; allowed: {['default', *tasks]}")
-    missing = sorted(set(tasks) - set(base)) if "default" not in base else []
-    if missing:
-        raise _err(name, f"{key}.base", f"no learner for {missing}; add default = NAME")
-    return {task: base.get(task, base.get("default")) for task in tasks}
+    return _per_task(name, f"{key}.base", base, tasks, lambda _, v: v, "learner", "NAME")
 
 
 def _learner_points(name: str, label: str, table: dict[str, Any], base: str) -> list[tuple[str, LearnerConfig]] | None:
@@ -280,15 +289,9 @@ def parse_sweep(text: str, name: str = "<string>", overrides: Mapping[str, Any] 
         raise _err(name, "seeds", f"duplicate seeds in {seeds!r}")
     episodes = raw.get("episodes", 20)
     if isinstance(episodes, dict):
-        bad = sorted(set(episodes) - set(tasks) - {"default"})
-        if bad:
-            raise _err(name, f"episodes.{bad[0]}", f"not a task of this sweep; allowed: ['default', *tasks] = "
-                       f"{['default', *tasks]}")  # fmt: skip
-        episodes = {k: _positive_int(name, f"episodes.{k}", v) for k, v in episodes.items()}
-        if "default" not in episodes and set(tasks) - set(episodes):
-            raise _err(name, "episodes", f"no budget for {sorted(set(tasks) - set(episodes))}; add default = N")
+        episodes = _per_task(name, "episodes", episodes, tasks, lambda k, v: _positive_int(name, k, v), "budget", "N")
     else:
-        episodes = {"default": _positive_int(name, "episodes", episodes)}
+        episodes = dict.fromkeys(tasks, _positive_int(name, "episodes", episodes))
     eval_every = _positive_int(name, "eval_every", raw.get("eval_every", 1))
     stop = raw.get("stop_when_solved", False)
     if not isinstance(stop, bool):
@@ -324,8 +327,7 @@ def parse_sweep(text: str, name: str = "<string>", overrides: Mapping[str, Any] 
                 raise _err(name, "variants", f"task {task!r} has no stochastic variant")
             for label, learner in points[task]:
                 for seed in seeds:
-                    config = ExperimentConfig(spec.env_id(stochastic), learner, episodes.get(spec.name, episodes.get(
-                        task, episodes.get("default"))), seed, eval_every, stop)  # fmt: skip
+                    config = ExperimentConfig(spec.env_id(stochastic), learner, episodes[task], seed, eval_every, stop)
                     # Normalise through JSON (TOML lists vs the presets' tuples), as workers see it.
                     config = ExperimentConfig.from_json(config.to_json())
                     cells.append(Cell(spec.name, variant, label, seed, config))
