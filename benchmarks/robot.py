@@ -20,7 +20,7 @@ Then the time of one 20 ms control step through the Gymnasium API on one core.
 
     python benchmarks/robot.py --quick                    # 2 seeds, a few episodes, deterministic only
     python benchmarks/robot.py --seeds 5 --out robot.json # the full table (single core: long)
-    python benchmarks/robot.py --tasks RobotDribble --deterministic-only --jobs 2
+    python benchmarks/robot.py --tasks RobotDribble --twins stochastic --jobs 2
 """
 
 from __future__ import annotations
@@ -43,7 +43,7 @@ import brl_mujoco  # noqa: F401  (registers the ids)
 from brl_mujoco.baselines import Evaluation, evaluate_controller
 
 TASKS = ("RobotRotate", "RobotDribble", "RobotReceivePass")
-TWINS = ("", "Stochastic")
+TWINS = {"deterministic": "", "stochastic": "Stochastic"}  # --twins name: the id's suffix
 #: The LEARNERS entry and episode budget of each task (see the entries' comments in experiment.py).
 #: Dribble's learner needs its 20-episode start curriculum and then about 25 more episodes (tuning
 #: runs: best success >= 90% from episodes 45-55). ReceivePass has a small budget: it did not learn
@@ -136,11 +136,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--jobs", type=int, default=1, help="training runs in parallel processes (one core each)")
     parser.add_argument("--quick", action="store_true", help=f"2 seeds, {QUICK_EPISODES} episodes, deterministic only")
     parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
-    parser.add_argument("--deterministic-only", action="store_true", help="skip the Stochastic twins")
+    parser.add_argument("--twins", nargs="+", default=list(TWINS), choices=TWINS,
+                        help="which twins of each task to run (--quick: deterministic only)")
     parser.add_argument("--out", default=None, help="also write the JSON here")
     args = parser.parse_args(argv)
     seeds = list(range(2 if args.quick else args.seeds))
-    twins = ("",) if args.quick or args.deterministic_only else TWINS
+    twins = ("",) if args.quick else tuple(TWINS[name] for name in dict.fromkeys(args.twins))
     t0 = time.perf_counter()
 
     ids = [(name, f"brl/{name}{twin}-v0") for name in args.tasks for twin in twins]
