@@ -12,7 +12,7 @@ from brl_mujoco.data import Batch
 from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig
 from brl_mujoco.learn.fqi import FittedQIteration
 from brl_mujoco.learn.model_based import ModelBasedFQI
-from brl_mujoco.learn.planners import cem, naive_exploration, random_shooting, simulate
+from brl_mujoco.learn.planners import cem, lookahead_q, naive_exploration, random_shooting, simulate
 
 
 class LineModel:
@@ -65,7 +65,21 @@ def test_planners_generate_valid_synthetic_batches() -> None:
         assert np.all(reached[first >= 0.4]) and (first >= 0.4).sum() >= 2, planner.__name__
 
 
-def test_wrapper_plans_on_real_transitions_only() -> None:
+def test_lookahead_q_plans_from_each_first_action() -> None:
+    gamma = 0.9
+    q = lookahead_q(LineModel(), np.array([[0.85], [-1.0]]), 2, goal_at_one, np.random.default_rng(0), horizon=4,
+                    n_candidates=40, gamma=gamma, tau=10)  # fmt: skip
+    # From 0.85, right: 0.95, then 1.05 enters the goal (terminal, cost 0); left: 0.75, then three rights.
+    np.testing.assert_allclose(q[0], [0.01 * (1 + gamma + gamma**2), 0.01])
+    # From -1 the goal is out of reach: both first actions cost 4 steps.
+    np.testing.assert_allclose(q[1], [0.01 * (1 + gamma + gamma**2 + gamma**3)] * 2)
+    # With a value, a path cut by the horizon adds gamma^H V(s_H): V(s) = -s favours the right.
+    q = lookahead_q(LineModel(), np.array([[-1.0]]), 2, goal_at_one, np.random.default_rng(0), horizon=2,
+                    n_candidates=40, gamma=gamma, value=lambda s: -s[:, 0], tau=10)  # fmt: skip
+    np.testing.assert_allclose(q[0], [0.01 * (1 + gamma) + gamma**2 * 1.0, 0.01 * (1 + gamma) + gamma**2 * 0.8])
+
+
+def _wrapped_trees(**kwargs) -> tuple[ModelBasedFQI, Batch]:
     from sklearn.ensemble import ExtraTreesRegressor
 
     from brl_mujoco.learn.models import GPTransitionModel
@@ -74,21 +88,60 @@ def test_wrapper_plans_on_real_transitions_only() -> None:
     obs = np.cumsum(rng.normal(0, 0.05, size=(61, 1)), axis=0)
     act = rng.integers(0, 2, 60)
     real = Batch.from_episode(obs, act, np.full(60, 0.01), truncated=True)
-    fake = Batch.from_episode(obs[:11] + 5, act[:10], np.zeros(10), synthetic=True)
-    batch = real.append(fake)
     fqi = FittedQIteration(ExtraTreesRegressor(n_estimators=5, random_state=0), 2, objective="cost",
                            action_encoding="per_action", n_iterations=2)  # fmt: skip
+    mb = ModelBasedFQI(fqi, GPTransitionModel(n_actions=2, random_state=0), goal_at_one, synthetic_ratio=2.0,
+                       horizon=5, tau=0.8, random_state=0, **kwargs)  # fmt: skip
+    return mb, real
+
+
+def test_a_lookahead_learner_acts_on_plans_in_its_model() -> None:
+    from brl_mujoco.agents import GreedyPolicy
+
+    one_step = {"horizon": 1, "n_candidates": 1, "n_elites": 1, "n_iterations": 1}
+    mb, real = _wrapped_trees(lookahead=one_step)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
-        mb = ModelBasedFQI(fqi, GPTransitionModel(n_actions=2, random_state=0), goal_at_one, synthetic_ratio=2.0,
-                           horizon=5, tau=0.8, random_state=0).update(batch)  # fmt: skip
+        mb.update(real)
+    obs = real.obs[:7]
+    # A one-step plan: Q(s, a) = cost(s') + gamma min_a' Q_fitted(s', a') at the model's s' (0 if terminal).
+    expected = np.empty((7, 2))
+    for a in range(2):
+        nxt, _ = mb.model_.predict(obs, np.full(7, a))
+        cost, terminal = goal_at_one(nxt)
+        expected[:, a] = cost + np.where(terminal, 0.0, mb.fqi.gamma * mb.fqi.q_values(nxt).min(axis=1))
+    np.testing.assert_allclose(mb.q_values(obs), expected)
+    np.testing.assert_array_equal(mb(obs), mb.q_values(obs))
+    np.testing.assert_array_equal(GreedyPolicy(mb)(obs), expected.argmin(axis=1))
+    assert not np.allclose(mb.q_values(obs), mb.fqi.q_values(obs))  # the plans, not the fitted Q
+    # Longer plans are stochastic searches, but reseeded per update: the same observations, the same Q.
+    mb.lookahead = {"horizon": 6, "n_candidates": 8}
+    np.testing.assert_array_equal(mb.q_values(obs), mb.q_values(obs))
+    with pytest.raises(ValueError, match="lookahead must be None or a dict with keys from"):
+        _wrapped_trees(lookahead={"depth": 3})
+    fqi = FittedQIteration(mb.fqi.regressor, 2, objective="reward", action_encoding="per_action")
+    with pytest.raises(ValueError, match="objective='cost'"):
+        ModelBasedFQI(fqi, mb.model, goal_at_one, lookahead={})
+
+
+def test_wrapper_plans_on_real_transitions_only() -> None:
+    from brl_mujoco.learn.models import GPTransitionModel
+
+    mb, real = _wrapped_trees()
+    fake = Batch.from_episode(np.vstack([real.obs[:10], real.next_obs[9:10]]) + 5, real.action[:10], np.zeros(10),
+                              synthetic=True)  # fmt: skip
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        mb.update(real.append(fake))
     assert mb.model_.estimators_[0].X_train_.shape[0] == 60  # the model saw the real rows only
     assert 0 < len(mb.synthetic_) <= 120 and mb.synthetic_.n_synthetic == len(mb.synthetic_)
-    assert mb.n_updates_ == 2 and len(mb.losses_) == 2 and mb.regressors_ is fqi.regressors_
-    assert mb.q_values(obs[:3]).shape == (3, 2) and mb.greedy_actions(obs[:3]).shape == (3,)
+    assert mb.n_updates_ == 2 and len(mb.losses_) == 2 and mb.regressors_ is mb.fqi.regressors_
+    obs = real.obs[:3]
+    assert mb.q_values(obs).shape == (3, 2) and mb.greedy_actions(obs).shape == (3,)
+    np.testing.assert_array_equal(mb.q_values(obs), mb.fqi.q_values(obs))  # no lookahead: the fitted Q
     assert mb.n_actions == 2  # other attributes come from the wrapped FQI
     with pytest.raises(ValueError, match="planner"):
-        ModelBasedFQI(fqi, GPTransitionModel(), goal_at_one, planner="mcts")
+        ModelBasedFQI(mb.fqi, GPTransitionModel(), goal_at_one, planner="mcts")
 
 
 def test_with_a_decision_period_the_model_learns_and_costs_whole_decisions() -> None:

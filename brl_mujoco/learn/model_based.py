@@ -22,11 +22,12 @@ from sklearn.base import clone
 
 from brl_mujoco.data import Batch
 from brl_mujoco.learn.fqi import FittedQIteration
-from brl_mujoco.learn.planners import PLANNERS, Outcome
+from brl_mujoco.learn.planners import PLANNERS, Outcome, lookahead_q
 
 __all__ = ["MODELS", "ModelBasedFQI", "make_transition_model"]
 
 MODELS = ("gp", "ensemble")
+LOOKAHEAD_KEYS = {"horizon", "n_candidates", "n_elites", "n_iterations", "smoothing", "tau"}
 
 
 def make_transition_model(kind: str, params: dict[str, Any] | None = None, **encoding: Any) -> Any:
@@ -59,7 +60,14 @@ class ModelBasedFQI:
         observation_low, observation_high: the task's observation box; rollouts stop outside it.
         planner_params: further keyword arguments of the planner (``n_candidates``, ...).
         max_rounds: planning rounds per update at most.
-        random_state: seed of the planner's generator (start states, action sequences).
+        lookahead: None: policies act on the fitted Q. A dict: they act on Q-values planned at
+            decision time in the fitted model (`planners.lookahead_q`, the fitted Q as terminal
+            value), with these keyword arguments (``horizon``, ``n_candidates``, ``n_elites``,
+            ``n_iterations``, ``smoothing``, ``tau``); rollouts stop only at the observation box
+            unless ``tau`` is given. FQI's targets and the synthetic planning still use the fitted Q.
+        random_state: seed of the planner's generator (start states, action sequences); with
+            `lookahead`, the decision-time plans are reseeded from it and the update count, so
+            they are a deterministic function of the observations between updates.
 
     Attributes:
         model_: the transition model fitted at the last update.
@@ -70,7 +78,7 @@ class ModelBasedFQI:
                  synthetic_ratio: float = 1.0, horizon: int = 10, tau: float = 0.5,
                  observation_low: np.ndarray | None = None, observation_high: np.ndarray | None = None,
                  planner_params: dict[str, Any] | None = None, max_rounds: int = 4,
-                 random_state: int | None = None):  # fmt: skip
+                 lookahead: dict[str, Any] | None = None, random_state: int | None = None):  # fmt: skip
         if planner not in PLANNERS:
             raise ValueError(f"unknown planner {planner!r}; allowed: {sorted(PLANNERS)}")
         if not (isinstance(synthetic_ratio, int | float) and synthetic_ratio >= 0):
@@ -79,6 +87,11 @@ class ModelBasedFQI:
             raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
         if not callable(outcome):
             raise TypeError("outcome must be a callable states -> (cost, terminal)")
+        if lookahead is not None and (not isinstance(lookahead, dict) or set(lookahead) - LOOKAHEAD_KEYS):
+            raise ValueError(f"lookahead must be None or a dict with keys from {sorted(LOOKAHEAD_KEYS)}, "
+                             f"got {lookahead!r}")  # fmt: skip
+        if lookahead is not None and not fqi.minimize:
+            raise ValueError("lookahead plans on the task's costs: it needs an FQI with objective='cost'")
         self.fqi = fqi
         self.model = model
         self.outcome = outcome
@@ -90,6 +103,8 @@ class ModelBasedFQI:
         self.observation_high = None if observation_high is None else np.asarray(observation_high, dtype=float)
         self.planner_params = dict(planner_params or {})
         self.max_rounds = max_rounds
+        self.lookahead = None if lookahead is None else dict(lookahead)
+        self.random_state = random_state
         self.rng = np.random.default_rng(random_state)
         self.model_: Any = None
         self.synthetic_: Batch | None = None
@@ -134,16 +149,27 @@ class ModelBasedFQI:
         return self.fqi.regressors_
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
-        return self.fqi.q_values(obs)
+        """The fitted Q, or with `lookahead` (once a model is fitted) the Q-values planned in the model."""
+        if self.lookahead is None or self.model_ is None:
+            return self.fqi.q_values(obs)
+        obs = np.asarray(obs, dtype=float)
+        if obs.ndim != 2:
+            raise ValueError(f"obs must be a 2-D array (m, n_features), got shape {obs.shape}")
+        seed = None if self.random_state is None else [self.random_state, self.fqi.n_updates_]
+        value = None if self.fqi.regressors_ is None else (lambda s: self.fqi.q_values(s).min(axis=1))
+        params = {"tau": np.inf, "low": self.observation_low, "high": self.observation_high, **self.lookahead}
+        return lookahead_q(self.model_, obs, self.fqi.n_actions, self.outcome,
+                           np.random.default_rng(seed), gamma=self.fqi.gamma, value=value, **params)  # fmt: skip
 
     def q_std(self, obs: np.ndarray) -> np.ndarray | None:
         return self.fqi.q_std(obs)
 
     def greedy_actions(self, obs: np.ndarray) -> np.ndarray:
-        return self.fqi.greedy_actions(obs)
+        q = self.q_values(obs)
+        return q.argmin(axis=1) if self.fqi.minimize else q.argmax(axis=1)
 
     def __call__(self, obs: np.ndarray) -> np.ndarray:
-        return self.fqi.q_values(obs)
+        return self.q_values(obs)
 
     # -- learning -------------------------------------------------------------------------------
     def fit(self, batch: Batch) -> ModelBasedFQI:

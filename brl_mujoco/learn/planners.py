@@ -22,6 +22,9 @@ Planners:
 - `cem`: the cross-entropy method over the discrete action set: per start and step, a
   categorical distribution refitted to the ``n_elites`` best of ``n_candidates`` sequences for
   ``n_iterations`` rounds (smoothed); keep the best sequence seen.
+
+`lookahead_q` plans at decision time instead: the same search, once per first action, gives
+Q-values a policy can act on (model-predictive control with the fitted value as terminal cost).
 """
 
 from __future__ import annotations
@@ -34,7 +37,8 @@ import numpy as np
 
 from brl_mujoco.data import Batch
 
-__all__ = ["PLANNERS", "Outcome", "Rollouts", "cem", "naive_exploration", "random_shooting", "simulate"]
+__all__ = ["PLANNERS", "Outcome", "Rollouts", "cem", "lookahead_q", "naive_exploration", "random_shooting",
+           "simulate"]
 
 Outcome = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 """``outcome(next_states (m, d)) -> (cost (m,), terminal (m,) bool)`` from the task spec."""
@@ -148,15 +152,21 @@ def random_shooting(model: Any, starts: np.ndarray, n_actions: int, outcome: Out
     return paths.to_batch(best)
 
 
-def cem(model: Any, starts: np.ndarray, n_actions: int, outcome: Outcome, rng: np.random.Generator, *,
-        horizon: int = 10, n_candidates: int = 16, n_elites: int = 4, n_iterations: int = 3, smoothing: float = 0.2,
-        gamma: float = 0.95, value: ValueFunction | None = None, **stop: Any) -> Batch:  # fmt: skip
-    """The cross-entropy method over discrete action sequences (module docstring)."""
+def _cem_search(model: Any, starts: np.ndarray, n_actions: int, outcome: Outcome, rng: np.random.Generator, *,
+                first: np.ndarray | None = None, horizon: int = 10, n_candidates: int = 16, n_elites: int = 4,
+                n_iterations: int = 3, smoothing: float = 0.2, gamma: float = 0.95, value: ValueFunction | None = None,
+                **stop: Any) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+    """The cross-entropy method's best sequence per start and its score: ``(actions (m, H), score (m,))``.
+
+    `first` (m,) pins each start's first action (its distribution stays one-hot).
+    """
     if not 1 <= n_elites <= n_candidates:
         raise ValueError(f"n_elites must lie in 1..n_candidates ({n_candidates}), got {n_elites}")
     starts = np.asarray(starts, dtype=float)
     m = len(starts)
     probs = np.full((m, horizon, n_actions), 1.0 / n_actions)
+    if first is not None:
+        probs[:, 0] = np.eye(n_actions)[first]
     best_score = np.full(m, np.inf)
     best_actions = np.zeros((m, horizon), np.int64)
     for _ in range(n_iterations):
@@ -173,7 +183,38 @@ def cem(model: Any, starts: np.ndarray, n_actions: int, outcome: Outcome, rng: n
         elites = actions[np.arange(m)[:, None], order[:, :n_elites]]  # (m, n_elites, H)
         freq = (elites[..., None] == np.arange(n_actions)).mean(axis=1)  # (m, H, n_actions)
         probs = (1 - smoothing) * freq + smoothing * probs
+    return best_actions, best_score
+
+
+def cem(model: Any, starts: np.ndarray, n_actions: int, outcome: Outcome, rng: np.random.Generator, *,
+        horizon: int = 10, n_candidates: int = 16, n_elites: int = 4, n_iterations: int = 3, smoothing: float = 0.2,
+        gamma: float = 0.95, value: ValueFunction | None = None, **stop: Any) -> Batch:  # fmt: skip
+    """The cross-entropy method over discrete action sequences (module docstring)."""
+    best_actions, _ = _cem_search(model, starts, n_actions, outcome, rng, horizon=horizon, n_candidates=n_candidates,
+                                  n_elites=n_elites, n_iterations=n_iterations, smoothing=smoothing, gamma=gamma,
+                                  value=value, **stop)  # fmt: skip
     return simulate(model, starts, best_actions, outcome, **stop).to_batch()
+
+
+def lookahead_q(model: Any, obs: np.ndarray, n_actions: int, outcome: Outcome, rng: np.random.Generator, *,
+                horizon: int = 15, n_candidates: int = 40, n_elites: int = 5, n_iterations: int = 2,
+                smoothing: float = 0.2, gamma: float = 0.95, value: ValueFunction | None = None,
+                **stop: Any) -> np.ndarray:  # fmt: skip
+    """Q-values by planning at decision time: ``(m, n_actions)`` for observations ``(m, d)``.
+
+    Q(s, a) is the lowest score (discounted cost plus ``gamma^k V(s_k)`` where a path stopped,
+    `Rollouts.returns`) that the cross-entropy method finds over `horizon`-step sequences
+    starting with a, from s, in `model`. A greedy policy over it is model-predictive control
+    with the fitted value as its terminal cost (Lowrey et al. 2019, POLO; Hansen et al. 2022,
+    TD-MPC); any policy of `brl_mujoco.agents` can explore over it.
+    """
+    obs = np.asarray(obs, dtype=float)
+    starts = np.repeat(obs, n_actions, axis=0)
+    first = np.tile(np.arange(n_actions), len(obs))
+    _, score = _cem_search(model, starts, n_actions, outcome, rng, first=first, horizon=horizon,
+                           n_candidates=n_candidates, n_elites=n_elites, n_iterations=n_iterations,
+                           smoothing=smoothing, gamma=gamma, value=value, **stop)  # fmt: skip
+    return score.reshape(len(obs), n_actions)
 
 
 PLANNERS: dict[str, Callable[..., Batch]] = {"naive": naive_exploration, "shooting": random_shooting, "cem": cem}
