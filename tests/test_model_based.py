@@ -119,6 +119,9 @@ def test_a_lookahead_learner_acts_on_plans_in_its_model() -> None:
     np.testing.assert_array_equal(mb.q_values(obs), mb.q_values(obs))
     with pytest.raises(ValueError, match="lookahead must be None or a dict with keys from"):
         _wrapped_trees(lookahead={"depth": 3})
+    mb.lookahead = {"horizon": 0}
+    with pytest.raises(ValueError, match="horizon must be an integer >= 1, got 0"):
+        mb.q_values(obs)
     fqi = FittedQIteration(mb.fqi.regressor, 2, objective="reward", action_encoding="per_action")
     with pytest.raises(ValueError, match="objective='cost'"):
         ModelBasedFQI(fqi, mb.model, goal_at_one, lookahead={})

@@ -160,6 +160,9 @@ def _cem_search(model: Any, starts: np.ndarray, n_actions: int, outcome: Outcome
 
     `first` (m,) pins each start's first action (its distribution stays one-hot).
     """
+    for name, n in (("horizon", horizon), ("n_candidates", n_candidates), ("n_iterations", n_iterations)):
+        if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
+            raise ValueError(f"{name} must be an integer >= 1, got {n!r}")
     if not 1 <= n_elites <= n_candidates:
         raise ValueError(f"n_elites must lie in 1..n_candidates ({n_candidates}), got {n_elites}")
     starts = np.asarray(starts, dtype=float)
