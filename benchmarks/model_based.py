@@ -14,7 +14,9 @@ decides is ``null``).
 
 Targets (printed with pass/fail): model-based needs fewer real episodes (median, to 95%) than
 model-free on every task; cart-pole swing-up solved with at most 64 s of simulated interaction
-(PILCO's budget: 1 random + 15 trials of 4 s).
+(PILCO's budget: 1 random + 15 trials of 4 s). The swing-up's model-based learner plans at decision
+time (its ``lookahead``), so its evaluations cost minutes each, not seconds; the model-free one is
+its FQI alone, acting greedily on the fitted Q.
 
     python benchmarks/model_based.py --quick           # 5 seeds, small budgets, 2 processes
     python benchmarks/model_based.py --seeds 10 --episodes 20 --jobs 2 --out result.json

@@ -58,7 +58,7 @@ class LearnerConfig:
             GP regressors only); `exploration_params` its parameters (see `make_exploration`).
         model: model learning and planning (thesis Alg. 10) around the FQI: empty for model-free,
             else the `brl_mujoco.learn.model_based.ModelBasedFQI.from_config` keys (``type``,
-            ``params``, ``planner``, ``synthetic_ratio``, ``horizon``, ``tau``, ...).
+            ``params``, ``planner``, ``synthetic_ratio``, ``horizon``, ``tau``, ``lookahead``, ...).
         action_repeat: the decision period in control steps: every policy of the run (exploring,
             greedy, evaluated) holds its action this long, and the FQI learns on one row per decision
             (`Batch.decisions`) with discount ``gamma ** action_repeat``. The batch keeps every step.
@@ -142,8 +142,6 @@ _PLAN = {"type": "gp", "planner": "shooting", "synthetic_ratio": 3, "horizon": 4
 # and position, so hint states get any velocity in the observation box (states about to fail,
 # labelled cost-to-go 0). Measured at 0.98 with hints: seed 0 still failed from >= 58% of the starts
 # up to episode 50 (0% without); seed 1 balanced from 96% by episode 40 (without: 100% by 50).
-# (model-based-cartpole below is the swing-up's planner config and keeps 0.95: without the model,
-# Extra-Trees on the swing-up, seed 0, failed about as often at 0.98 and swung up at neither.)
 # Decisions every 3 cycles (action_repeat=3, 60 ms): a 20 ms push barely changes the state, so the
 # fitted Q hardly tells the two actions apart. NFQ + q_batch, seeds 0-4, 60 episodes, evaluated
 # every 5: best success (in X+ at the end) 76, 85, 7, 33, 9% and best test cost 251, 189, 470, 428,
@@ -154,7 +152,22 @@ LEARNERS.update({f"{name}-cartpole": dataclasses.replace(LEARNERS[name], gamma=0
                  for name in ("nfq", "nfq-qbatch", "nfq-qbatch-averaged", "nfq-watkins", "trees")})
 LEARNERS["model-based"] = dataclasses.replace(LEARNERS["trees"], model=_PLAN)
 LEARNERS["model-based-pendulum"] = dataclasses.replace(LEARNERS["trees"], model={**_PLAN, "horizon": 20})
-LEARNERS["model-based-cartpole"] = dataclasses.replace(LEARNERS["trees"], model={**_PLAN, "horizon": 50})
+# The swing-up: trees-cartpole in a torch-ensemble model whose policies, exploring and greedy, plan at
+# decision time (ModelBasedFQI's lookahead: CEM over 15 decisions, 0.9 s, the fitted Q as terminal
+# value). Greedy on the fitted Q alone, FQI did not swing up even from 1612 s of true-simulator data
+# (benchmarks/model_based.py --ceiling: <= 10% of the starts): X+ is a box of zero cost where the
+# fitted Q hardly tells the actions apart, and a plan sees where each action leads. Scratch probes:
+# with the Sutton-Barto equations as the model and Extra-Trees' Q from 300 true-simulator episodes,
+# the plans swung up from 86% of the starts (greedy on that Q: 4%). With this config, evaluated on 20
+# of the 100 starts every 2 episodes: seed 1 reached 75% at 29.6 s of interaction, 95% at 39.3 s and
+# stayed at 90-95% to 54 s; seed 0 stayed at <= 5% until 75% at 54 s. The plans do not stop on model
+# uncertainty: with the synthetic rollouts' tau 0.5 they stopped within a step or two and, valued
+# there by the fitted Q, drove the cart off the rail (every evaluation start failed).
+LEARNERS["model-based-cartpole"] = dataclasses.replace(
+    LEARNERS["trees-cartpole"],
+    model={**_PLAN, "type": "ensemble", "horizon": 30,
+           "lookahead": {"horizon": 15, "n_candidates": 40, "n_elites": 5, "n_iterations": 2}},
+)  # fmt: skip
 # NFQ + Q-Batch on the soccer-robot tasks (benchmarks/robot.py). Rotate: gamma 0.98 (0.95 discounts a
 # 60-step turn to within 5% of never arriving) and epsilon 0.03 (at 0.1 the random +-6 rad/s commands
 # kicked most exploring episodes out of the narrow goal, so Q-Batch saw few goal-reaching returns):
