@@ -156,10 +156,16 @@ class ModelBasedFQI:
         if obs.ndim != 2:
             raise ValueError(f"obs must be a 2-D array (m, n_features), got shape {obs.shape}")
         seed = None if self.random_state is None else [self.random_state, self.fqi.n_updates_]
-        value = None if self.fqi.regressors_ is None else (lambda s: self.fqi.q_values(s).min(axis=1))
         params = {"tau": np.inf, "low": self.observation_low, "high": self.observation_high, **self.lookahead}
-        return lookahead_q(self.model_, obs, self.fqi.n_actions, self.outcome,
-                           np.random.default_rng(seed), gamma=self.fqi.gamma, value=value, **params)  # fmt: skip
+        return lookahead_q(self.model_, obs, self.fqi.n_actions, self.outcome, np.random.default_rng(seed),
+                           gamma=self.fqi.gamma, value=self._fitted_value(), **params)  # fmt: skip
+
+    def _fitted_value(self) -> Callable[[np.ndarray], np.ndarray] | None:
+        """V(s) = best_a of the fitted Q (None before the first fit): the planners' terminal value."""
+        if self.fqi.regressors_ is None:
+            return None
+        best = np.min if self.fqi.minimize else np.max
+        return lambda s: best(self.fqi.q_values(s), axis=1)
 
     def q_std(self, obs: np.ndarray) -> np.ndarray | None:
         return self.fqi.q_std(obs)
@@ -200,9 +206,7 @@ class ModelBasedFQI:
                                   "high": self.observation_high, **self.planner_params}  # fmt: skip
         if self.planner != "naive":
             kwargs.setdefault("gamma", self.fqi.gamma)
-            if self.fqi.regressors_ is not None:
-                best = np.min if self.fqi.minimize else np.max
-                kwargs.setdefault("value", lambda s: best(self.fqi.q_values(s), axis=1))
+            kwargs.setdefault("value", self._fitted_value())
         per_start = self.horizon * (self.fqi.n_actions if self.planner == "naive" else 1)
         planner = PLANNERS[self.planner]
         for _ in range(self.max_rounds):
