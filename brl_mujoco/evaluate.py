@@ -77,7 +77,7 @@ class Evaluator:
                                 horizon=self.horizon)  # fmt: skip
 
     def __call__(self, policy: Callable[[np.ndarray], np.ndarray]) -> EvaluationResult:
-        """Run `policy(obs (n, d)) -> actions (n,)` from every start state until each episode ends."""
+        """Run `policy(obs (m, d)) -> actions (m,)` (the m running episodes) from every start until each ends."""
         spec, n = self.spec, len(self.start_states)
         obs, _ = self.env.reset(seed=self.seed, options={"initial_state": self.start_states})
         active = np.ones(n, dtype=bool)
@@ -88,7 +88,10 @@ class Evaluator:
         t = 0
         while active.any():
             if t % self.action_repeat == 0:  # every start began at step 0: all decide together
-                actions = np.asarray(policy(obs), dtype=np.int64)
+                # Only the running episodes decide (a planning policy costs per row); ended
+                # ones are auto-reset by the vector env and their actions are ignored.
+                actions = np.zeros(n, dtype=np.int64)
+                actions[active] = np.asarray(policy(obs[active]), dtype=np.int64)
             t += 1
             obs, _, terminated, truncated, info = self.env.step(actions)
             entered = info["entered"]
