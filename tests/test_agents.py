@@ -100,3 +100,17 @@ def test_evaluator_counts_cls2_test_costs():
     assert result.test_cost[1] == 1000.0 and result.test_cost[3] == 1000.0  # CLS2's failure penalty
     assert result.test_cost[2] == result.steps[2] - 1 and 10 < result.steps[2] < 40
     assert result.success_rate == 0.5 and result.mean_test_cost == pytest.approx(result.test_cost.mean())
+
+
+def test_evaluator_asks_the_policy_for_running_episodes_only():
+    starts = np.array([[0.69, 1.0], [-1.19, -1.5], [-0.8, 0.0], [-0.5, 0.0]])
+    asked = []
+
+    def push(obs):
+        asked.append(obs.copy())
+        return np.where(obs[:, 1] >= 0, 1, 0)
+
+    result = Evaluator("brl/MountainCar-v0", start_states=starts, horizon=300)(push)
+    sizes = [len(o) for o in asked]
+    assert sum(sizes) == result.steps.sum() and sizes[0] == 4 and sizes[-1] == 1  # ended ones drop out
+    assert sizes == sorted(sizes, reverse=True)
