@@ -16,7 +16,7 @@ Targets (printed with pass/fail): model-based needs fewer real episodes (median,
 model-free on every task; cart-pole swing-up solved with at most 64 s of simulated interaction
 (PILCO's budget: 1 random + 15 trials of 4 s). The swing-up's model-based learner plans at decision
 time (its ``lookahead``), so its evaluations cost minutes each, not seconds; the model-free one is
-its FQI alone, acting greedily on the fitted Q.
+its FQI alone, acting greedily on the fitted Q. Each evaluation prints a progress line to stderr.
 
     python benchmarks/model_based.py --quick           # 5 seeds, small budgets, 2 processes
     python benchmarks/model_based.py --seeds 10 --episodes 20 --jobs 2 --out result.json
@@ -38,6 +38,7 @@ import dataclasses
 import json
 import os
 import platform
+import sys
 import time
 import warnings
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -69,6 +70,8 @@ def run(task: str, variant: str, seed: int, episodes: int) -> dict[str, Any]:
             while exp.episode < episodes:
                 m = exp.run_episode(evaluate=True)
                 out["curve"].append(round(m.success_rate, 3))
+                print(f"{task} {variant} seed {seed}: episode {m.episode}, {m.interaction_seconds:.1f} s, success "
+                      f"{m.success_rate:.2f}, {time.perf_counter() - start:.0f} s wall", file=sys.stderr, flush=True)
                 if m.success_rate >= 0.95 and out["episodes_95"] is None:
                     out["episodes_95"], out["seconds_95"] = m.episode, m.interaction_seconds
                 if exp.solved_at is not None:
