@@ -8,15 +8,16 @@ every episode; a run stops once it is solved (X+ from every start) or at the epi
 
 Per run: episodes and simulated interaction seconds (real transitions only) until the first
 evaluation reaching X+ from >= 95% of the starts (``episodes_95``) and from all of them
-(``episodes_solved``), the best success rate and mean test cost, the wall-clock time, and the
-success-rate curve. Over seeds: medians and IQRs (an unreached figure counts as never: a median it
-decides is ``null``).
+(``episodes_solved``), the best success rate and mean test cost, the episodes and seconds run, the
+wall-clock time, and the success-rate curve. Over seeds: medians and IQRs (an unreached figure
+counts as never: a median it decides is ``null``).
 
 Targets (printed with pass/fail): model-based needs fewer real episodes (median, to 95%) than
 model-free on every task; cart-pole swing-up solved with at most 64 s of simulated interaction
 (PILCO's budget: 1 random + 15 trials of 4 s). The swing-up's model-based learner plans at decision
-time (its ``lookahead``), so its evaluations cost minutes each, not seconds; the model-free one is
-its FQI alone, acting greedily on the fitted Q. Each evaluation prints a progress line to stderr.
+time (its ``lookahead``), so each of its evaluations takes about 2 minutes (a 15-episode run about
+35), not seconds; the model-free one is its FQI alone, acting greedily on the fitted Q. Each
+evaluation prints a progress line to stderr.
 
     python benchmarks/model_based.py --quick           # 5 seeds, small budgets, 2 processes
     python benchmarks/model_based.py --seeds 10 --episodes 20 --jobs 2 --out result.json
@@ -81,7 +82,8 @@ def run(task: str, variant: str, seed: int, episodes: int) -> dict[str, Any]:
             exp.close()
     best = exp.best
     out.update(best_success_rate=best.success_rate, best_mean_test_cost=best.mean_test_cost,
-               episodes_run=exp.episode, wall_seconds=round(time.perf_counter() - start, 1))  # fmt: skip
+               episodes_run=exp.episode, seconds_run=exp.metrics[-1].interaction_seconds if exp.metrics else 0.0,
+               wall_seconds=round(time.perf_counter() - start, 1))  # fmt: skip
     return out
 
 

@@ -158,10 +158,10 @@ LEARNERS["model-based-pendulum"] = dataclasses.replace(LEARNERS["trees"], model=
 # (benchmarks/model_based.py --ceiling: <= 10% of the starts): X+ is a box of zero cost where the
 # fitted Q hardly tells the actions apart, and a plan sees where each action leads. Scratch probes:
 # with the Sutton-Barto equations as the model and Extra-Trees' Q from 300 true-simulator episodes,
-# the plans swung up from 86% of the starts (greedy on that Q: 4%). With this config, evaluated on 20
-# of the 100 starts every 2 episodes: seed 1 reached 75% at 29.6 s of interaction, 95% at 39.3 s and
-# stayed at 90-95% to 54 s; seed 0 stayed at <= 5% until 75% at 54 s. The plans do not stop on model
-# uncertainty: with the synthetic rollouts' tau 0.5 they stopped within a step or two and, valued
+# the plans swung up from 86% of the starts (greedy on that Q: 4%). With this config
+# (benchmarks/model_based.py, seeds 0-4, 15 episodes each): best success from the 100 starts 79-95%
+# (median 91%; seed 3 reached 95% at episode 12, 47.9 s of interaction), none solved all 100; the
+# same FQI greedy without the model: at most 8%. The plans do not stop on model uncertainty: with the synthetic rollouts' tau 0.5 they stopped within a step or two and, valued
 # there by the fitted Q, drove the cart off the rail (every evaluation start failed).
 LEARNERS["model-based-cartpole"] = dataclasses.replace(
     LEARNERS["trees-cartpole"],
