@@ -161,8 +161,9 @@ LEARNERS["model-based-pendulum"] = dataclasses.replace(LEARNERS["trees"], model=
 # the plans swung up from 86% of the starts (greedy on that Q: 4%). With this config
 # (benchmarks/model_based.py, seeds 0-4, 15 episodes each): best success from the 100 starts 79-95%
 # (median 91%; seed 3 reached 95% at episode 12, 47.9 s of interaction), none solved all 100; the
-# same FQI greedy without the model: at most 8%. The plans do not stop on model uncertainty: with the synthetic rollouts' tau 0.5 they stopped within a step or two and, valued
-# there by the fitted Q, drove the cart off the rail (every evaluation start failed).
+# same FQI greedy without the model: at most 8%. The plans do not stop on model uncertainty: with the
+# synthetic rollouts' tau 0.5 they stopped within a step or two and, valued there by the fitted Q,
+# drove the cart off the rail (every evaluation start failed).
 LEARNERS["model-based-cartpole"] = dataclasses.replace(
     LEARNERS["trees-cartpole"],
     model={**_PLAN, "type": "ensemble", "horizon": 30,
