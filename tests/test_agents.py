@@ -104,13 +104,12 @@ def test_evaluator_counts_cls2_test_costs():
 
 def test_evaluator_asks_the_policy_for_running_episodes_only():
     starts = np.array([[0.69, 1.0], [-1.19, -1.5], [-0.8, 0.0], [-0.5, 0.0]])
-    asked = []
+    sizes = []
 
     def push(obs):
-        asked.append(obs.copy())
+        sizes.append(len(obs))
         return np.where(obs[:, 1] >= 0, 1, 0)
 
     result = Evaluator("brl/MountainCar-v0", start_states=starts, horizon=300)(push)
-    sizes = [len(o) for o in asked]
     assert sum(sizes) == result.steps.sum() and sizes[0] == 4 and sizes[-1] == 1  # ended ones drop out
     assert sizes == sorted(sizes, reverse=True)
