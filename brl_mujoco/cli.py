@@ -22,6 +22,8 @@ from typing import Annotated, Any, NoReturn
 
 import typer
 
+from brl_mujoco.validation import is_integer
+
 app = typer.Typer(
     name="brl",
     help="brl_mujoco: MuJoCo batch-RL benchmarks. Train fitted-Q learners headless, look at the result in Rerun.",
@@ -145,7 +147,7 @@ def _build_config(task: str, learner: str, episodes: int, seed: int, eval_every:
         _fail(f"--set: {e}")
     for name, low in (("episodes", 1), ("eval_every", 1), ("seed", 0)):
         value = getattr(config, name)
-        if isinstance(value, bool) or not isinstance(value, int) or value < low:
+        if not is_integer(value, low):
             _fail(f"{name} must be an integer >= {low}, got {value!r}")
     return config
 

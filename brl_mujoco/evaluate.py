@@ -17,6 +17,7 @@ import numpy as np
 
 from brl_mujoco.envs.registry import get_spec
 from brl_mujoco.envs.task import FAILURE, GOAL
+from brl_mujoco.validation import check_integer
 
 __all__ = ["EvaluationResult", "Evaluator"]
 
@@ -66,13 +67,12 @@ class Evaluator:
 
     def __init__(self, task: str, start_states: np.ndarray | None = None, horizon: int | None = None,
                  seed: int = 0, action_repeat: int = 1):  # fmt: skip
-        if isinstance(action_repeat, bool) or not isinstance(action_repeat, int | np.integer) or action_repeat < 1:
-            raise ValueError(f"Evaluator: action_repeat must be an integer >= 1, got {action_repeat!r}")
+        action_repeat = check_integer(action_repeat, "action_repeat", context="Evaluator: ")
         spec = get_spec(task)
         self.spec = spec
         self.start_states = spec.evaluation.start_states if start_states is None else np.asarray(start_states, float)
         self.horizon = spec.evaluation.horizon if horizon is None else horizon
-        self.seed, self.action_repeat = seed, int(action_repeat)
+        self.seed, self.action_repeat = seed, action_repeat
         self.env = gym.make_vec(task, num_envs=len(self.start_states), vectorization_mode="vector_entry_point",
                                 horizon=self.horizon)  # fmt: skip
 

@@ -34,6 +34,7 @@ from brl_mujoco.envs.registry import get_spec
 from brl_mujoco.evaluate import EvaluationResult, Evaluator
 from brl_mujoco.learn.fqi import FittedQIteration
 from brl_mujoco.learn.update_rules import make_update_rule
+from brl_mujoco.validation import check_integer
 
 __all__ = ["EXPLORATIONS", "LEARNERS", "EpisodeMetrics", "Experiment", "ExperimentConfig", "LearnerConfig",
            "make_exploration", "make_regressor"]  # fmt: skip
@@ -342,9 +343,7 @@ class Experiment:
         self.config = config
         learner = config.learner
         self.spec = spec = get_spec(config.task)
-        n = learner.start_curriculum
-        if isinstance(n, bool) or not isinstance(n, int) or n < 0:
-            raise ValueError(f"start_curriculum must be an integer >= 0 (episodes; 0: off), got {n!r}")
+        check_integer(learner.start_curriculum, "start_curriculum", 0, unit="episodes; 0: off")
         # Goal states inside the working set (itself inside the observation box): failure wins over
         # the goal, so a hint outside it would label a failure state cost-to-go 0.
         self._goal_low = np.maximum(spec.goal.low, spec.working.low)

@@ -38,6 +38,8 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from brl_mujoco.validation import check_integer
+
 __all__ = ["COLUMNS", "GridResult", "GridSpec", "markdown_table", "rank", "run_grid", "run_point", "write_csv"]
 
 _AXES = ("length_scales", "signals", "noises")
@@ -100,9 +102,7 @@ class GridSpec:
             gp_names = sorted(k for k, v in LEARNERS.items() if v.regressor in ("gp", "local_gp"))
             raise ValueError(f"learner must name a GP learner of LEARNERS, one of {gp_names}; got {self.learner!r}")
         for name in ("episodes", "eval_every"):
-            value = getattr(self, name)
-            if not isinstance(value, int) or isinstance(value, bool) or value < 1:
-                raise ValueError(f"{name} must be a positive integer, got {value!r}")
+            check_integer(getattr(self, name), name)
         if not _positive(self.nu):
             raise ValueError(f"nu must be a positive number, got {self.nu!r}")
 
@@ -225,10 +225,9 @@ def run_grid(spec: GridSpec, workers: int = 1) -> list[GridResult]:
         workers: Parallel processes (spawn context); 1 runs everything in this process.
 
     Raises:
-        ValueError: ``workers`` is not a positive integer.
+        ValueError: ``workers`` is not an integer >= 1.
     """
-    if not isinstance(workers, int) or isinstance(workers, bool) or workers < 1:
-        raise ValueError(f"workers must be a positive integer, got {workers!r}")
+    check_integer(workers, "workers")
     points = spec.points()
     jobs = [(i, spec.config(*point, seed).to_json()) for i, point in enumerate(points) for seed in spec.seeds]
     if workers == 1:

@@ -55,6 +55,8 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
+from brl_mujoco.validation import check_integer
+
 __all__ = [
     "RecordingVerificationError",
     "RolloutRecorder",
@@ -349,8 +351,7 @@ class RolloutRecorder:
                 sized array (nothing of the frame is logged then).
         """
         rec = self._require_open()
-        if isinstance(step, bool) or not isinstance(step, int | np.integer) or step < 0:
-            raise ValueError(f"step must be a non-negative integer, got {step!r}")
+        check_integer(step, "step", 0)
         sim_time = _finite_scalar("sim_time", sim_time)
         if not isinstance(data, mujoco.MjData):
             raise TypeError(f"data must be a mujoco.MjData, got {type(data).__name__}")
@@ -489,8 +490,8 @@ def record_rollout(env: Any, policy: Callable[[np.ndarray], Any], path: str | os
     base = getattr(env, "unwrapped", env)
     if not (hasattr(base, "physics") and hasattr(base, "task_spec")):
         raise TypeError(f"env must be a brl_mujoco environment (BrlEnv, possibly wrapped), got {type(base).__name__}")
-    if max_steps is not None and (isinstance(max_steps, bool) or not isinstance(max_steps, int) or max_steps < 1):
-        raise ValueError(f"max_steps must be a positive integer or None, got {max_steps!r}")
+    if max_steps is not None:
+        check_integer(max_steps, "max_steps", unit="or None")
     spec = base.task_spec
     options = None if initial_state is None else {"initial_state": initial_state}
     obs, _ = env.reset(seed=seed, options=options)

@@ -77,6 +77,7 @@ import numpy as np
 from brl_mujoco.data.atomic import atomic_path, atomic_write_text
 from brl_mujoco.envs.registry import get_spec
 from brl_mujoco.experiment import LEARNERS, EpisodeMetrics, ExperimentConfig, LearnerConfig
+from brl_mujoco.validation import check_integer, is_integer
 
 __all__ = ["METRIC_COLUMNS", "SUMMARY_METRICS", "Cell", "Sweep", "SweepFileError", "SweepReport", "aggregate",
            "config_hash", "load_sweep", "parse_sweep", "reproduce", "run_cell", "run_sweep", "sweeps_dir"]  # fmt: skip
@@ -151,12 +152,8 @@ def _err(name: str, key: str, message: str) -> SweepFileError:
     return SweepFileError(f"{name}: key {key!r}: {message}")
 
 
-def _is_int(v: Any) -> bool:
-    return isinstance(v, int) and not isinstance(v, bool)
-
-
 def _positive_int(name: str, key: str, v: Any) -> int:
-    if not _is_int(v) or v < 1:
+    if not is_integer(v, 1):
         raise _err(name, key, f"expected an integer >= 1, got {v!r}")
     return v
 
@@ -281,9 +278,9 @@ def parse_sweep(text: str, name: str = "<string>", overrides: Mapping[str, Any] 
     tasks = _str_list(name, "tasks", raw["tasks"])
     variants = _str_list(name, "variants", raw.get("variants", ["deterministic"]), VARIANTS)
     seeds = raw["seeds"]
-    if _is_int(seeds):
+    if is_integer(seeds):
         seeds = list(range(_positive_int(name, "seeds", seeds)))
-    elif not isinstance(seeds, list) or not seeds or not all(_is_int(s) and s >= 0 for s in seeds):
+    elif not isinstance(seeds, list) or not seeds or not all(is_integer(s, 0) for s in seeds):
         raise _err(name, "seeds", f"expected an integer >= 1 (seeds 0..n-1) or a list of integers >= 0, got {seeds!r}")
     elif len(set(seeds)) != len(seeds):
         raise _err(name, "seeds", f"duplicate seeds in {seeds!r}")
@@ -581,8 +578,8 @@ def run_sweep(sweep: Sweep | str | os.PathLike[str], out: str | os.PathLike[str]
         sweep = load_sweep(sweep, overrides)
     elif overrides:
         raise ValueError("run_sweep: overrides apply to a sweep file; parse_sweep(..., overrides=) a Sweep instead")
-    if workers is not None and (not _is_int(workers) or workers < 1):
-        raise ValueError(f"run_sweep: workers must be an integer >= 1, got {workers!r}")
+    if workers is not None:
+        check_integer(workers, "workers", context="run_sweep: ")
     start = time.perf_counter()
     out = Path(out)
     runs = out / "runs"

@@ -32,6 +32,8 @@ from typing import Any
 
 import numpy as np
 
+from brl_mujoco.validation import check_integer
+
 __all__ = ["FIELDS", "Batch"]
 
 # Field name -> stored dtype, in the order used for hashing and files.
@@ -182,9 +184,7 @@ class Batch:
     @classmethod
     def empty(cls, obs_dim: int) -> Batch:
         """A batch with no transitions and observations of size `obs_dim`."""
-        if isinstance(obs_dim, bool) or not isinstance(obs_dim, int | np.integer) or obs_dim < 1:
-            raise ValueError(f"Batch.empty: obs_dim must be an integer >= 1, got {obs_dim!r}")
-        z = np.zeros((0, int(obs_dim)))
+        z = np.zeros((0, check_integer(obs_dim, "obs_dim", context="Batch.empty: ")))
         e = np.zeros(0, dtype=np.int64)
         f = np.zeros(0, dtype=bool)
         return cls(obs=z, action=e, cost=z[:, 0], next_obs=z, terminal=f, truncated=f, episode_id=e, step=e,
@@ -288,8 +288,7 @@ class Batch:
             ValueError: a bad `period` or `gamma`, or an action that changes inside a hold (the
                 batch was not collected with this decision period); the message names the row.
         """
-        if isinstance(period, bool) or not isinstance(period, int | np.integer) or period < 1:
-            raise ValueError(f"Batch.decisions: period must be an integer >= 1, got {period!r}")
+        period = check_integer(period, "period", context="Batch.decisions: ")
         if not isinstance(gamma, int | float | np.floating) or not 0.0 <= gamma <= 1.0:
             raise ValueError(f"Batch.decisions: gamma must be a number in [0, 1], got {gamma!r}")
         if period == 1 or len(self) == 0:

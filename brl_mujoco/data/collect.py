@@ -29,6 +29,7 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 
 from brl_mujoco.data.batch import Batch
+from brl_mujoco.validation import check_integer
 
 __all__ = ["Policy", "collect_episodes", "policy_rng"]
 
@@ -143,11 +144,8 @@ def collect_episodes(env: Any, policy: Policy, n_episodes: int, *, seed: int | N
             autoreset mode.
         TypeError: non-flat observations, or a policy returning the wrong actions.
     """
-    if isinstance(n_episodes, bool) or not isinstance(n_episodes, int | np.integer) or n_episodes < 0:
-        raise ValueError(f"collect_episodes: n_episodes must be an integer >= 0, got {n_episodes!r}")
-    n_episodes = int(n_episodes)
-    if isinstance(action_repeat, bool) or not isinstance(action_repeat, int | np.integer) or action_repeat < 1:
-        raise ValueError(f"collect_episodes: action_repeat must be an integer >= 1, got {action_repeat!r}")
+    n_episodes = check_integer(n_episodes, "n_episodes", 0, context="collect_episodes: ")
+    action_repeat = check_integer(action_repeat, "action_repeat", context="collect_episodes: ")
     if initial_states is not None:
         initial_states = np.asarray(initial_states, dtype=np.float64)
         if initial_states.ndim != 2 or initial_states.shape[0] != n_episodes:

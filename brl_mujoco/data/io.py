@@ -38,6 +38,7 @@ import numpy as np
 
 from brl_mujoco.data.atomic import atomic_path
 from brl_mujoco.data.batch import FIELDS, Batch
+from brl_mujoco.validation import is_integer
 
 __all__ = ["FORMAT", "FORMAT_VERSION", "BatchFileError", "load_batch", "read_header", "save_batch",
            "space_from_json", "space_to_json"]  # fmt: skip
@@ -141,9 +142,9 @@ def save_batch(batch: Batch, path: str | os.PathLike, *, task_id: str, task_vers
         raise TypeError(f"save_batch: expected a Batch, got {type(batch).__name__}")
     if not isinstance(task_id, str) or not task_id:
         raise TypeError(f"save_batch: task_id must be a non-empty string, got {task_id!r}")
-    if isinstance(task_version, bool) or not isinstance(task_version, int | np.integer):
+    if not is_integer(task_version):
         raise TypeError(f"save_batch: task_version must be an integer, got {task_version!r}")
-    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int | np.integer)):
+    if seed is not None and not is_integer(seed):
         raise TypeError(f"save_batch: seed must be an integer or None, got {seed!r}")
     obs_space, act_space = space_to_json(observation_space), space_to_json(action_space)
     _check_spaces(batch, obs_space, act_space)

@@ -54,6 +54,7 @@ from typing import Any
 import numpy as np
 
 from brl_mujoco.paths import tasks_dir
+from brl_mujoco.validation import is_integer
 
 __all__ = ["Box", "EvaluationSpec", "NoiseSpec", "TaskSpec", "TaskSpecError", "load_spec"]
 
@@ -191,7 +192,7 @@ class _Reader:
 
     def integer(self, data: dict, key: str, where: str, *, minimum: int) -> int:
         value = data.get(key)
-        if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
+        if not is_integer(value, minimum):
             raise self.fail(where, f"must be an integer >= {minimum}, got {value!r}")
         return value
 

@@ -32,6 +32,7 @@ from brl_mujoco.envs.gym_adapter import check_initial_state
 from brl_mujoco.envs.registry import get_spec
 from brl_mujoco.envs.task import Outcome, TaskFeatures
 from brl_mujoco.paths import asset_path
+from brl_mujoco.validation import check_integer
 
 __all__ = ["BrlVectorEnv", "replicated_model_xml"]
 
@@ -131,8 +132,7 @@ class BrlVectorEnv(gym.vector.VectorEnv):
     def __init__(self, task: str, num_envs: int = 1, stochastic: bool = False,
                  autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
                  n_threads: int | None = None, render_mode: str | None = None, **overrides: Any):  # fmt: skip
-        if isinstance(num_envs, bool) or not isinstance(num_envs, int) or num_envs < 1:
-            raise ValueError(f"num_envs must be an integer >= 1, got {num_envs!r}")
+        num_envs = check_integer(num_envs, "num_envs")
         autoreset_mode = AutoresetMode(autoreset_mode)
         if autoreset_mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
             raise ValueError(f"autoreset_mode must be NEXT_STEP or SAME_STEP, got {autoreset_mode}")

@@ -22,6 +22,7 @@ import numpy as np
 import torch
 
 from brl_mujoco.learn.models import DeltaModel
+from brl_mujoco.validation import check_integer
 
 __all__ = ["EnsembleTransitionModel"]
 
@@ -56,10 +57,8 @@ class EnsembleTransitionModel(DeltaModel):
         self.random_state = random_state
 
     def _check_params(self) -> None:
-        if isinstance(self.n_members, bool) or not isinstance(self.n_members, int) or self.n_members < 2:
-            raise ValueError(f"n_members must be an integer >= 2, got {self.n_members!r}")
-        if isinstance(self.n_epochs, bool) or not isinstance(self.n_epochs, int) or self.n_epochs < 1:
-            raise ValueError(f"n_epochs must be an integer >= 1, got {self.n_epochs!r}")
+        check_integer(self.n_members, "n_members", 2)
+        check_integer(self.n_epochs, "n_epochs")
         if not (isinstance(self.learning_rate, int | float) and self.learning_rate > 0):
             raise ValueError(f"learning_rate must be a positive number, got {self.learning_rate!r}")
 

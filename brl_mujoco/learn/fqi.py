@@ -30,6 +30,7 @@ from sklearn.base import clone
 
 from brl_mujoco.data import Batch
 from brl_mujoco.learn.update_rules import UpdateRule, q_learning
+from brl_mujoco.validation import check_integer
 
 __all__ = ["FittedQIteration"]
 
@@ -65,16 +66,13 @@ class FittedQIteration:
             raise ValueError(f"objective must be 'cost' or 'reward', got {objective!r}")
         if action_encoding not in ("input", "per_action"):
             raise ValueError(f"action_encoding must be 'input' or 'per_action', got {action_encoding!r}")
-        if isinstance(n_actions, bool) or not isinstance(n_actions, int | np.integer) or n_actions < 2:
-            raise ValueError(f"n_actions must be an integer >= 2, got {n_actions!r}")
+        n_actions = check_integer(n_actions, "n_actions", 2)
         if not (isinstance(gamma, int | float) and 0.0 <= gamma <= 1.0):
             raise ValueError(f"gamma must be a number in [0, 1], got {gamma!r}")
-        if isinstance(n_iterations, bool) or not isinstance(n_iterations, int) or n_iterations < 1:
-            raise ValueError(f"n_iterations must be an integer >= 1, got {n_iterations!r}")
-        if isinstance(averaged_fits, bool) or not isinstance(averaged_fits, int) or averaged_fits < 1:
-            raise ValueError(f"averaged_fits must be an integer >= 1, got {averaged_fits!r}")
+        n_iterations = check_integer(n_iterations, "n_iterations")
+        averaged_fits = check_integer(averaged_fits, "averaged_fits")
         self.regressor = regressor
-        self.n_actions = int(n_actions)
+        self.n_actions = n_actions
         self.objective = objective
         self.update_rule = update_rule
         self.gamma = float(gamma)

@@ -36,6 +36,8 @@ from sklearn.neighbors import KDTree
 from sklearn.utils import check_random_state
 from sklearn.utils.validation import check_is_fitted, validate_data
 
+from brl_mujoco.validation import check_integer
+
 __all__ = [
     "ALLOWED_KERNELS",
     "HYPERPARAMETER_MODES",
@@ -257,12 +259,11 @@ def cls2_kernel(n_features: int) -> Kernel:
         ``ConstantKernel * Matern + WhiteKernel`` with fixed hyperparameters.
 
     Raises:
-        ValueError: ``n_features`` is not a positive integer.
+        ValueError: ``n_features`` is not an integer >= 1.
     """
-    if isinstance(n_features, bool) or not isinstance(n_features, numbers.Integral) or n_features < 1:
-        raise ValueError(f"n_features must be a positive integer, got {n_features!r}")
+    n_features = check_integer(n_features, "n_features")
     log_ell, log_sf, log_sn = CLS2_LOG_HYPERPARAMETERS
-    matern = Matern(length_scale=np.full(int(n_features), math.exp(log_ell)), length_scale_bounds="fixed", nu=2.5)
+    matern = Matern(length_scale=np.full(n_features, math.exp(log_ell)), length_scale_bounds="fixed", nu=2.5)
     signal = ConstantKernel(math.exp(2 * log_sf), constant_value_bounds="fixed")
     noise = WhiteKernel(math.exp(2 * log_sn), noise_level_bounds="fixed")
     return signal * matern + noise
@@ -620,13 +621,8 @@ class LocalGPRegressor(RegressorMixin, BaseEstimator):
         self.random_state = random_state
 
     def _check_params(self) -> None:
-        def is_int(value: Any, low: int) -> bool:
-            return isinstance(value, numbers.Integral) and not isinstance(value, bool) and value >= low
-
-        if not is_int(self.max_region_size, 2):
-            raise ValueError(f"max_region_size must be an integer >= 2, got {self.max_region_size!r}")
-        if not is_int(self.n_neighbors_regions, 1):
-            raise ValueError(f"n_neighbors_regions must be an integer >= 1, got {self.n_neighbors_regions!r}")
+        check_integer(self.max_region_size, "max_region_size", 2)
+        check_integer(self.n_neighbors_regions, "n_neighbors_regions")
         if self.split not in ("kmeans", "pca"):
             raise ValueError(f"split must be 'kmeans' or 'pca', got {self.split!r}")
         if self.halo not in ("fixed", "consulting"):

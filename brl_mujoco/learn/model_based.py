@@ -23,6 +23,7 @@ from sklearn.base import clone
 from brl_mujoco.data import Batch
 from brl_mujoco.learn.fqi import FittedQIteration
 from brl_mujoco.learn.planners import PLANNERS, Outcome, lookahead_q
+from brl_mujoco.validation import check_integer
 
 __all__ = ["MODELS", "ModelBasedFQI", "make_transition_model"]
 
@@ -83,8 +84,7 @@ class ModelBasedFQI:
             raise ValueError(f"unknown planner {planner!r}; allowed: {sorted(PLANNERS)}")
         if not (isinstance(synthetic_ratio, int | float) and synthetic_ratio >= 0):
             raise ValueError(f"synthetic_ratio must be a number >= 0, got {synthetic_ratio!r}")
-        if isinstance(horizon, bool) or not isinstance(horizon, int) or horizon < 1:
-            raise ValueError(f"horizon must be an integer >= 1, got {horizon!r}")
+        horizon = check_integer(horizon, "horizon")
         if not callable(outcome):
             raise TypeError("outcome must be a callable states -> (cost, terminal)")
         if lookahead is not None and (not isinstance(lookahead, dict) or set(lookahead) - LOOKAHEAD_KEYS):

@@ -36,6 +36,7 @@ from typing import Any
 import numpy as np
 
 from brl_mujoco.data import Batch
+from brl_mujoco.validation import check_integer
 
 __all__ = ["PLANNERS", "Outcome", "Rollouts", "cem", "lookahead_q", "naive_exploration", "random_shooting",
            "simulate"]
@@ -161,8 +162,7 @@ def _cem_search(model: Any, starts: np.ndarray, n_actions: int, outcome: Outcome
     `first` (m,) pins each start's first action (its distribution stays one-hot).
     """
     for name, n in (("horizon", horizon), ("n_candidates", n_candidates), ("n_iterations", n_iterations)):
-        if isinstance(n, bool) or not isinstance(n, int | np.integer) or n < 1:
-            raise ValueError(f"{name} must be an integer >= 1, got {n!r}")
+        check_integer(n, name)
     if not 1 <= n_elites <= n_candidates:
         raise ValueError(f"n_elites must lie in 1..n_candidates ({n_candidates}), got {n_elites}")
     starts = np.asarray(starts, dtype=float)

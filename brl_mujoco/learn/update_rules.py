@@ -44,6 +44,7 @@ from typing import Any, Protocol
 import numpy as np
 
 from brl_mujoco.data import Batch
+from brl_mujoco.validation import check_integer
 
 __all__ = ["UPDATE_RULES", "UpdateRule", "make_update_rule", "n_step", "q_batch", "q_learning", "watkins_q_lambda"]
 
@@ -86,8 +87,7 @@ def q_batch(batch: Batch, next_q: np.ndarray, gamma: float, minimize: bool) -> n
 
 def n_step(n: int = 3) -> UpdateRule:
     """The n-step return rule (module docstring)."""
-    if isinstance(n, bool) or not isinstance(n, int) or n < 1:
-        raise ValueError(f"n_step: n must be an integer >= 1, got {n!r}")
+    n = check_integer(n, "n", context="n_step: ")
 
     def rule(batch: Batch, next_q: np.ndarray, gamma: float, minimize: bool) -> np.ndarray:
         signal, best = _signal_and_best(batch, next_q, minimize)

@@ -1,0 +1,30 @@
+"""Argument checks shared across the package, so every bad count is refused in the same words."""
+
+from __future__ import annotations
+
+import numbers
+from typing import Any
+
+__all__ = ["check_integer", "is_integer"]
+
+
+def is_integer(value: Any, minimum: int | None = None) -> bool:
+    """Whether `value` is an integer (Python or NumPy, not a bool), of at least `minimum` if given."""
+    integral = isinstance(value, numbers.Integral) and not isinstance(value, bool)
+    return integral and (minimum is None or value >= minimum)
+
+
+def check_integer(value: Any, name: str, minimum: int = 1, *, context: str = "", unit: str = "") -> int:
+    """`value` as an int, or a ValueError naming `name`, the rule and the value given.
+
+    Args:
+        value: the argument to check.
+        name: its name in the message.
+        minimum: the smallest allowed value.
+        context: a prefix naming where it was passed (``"collect_episodes: "``).
+        unit: what the number counts, said after the rule (``"episodes; 0: off"``).
+    """
+    if not is_integer(value, minimum):
+        rule = f"an integer >= {minimum}" + (f" ({unit})" if unit else "")
+        raise ValueError(f"{context}{name} must be {rule}, got {value!r}")
+    return int(value)
