@@ -38,7 +38,7 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
-from brl_mujoco.validation import check_integer
+from brl_mujoco.validation import check_integer, is_integer
 
 __all__ = ["COLUMNS", "GridResult", "GridSpec", "markdown_table", "rank", "run_grid", "run_point", "write_csv"]
 
@@ -96,7 +96,7 @@ class GridSpec:
                 scales = value if name == "length_scales" and isinstance(value, tuple) else (value,)
                 if not scales or not all(_positive(v) for v in scales):
                     raise ValueError(f"grid axis {name!r}: values must be positive finite numbers, got {value!r}")
-        if not self.seeds or not all(isinstance(s, int) and not isinstance(s, bool) and s >= 0 for s in self.seeds):
+        if not self.seeds or not all(is_integer(s, 0) for s in self.seeds):
             raise ValueError(f"seeds must be a non-empty list of non-negative integers, got {self.seeds!r}")
         if self.learner not in LEARNERS or LEARNERS[self.learner].regressor not in ("gp", "local_gp"):
             gp_names = sorted(k for k, v in LEARNERS.items() if v.regressor in ("gp", "local_gp"))
