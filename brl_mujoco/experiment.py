@@ -343,7 +343,7 @@ class Experiment:
         self.config = config
         learner = config.learner
         self.spec = spec = get_spec(config.task)
-        check_integer(learner.start_curriculum, "start_curriculum", 0, unit="episodes; 0: off")
+        check_integer(learner.start_curriculum, "start_curriculum", 0, note="episodes; 0: off")
         # Goal states inside the working set (itself inside the observation box): failure wins over
         # the goal, so a hint outside it would label a failure state cost-to-go 0.
         self._goal_low = np.maximum(spec.goal.low, spec.working.low)

@@ -491,7 +491,7 @@ def record_rollout(env: Any, policy: Callable[[np.ndarray], Any], path: str | os
     if not (hasattr(base, "physics") and hasattr(base, "task_spec")):
         raise TypeError(f"env must be a brl_mujoco environment (BrlEnv, possibly wrapped), got {type(base).__name__}")
     if max_steps is not None:
-        check_integer(max_steps, "max_steps", unit="or None")
+        check_integer(max_steps, "max_steps", note="or None")
     spec = base.task_spec
     options = None if initial_state is None else {"initial_state": initial_state}
     obs, _ = env.reset(seed=seed, options=options)

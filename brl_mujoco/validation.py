@@ -14,7 +14,7 @@ def is_integer(value: Any, minimum: int | None = None) -> bool:
     return integral and (minimum is None or value >= minimum)
 
 
-def check_integer(value: Any, name: str, minimum: int = 1, *, context: str = "", unit: str = "") -> int:
+def check_integer(value: Any, name: str, minimum: int = 1, *, context: str = "", note: str = "") -> int:
     """`value` as an int, or a ValueError naming `name`, the rule and the value given.
 
     Args:
@@ -22,9 +22,10 @@ def check_integer(value: Any, name: str, minimum: int = 1, *, context: str = "",
         name: its name in the message.
         minimum: the smallest allowed value.
         context: a prefix naming where it was passed (``"collect_episodes: "``).
-        unit: what the number counts, said after the rule (``"episodes; 0: off"``).
+        note: said in brackets after the rule: what the number counts (``"episodes; 0: off"``)
+            or what else is allowed (``"or None"``).
     """
     if not is_integer(value, minimum):
-        rule = f"an integer >= {minimum}" + (f" ({unit})" if unit else "")
+        rule = f"an integer >= {minimum}" + (f" ({note})" if note else "")
         raise ValueError(f"{context}{name} must be {rule}, got {value!r}")
     return int(value)

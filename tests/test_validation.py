@@ -20,9 +20,9 @@ def test_check_integer_refuses_non_integers_bools_and_values_below_the_minimum(v
         check_integer(value, "n", 1, context="fn: ")
 
 
-def test_check_integer_states_the_unit_after_the_rule():
+def test_check_integer_states_its_note_after_the_rule():
     with pytest.raises(ValueError, match=r"start_curriculum must be an integer >= 0 \(episodes; 0: off\), got -2"):
-        check_integer(-2, "start_curriculum", 0, unit="episodes; 0: off")
+        check_integer(-2, "start_curriculum", 0, note="episodes; 0: off")
     assert check_integer(0, "start_curriculum", 0) == 0
 
 
