@@ -55,7 +55,7 @@ import numpy as np
 import rerun as rr
 import rerun.blueprint as rrb
 
-from brl_mujoco.validation import check_integer
+from brl_mujoco.validation import check_integer, is_integer
 
 __all__ = [
     "RecordingVerificationError",
@@ -371,7 +371,7 @@ class RolloutRecorder:
         if action is not None:
             if isinstance(action, np.ndarray) and action.shape == ():
                 action = action.item()
-            if isinstance(action, bool) or not isinstance(action, int | np.integer):
+            if not is_integer(action):
                 raise TypeError(f"action must be an integer index, got {action!r} ({type(action).__name__})")
             if action < 0 or (n_actions is not None and action >= n_actions):
                 raise ValueError(f"action must be in 0..{(n_actions or 1) - 1}, got {action}")
