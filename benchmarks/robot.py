@@ -16,7 +16,9 @@ For each robot task and twin (deterministic, stochastic):
   is higher, or equal and its median mean time to goal lower. The issue's target: it beats it
   on at least 2 of the 3 tasks; ``target_met`` is judged per twin and overall (both twins).
 
-Then the time of one 20 ms control step through the Gymnasium API on one core.
+Then the time of one 20 ms control step through the Gymnasium API on one core. Each episode prints
+a progress line to stderr, and each finished seed its figures as one JSON line there, so a run cut
+short still leaves them.
 
     python benchmarks/robot.py --quick                    # 2 seeds, a few episodes, deterministic only
     python benchmarks/robot.py --seeds 5 --out robot.json # the full table (single core: long)
@@ -29,6 +31,7 @@ import argparse
 import copy
 import json
 import os
+import sys
 import time
 from concurrent.futures import ProcessPoolExecutor
 from typing import Any
@@ -78,6 +81,8 @@ def train_and_evaluate(env_id: str, learner: str, seed: int, episodes: int) -> d
     try:
         while exp.episode < episodes:
             m = exp.run_episode()
+            print(f"{env_id} seed {seed}: episode {m.episode}/{episodes}, success {m.success_rate:.2f}, "
+                  f"{time.perf_counter() - start:.0f} s wall", file=sys.stderr, flush=True)
             # The best policy by this benchmark's own criterion: success first, then (at equal
             # success) the test cost, i.e. the steps to the goal. Experiment.best ranks by test cost
             # alone, where a timed-out start costs only the horizon (150 steps in Rotate), so a
@@ -88,9 +93,11 @@ def train_and_evaluate(env_id: str, learner: str, seed: int, episodes: int) -> d
     finally:
         exp.close()
     e = evaluate_controller(env_id, GreedyPolicy(best_fqi), action_repeat=LEARNERS[learner].action_repeat)
-    return {"seed": seed, **_rounded(e), "best_episode": best_episode,
-            "train_seconds": round(time.perf_counter() - start, 1),
-            "curve_success": [round(m.success_rate, 2) for m in exp.metrics]}  # fmt: skip
+    out = {"seed": seed, **_rounded(e), "best_episode": best_episode,
+           "train_seconds": round(time.perf_counter() - start, 1),
+           "curve_success": [round(m.success_rate, 2) for m in exp.metrics]}  # fmt: skip
+    print(json.dumps({"task": env_id, **out}), file=sys.stderr, flush=True)
+    return out
 
 
 def _median(values: list[float]) -> float | None:
