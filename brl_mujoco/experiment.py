@@ -278,8 +278,10 @@ EXPLORATIONS: dict[str, dict[str, float]] = {
 def make_exploration(learner: LearnerConfig, fqi: FittedQIteration, spec: Any) -> tuple[Any, StateActionCounts | None]:
     """The exploring policy a learner config names, and the visit counts N(s, a) it reads (or None).
 
-    The counts (a grid of ``bins`` cells per feature over the observation box) are the caller's to
-    update with every collected episode. GP optimism uses the GP's predictive std of Q in cost form,
+    The policies act on the learner's ``exploring_q_values`` where it has them (a model-based
+    learner whose decision-time plans explore optimistically), else on its Q-values. The counts
+    (a grid of ``bins`` cells per feature over the observation box) are the caller's to update
+    with every collected episode. GP optimism uses the GP's predictive std of Q in cost form,
     argmin_a Q_mu - c Q_sigma / N(s, a); before the first fit Q_sigma is taken as 1.
 
     Raises:
@@ -292,15 +294,16 @@ def make_exploration(learner: LearnerConfig, fqi: FittedQIteration, spec: Any) -
     if unknown:
         raise ValueError(f"unknown exploration_params {sorted(unknown)} for {name!r}; allowed: {sorted(EXPLORATIONS[name])}")
     p = {**EXPLORATIONS[name], **given}
+    q_function = getattr(fqi, "exploring_q_values", fqi)
     if name == "epsilon_greedy":
-        policy = EpsilonGreedyPolicy(fqi, learner.epsilon, decay_rate=learner.epsilon_decay,
+        policy = EpsilonGreedyPolicy(q_function, learner.epsilon, decay_rate=learner.epsilon_decay,
                                      min_epsilon=learner.min_epsilon)  # fmt: skip
         return policy, None
     if name == "boltzmann":
-        return BoltzmannPolicy(fqi, p["temperature"]), None
+        return BoltzmannPolicy(q_function, p["temperature"]), None
     counts = StateActionCounts(spec.observation_low, spec.observation_high, spec.n_actions, bins=int(p["bins"]))
     if name == "ucb1":
-        return UCB1Policy(fqi, counts, c=p["c"]), counts
+        return UCB1Policy(q_function, counts, c=p["c"]), counts
     if learner.regressor not in ("gp", "local_gp"):
         raise ValueError(f"exploration 'gp_optimism' needs a GP regressor ('gp' or 'local_gp'), got {learner.regressor!r}")
 

@@ -9,7 +9,7 @@ import numpy as np
 import pytest
 
 from brl_mujoco.data import Batch
-from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig
+from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig, make_exploration
 from brl_mujoco.learn.fqi import FittedQIteration
 from brl_mujoco.learn.model_based import ModelBasedFQI
 from brl_mujoco.learn.planners import cem, lookahead_q, naive_exploration, random_shooting, simulate
@@ -48,6 +48,23 @@ def test_rollouts_stop_at_terminal_and_uncertainty() -> None:
     # The box stops rollouts too (but not where a terminal set is entered).
     boxed = simulate(LineModel(), starts, actions, goal_at_one, tau=10, low=np.array([-1.05]), high=np.array([1.0]))
     assert boxed.length.tolist() == [3, 5, 0]
+
+
+def test_optimism_lowers_the_cost_of_the_steps_the_model_is_unsure_of() -> None:
+    starts = np.array([[0.0], [-3.0], [0.95]])
+    actions = np.array([[1, 1, 1], [1, 1, 1], [1, 1, 1]])
+    plain = simulate(LineModel(), starts, actions, goal_at_one, tau=10)
+    hopeful = simulate(LineModel(), starts, actions, goal_at_one, tau=10, optimism=0.02)
+    np.testing.assert_array_equal(hopeful.states, plain.states)  # the paths are the same; only their costs change
+    # From 0: normalised std 0.5 |s| at s = 0, 0.1, 0.2 lowers each step's 0.01 by 0.02 times it.
+    np.testing.assert_allclose(hopeful.cost[0], [0.01, 0.009, 0.008])
+    # From -3 the std (1.5, 1.45, 1.4) is capped at 1: every step costs 0.01 - 0.02.
+    np.testing.assert_allclose(hopeful.cost[1], [-0.01] * 3)
+    # A step into a terminal set keeps its cost: 0.95 -> 1.05 is the goal (0), with no bonus.
+    assert hopeful.length[2] == 1 and hopeful.terminal[2] and hopeful.cost[2, 0] == 0.0
+    for bad in (-0.1, True, "0.1"):
+        with pytest.raises(ValueError, match="optimism must be a number >= 0"):
+            simulate(LineModel(), starts, actions, goal_at_one, optimism=bad)
 
 
 def test_planners_generate_valid_synthetic_batches() -> None:
@@ -114,6 +131,20 @@ def test_a_lookahead_learner_acts_on_plans_in_its_model() -> None:
     np.testing.assert_array_equal(mb(obs), mb.q_values(obs))
     np.testing.assert_array_equal(GreedyPolicy(mb)(obs), expected.argmin(axis=1))
     assert not np.allclose(mb.q_values(obs), mb.fqi.q_values(obs))  # the plans, not the fitted Q
+    # Optimism: the exploring plans (and the exploring policy) see each uncertain step 0.05 x its
+    # normalised std cheaper (terminal steps excepted); the greedy plans are unchanged.
+    mb.lookahead = {**one_step, "optimism": 0.05}
+    explore = expected.copy()
+    for a in range(2):
+        nxt, std = mb.model_.predict(obs, np.full(7, a))
+        explore[:, a] -= np.where(goal_at_one(nxt)[1], 0.0, 0.05 * np.minimum(mb.model_.normalized_std(std), 1.0))
+    np.testing.assert_allclose(mb.q_values(obs), expected)
+    np.testing.assert_allclose(mb.exploring_q_values(obs), explore)
+    assert (explore.argmin(axis=1) != expected.argmin(axis=1)).any()  # so the policy check below tells them apart
+    exploring, _ = make_exploration(dataclasses.replace(LEARNERS["trees"], epsilon=0.0), mb, spec=None)
+    np.testing.assert_array_equal(exploring(obs, np.random.default_rng(0)), explore.argmin(axis=1))
+    with pytest.raises(ValueError, match="lookahead optimism must be a number >= 0, got -1"):
+        _wrapped_trees(lookahead={"optimism": -1})
     # Longer plans are stochastic searches, but reseeded per update: the same observations, the same Q.
     mb.lookahead = {"horizon": 6, "n_candidates": 8}
     np.testing.assert_array_equal(mb.q_values(obs), mb.q_values(obs))

@@ -28,7 +28,7 @@ from brl_mujoco.validation import check_integer
 __all__ = ["MODELS", "ModelBasedFQI", "make_transition_model"]
 
 MODELS = ("gp", "ensemble")
-LOOKAHEAD_KEYS = {"horizon", "n_candidates", "n_elites", "n_iterations", "smoothing", "tau"}
+LOOKAHEAD_KEYS = {"horizon", "n_candidates", "n_elites", "n_iterations", "optimism", "smoothing", "tau"}
 
 
 def make_transition_model(kind: str, params: dict[str, Any] | None = None, **encoding: Any) -> Any:
@@ -64,8 +64,11 @@ class ModelBasedFQI:
         lookahead: None: policies act on the fitted Q. A dict: they act on Q-values planned at
             decision time in the fitted model (`planners.lookahead_q`, the fitted Q as terminal
             value), with these keyword arguments (``horizon``, ``n_candidates``, ``n_elites``,
-            ``n_iterations``, ``smoothing``, ``tau``); rollouts stop only at the observation box
-            unless ``tau`` is given. FQI's targets and the synthetic planning still use the fitted Q.
+            ``n_iterations``, ``smoothing``, ``tau``, ``optimism``); rollouts stop only at the
+            observation box unless ``tau`` is given. ``optimism`` (default 0) applies to the
+            exploring plans only (`exploring_q_values`; `planners` module docstring): they are
+            drawn to where the model is unsure, while the greedy, evaluated plans are not. FQI's
+            targets and the synthetic planning still use the fitted Q.
         random_state: seed of the planner's generator (start states, action sequences); with
             `lookahead`, the decision-time plans are reseeded from it and the update count, so
             they are a deterministic function of the observations between updates.
@@ -90,6 +93,9 @@ class ModelBasedFQI:
         if lookahead is not None and (not isinstance(lookahead, dict) or set(lookahead) - LOOKAHEAD_KEYS):
             raise ValueError(f"lookahead must be None or a dict with keys from {sorted(LOOKAHEAD_KEYS)}, "
                              f"got {lookahead!r}")  # fmt: skip
+        optimism = (lookahead or {}).get("optimism", 0.0)
+        if isinstance(optimism, bool) or not (isinstance(optimism, int | float) and optimism >= 0):
+            raise ValueError(f"lookahead optimism must be a number >= 0, got {optimism!r}")
         if lookahead is not None and not fqi.minimize:
             raise ValueError("lookahead plans on the task's costs: it needs an FQI with objective='cost'")
         self.fqi = fqi
@@ -150,6 +156,13 @@ class ModelBasedFQI:
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         """The fitted Q, or with `lookahead` (once a model is fitted) the Q-values planned in the model."""
+        return self._q(obs, exploring=False)
+
+    def exploring_q_values(self, obs: np.ndarray) -> np.ndarray:
+        """What the exploring policies act on: `q_values`, planned with the lookahead's ``optimism``."""
+        return self._q(obs, exploring=True)
+
+    def _q(self, obs: np.ndarray, exploring: bool) -> np.ndarray:
         if self.lookahead is None or self.model_ is None:
             return self.fqi.q_values(obs)
         obs = np.asarray(obs, dtype=float)
@@ -157,6 +170,8 @@ class ModelBasedFQI:
             raise ValueError(f"obs must be a 2-D array (m, n_features), got shape {obs.shape}")
         seed = None if self.random_state is None else [self.random_state, self.fqi.n_updates_]
         params = {"tau": np.inf, "low": self.observation_low, "high": self.observation_high, **self.lookahead}
+        if not exploring:
+            params.pop("optimism", None)
         return lookahead_q(self.model_, obs, self.fqi.n_actions, self.outcome, np.random.default_rng(seed),
                            gamma=self.fqi.gamma, value=self._fitted_value(), **params)  # fmt: skip
 

@@ -13,6 +13,12 @@ terminal (m,))``: they are never learned. A rollout stops
   extrapolates without data, whatever its std says), also ending ``truncated``;
 - at its horizon (``truncated``).
 
+With ``optimism`` c > 0 (exploring plans only), each kept non-terminal step's cost is lowered
+by c * min(normalised std, 1), so a search is drawn to where the model is unsure: optimism in
+the face of uncertainty (R-max, Brafman and Tennenholtz 2002), with the ensemble's
+disagreement as the measure of novelty (Pathak et al. 2019; Sekar et al. 2020). Capped at 1,
+a wholly unknown step costs c less, however wild the model's guess there.
+
 Planners:
 
 - `naive_exploration` (Alg. 11): from each start state try every action, then continue with
@@ -91,11 +97,11 @@ class Rollouts:
 
 
 def simulate(model: Any, starts: np.ndarray, actions: np.ndarray, outcome: Outcome, *, tau: float = 0.5,
-             low: np.ndarray | None = None, high: np.ndarray | None = None) -> Rollouts:  # fmt: skip
+             low: np.ndarray | None = None, high: np.ndarray | None = None, optimism: float = 0.0) -> Rollouts:  # fmt: skip
     """Roll `model` forward from `starts` (m, d) under the action sequences `actions` (m, H).
 
-    Stopping rules are in the module docstring; all m paths advance together (one batched
-    model call per step).
+    Stopping rules and `optimism` are in the module docstring; all m paths advance together
+    (one batched model call per step).
     """
     starts = np.asarray(starts, dtype=float)
     actions = np.asarray(actions, dtype=np.int64)
@@ -104,6 +110,8 @@ def simulate(model: Any, starts: np.ndarray, actions: np.ndarray, outcome: Outco
         raise ValueError(f"starts ({starts.shape[0]}) and action sequences ({m}) differ in number")
     if not (isinstance(tau, int | float) and tau > 0):
         raise ValueError(f"tau must be a positive number, got {tau!r}")
+    if isinstance(optimism, bool) or not (isinstance(optimism, int | float) and optimism >= 0):
+        raise ValueError(f"optimism must be a number >= 0, got {optimism!r}")
     states = np.zeros((m, h + 1, starts.shape[1]))
     states[:, 0] = starts
     cost = np.zeros((m, h))
@@ -115,9 +123,12 @@ def simulate(model: Any, starts: np.ndarray, actions: np.ndarray, outcome: Outco
         if len(rows) == 0:
             break
         mean, std = model.predict(states[rows, t], actions[rows, t])
-        ok = (model.normalized_std(std) <= tau) & np.all(np.isfinite(mean), axis=1)
+        novelty = model.normalized_std(std)
+        ok = (novelty <= tau) & np.all(np.isfinite(mean), axis=1)
         c, term = outcome(mean)
         c, term = np.asarray(c, dtype=float), np.asarray(term, dtype=bool)
+        if optimism:
+            c = c - np.where(term, 0.0, optimism * np.minimum(novelty, 1.0))
         if low is not None:
             # Leaving the box is fine when the step enters a terminal set (e.g. falling off the rail).
             ok &= term | np.all((mean >= low) & (mean <= high), axis=1)
