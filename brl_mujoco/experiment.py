@@ -159,16 +159,20 @@ LEARNERS["model-based-pendulum"] = dataclasses.replace(LEARNERS["trees"], model=
 # (benchmarks/model_based.py --ceiling: <= 10% of the starts): X+ is a box of zero cost where the
 # fitted Q hardly tells the actions apart, and a plan sees where each action leads. Scratch probes:
 # with the Sutton-Barto equations as the model and Extra-Trees' Q from 300 true-simulator episodes,
-# the plans swung up from 86% of the starts (greedy on that Q: 4%). With this config
-# (benchmarks/model_based.py, seeds 0-4, 15 episodes each): best success from the 100 starts 79-95%
-# (median 91%; seed 3 reached 95% at episode 12, 47.9 s of interaction), none solved all 100; the
-# same FQI greedy without the model: at most 8%. The plans do not stop on model uncertainty: with the
-# synthetic rollouts' tau 0.5 they stopped within a step or two and, valued there by the fitted Q,
-# drove the cart off the rail (every evaluation start failed).
+# the plans swung up from 86% of the starts (greedy on that Q: 4%). Without optimism (below), this
+# config (benchmarks/model_based.py, seeds 0-4, 15 episodes each) reached a best success from the 100
+# starts of 79-95% (median 91%; seed 3 reached 95% at episode 12, 47.9 s of interaction), none solved
+# all 100; the same FQI greedy without the model: at most 8%. The plans do not stop on model
+# uncertainty: with the synthetic rollouts' tau 0.5 they stopped within a step or two and, valued
+# there by the fitted Q, drove the cart off the rail (every evaluation start failed).
+# The exploring plans are optimistic where the ensemble disagrees (optimism 0.01, one step's cost):
+# on held-out episodes its error was 4x that on its training data, whatever its size, so new data
+# was the limit. Trained 10 episodes, then evaluated on the 100 starts, seeds 0-4 reached 88, 81, 86,
+# 90, 86% success; without optimism 4, 10, 79, 84, 0%.
 LEARNERS["model-based-cartpole"] = dataclasses.replace(
     LEARNERS["trees-cartpole"],
     model={**_PLAN, "type": "ensemble", "horizon": 30,
-           "lookahead": {"horizon": 15, "n_candidates": 40, "n_elites": 5, "n_iterations": 2}},
+           "lookahead": {"horizon": 15, "n_candidates": 40, "n_elites": 5, "n_iterations": 2, "optimism": 0.01}},
 )  # fmt: skip
 # NFQ + Q-Batch on the soccer-robot tasks (benchmarks/robot.py). Rotate: gamma 0.98 (0.95 discounts a
 # 60-step turn to within 5% of never arriving) and epsilon 0.03 (at 0.1 the random +-6 rad/s commands
