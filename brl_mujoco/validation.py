@@ -1,11 +1,11 @@
-"""Argument checks shared across the package, so every bad count is refused in the same words."""
+"""Argument checks shared across the package, so every bad count or weight is refused in the same words."""
 
 from __future__ import annotations
 
 import numbers
 from typing import Any
 
-__all__ = ["check_integer", "is_integer"]
+__all__ = ["check_integer", "check_number", "is_integer"]
 
 
 def is_integer(value: Any, minimum: int | None = None) -> bool:
@@ -29,3 +29,10 @@ def check_integer(value: Any, name: str, minimum: int = 1, *, context: str = "",
         rule = f"an integer >= {minimum}" + (f" ({note})" if note else "")
         raise ValueError(f"{context}{name} must be {rule}, got {value!r}")
     return int(value)
+
+
+def check_number(value: Any, name: str, minimum: float = 0.0, *, context: str = "") -> float:
+    """`value` as a float (a real number, not a bool, at least `minimum`), or a ValueError like `check_integer`'s."""
+    if isinstance(value, bool) or not (isinstance(value, numbers.Real) and value >= minimum):
+        raise ValueError(f"{context}{name} must be a number >= {minimum:g}, got {value!r}")
+    return float(value)

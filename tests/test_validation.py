@@ -5,7 +5,7 @@ import re
 import numpy as np
 import pytest
 
-from brl_mujoco.validation import check_integer, is_integer
+from brl_mujoco.validation import check_integer, check_number, is_integer
 
 
 @pytest.mark.parametrize("value", [3, np.int64(3), np.int32(3)])
@@ -29,3 +29,10 @@ def test_check_integer_states_its_note_after_the_rule():
 def test_is_integer_checks_the_minimum_only_when_given():
     assert is_integer(-5) and is_integer(np.int8(-5)) and not is_integer(-5, 0)
     assert not is_integer(False) and not is_integer(1.0)
+
+
+def test_check_number_accepts_reals_at_or_above_the_minimum_and_names_the_rule():
+    assert check_number(np.float32(0.5), "optimism") == 0.5 and check_number(0, "optimism") == 0.0
+    for bad in (-0.1, True, "0.1", None):
+        with pytest.raises(ValueError, match=re.escape(f"lookahead optimism must be a number >= 0, got {bad!r}")):
+            check_number(bad, "optimism", context="lookahead ")

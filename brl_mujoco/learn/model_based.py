@@ -23,7 +23,7 @@ from sklearn.base import clone
 from brl_mujoco.data import Batch
 from brl_mujoco.learn.fqi import FittedQIteration
 from brl_mujoco.learn.planners import PLANNERS, Outcome, lookahead_q
-from brl_mujoco.validation import check_integer
+from brl_mujoco.validation import check_integer, check_number
 
 __all__ = ["MODELS", "ModelBasedFQI", "make_transition_model"]
 
@@ -93,9 +93,7 @@ class ModelBasedFQI:
         if lookahead is not None and (not isinstance(lookahead, dict) or set(lookahead) - LOOKAHEAD_KEYS):
             raise ValueError(f"lookahead must be None or a dict with keys from {sorted(LOOKAHEAD_KEYS)}, "
                              f"got {lookahead!r}")  # fmt: skip
-        optimism = (lookahead or {}).get("optimism", 0.0)
-        if isinstance(optimism, bool) or not (isinstance(optimism, int | float) and optimism >= 0):
-            raise ValueError(f"lookahead optimism must be a number >= 0, got {optimism!r}")
+        check_number((lookahead or {}).get("optimism", 0.0), "optimism", context="lookahead ")
         if lookahead is not None and not fqi.minimize:
             raise ValueError("lookahead plans on the task's costs: it needs an FQI with objective='cost'")
         self.fqi = fqi

@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from brl_mujoco.data import Batch
-from brl_mujoco.validation import check_integer
+from brl_mujoco.validation import check_integer, check_number
 
 __all__ = ["PLANNERS", "Outcome", "Rollouts", "cem", "lookahead_q", "naive_exploration", "random_shooting",
            "simulate"]
@@ -110,8 +110,7 @@ def simulate(model: Any, starts: np.ndarray, actions: np.ndarray, outcome: Outco
         raise ValueError(f"starts ({starts.shape[0]}) and action sequences ({m}) differ in number")
     if not (isinstance(tau, int | float) and tau > 0):
         raise ValueError(f"tau must be a positive number, got {tau!r}")
-    if isinstance(optimism, bool) or not (isinstance(optimism, int | float) and optimism >= 0):
-        raise ValueError(f"optimism must be a number >= 0, got {optimism!r}")
+    check_number(optimism, "optimism")
     states = np.zeros((m, h + 1, starts.shape[1]))
     states[:, 0] = starts
     cost = np.zeros((m, h))
