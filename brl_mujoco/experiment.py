@@ -350,6 +350,8 @@ class Experiment:
         self.config = config
         learner = config.learner
         self.spec = spec = get_spec(config.task)
+        check_integer(config.episodes, "episodes", context="ExperimentConfig: ")
+        check_integer(config.eval_every, "eval_every", context="ExperimentConfig: ", note="episodes")
         check_integer(learner.start_curriculum, "start_curriculum", 0, note="episodes; 0: off")
         # Goal states inside the working set (itself inside the observation box): failure wins over
         # the goal, so a hint outside it would label a failure state cost-to-go 0.

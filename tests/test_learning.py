@@ -41,6 +41,13 @@ def test_config_round_trips_through_json():
         assert ExperimentConfig.from_json(config.to_json()) == config, name
 
 
+@pytest.mark.parametrize(("key", "value"), [("episodes", 0), ("eval_every", 0), ("eval_every", 2.5)])
+def test_experiment_refuses_a_bad_budget_or_evaluation_period(key, value):
+    config = ExperimentConfig("brl/CartPoleBalance-v0", LEARNERS["trees"], **{key: value})
+    with pytest.raises(ValueError, match=rf"ExperimentConfig: {key} must be an integer >= 1.*got {value}"):
+        Experiment(config)
+
+
 def test_metrics_count_interaction_and_keep_the_best():
     learner = dataclasses.replace(LEARNERS["trees"], iterations_per_episode=1)
     exp = Experiment(ExperimentConfig("brl/CartPoleBalance-v0", learner, episodes=2, seed=0))
