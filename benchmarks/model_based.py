@@ -4,20 +4,22 @@ For each task (``brl/MountainCar-v0``, ``brl/PendulumSwingup-v0``, ``brl/CartPol
 seed, two growing-batch `Experiment` runs with the same learner config: ``model-based`` (the
 task's entry in `CONFIGS`, a `brl_mujoco.experiment.LEARNERS` name) and ``model-free`` (the same
 config with ``model={}``). The greedy policy is evaluated on the task's fixed start states after
-every episode; a run stops once it is solved (X+ from every start) or at the episode budget.
+every episode (``--eval-every K``: after every K-th and the last, so the episode counts below are
+known to within K); a run stops once it is solved (X+ from every start) or at the episode budget.
 
 Per run: episodes and simulated interaction seconds (real transitions only) until the first
 evaluation reaching X+ from >= 95% of the starts (``episodes_95``) and from all of them
 (``episodes_solved``), the best success rate and mean test cost, the episodes and seconds run, the
-wall-clock time, and the success-rate curve. Over seeds: medians and IQRs (an unreached figure
-counts as never: a median it decides is ``null``).
+wall-clock time, and the success-rate curve (``[episode, success rate]`` per evaluation). Over
+seeds: medians and IQRs (an unreached figure counts as never: a median it decides is ``null``).
 
 Targets (printed with pass/fail): model-based needs fewer real episodes (median, to 95%) than
 model-free on every task; cart-pole swing-up solved with at most 64 s of simulated interaction
 (PILCO's budget: 1 random + 15 trials of 4 s). The swing-up's model-based learner plans at decision
-time (its ``lookahead``), so each of its evaluations takes about 2 minutes (a 15-episode run about
-35), not seconds; the model-free one is its FQI alone, acting greedily on the fitted Q. Each
-evaluation prints a progress line to stderr.
+time (its ``lookahead``), so each of its evaluations takes about 2.5 minutes on a free core, not
+seconds: about 9 in 10 of a 15-episode run's 30-37 minutes (``--eval-every 5``: about a third of
+that); the model-free one is its FQI alone, acting greedily on the fitted Q. Each evaluation prints
+a progress line to stderr.
 
     python benchmarks/model_based.py --quick           # 5 seeds, small budgets, 2 processes
     python benchmarks/model_based.py --seeds 10 --episodes 20 --jobs 2 --out result.json
@@ -53,15 +55,16 @@ CONFIGS = {"brl/MountainCar-v0": "model-based", "brl/PendulumSwingup-v0": "model
 PILCO_SECONDS = 64.0
 
 
-def run(task: str, variant: str, seed: int, episodes: int) -> dict[str, Any]:
-    """One growing-batch run of `variant` (``model-based`` or ``model-free``) on `task`."""
+def run(task: str, variant: str, seed: int, episodes: int, eval_every: int = 1) -> dict[str, Any]:
+    """One growing-batch run of `variant` (``model-based`` or ``model-free``) on `task`, evaluated after
+    every `eval_every`-th episode and the last."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig
 
     learner = LEARNERS[CONFIGS[task]]
     if variant == "model-free":
         learner = dataclasses.replace(learner, model={})
-    exp = Experiment(ExperimentConfig(task, learner, episodes=episodes, seed=seed))
+    exp = Experiment(ExperimentConfig(task, learner, episodes=episodes, seed=seed, eval_every=eval_every))
     out: dict[str, Any] = {"task": task, "variant": variant, "seed": seed, "episodes_95": None, "seconds_95": None,
                            "episodes_solved": None, "seconds_solved": None, "curve": []}  # fmt: skip
     start = time.perf_counter()
@@ -69,8 +72,10 @@ def run(task: str, variant: str, seed: int, episodes: int) -> dict[str, Any]:
         warnings.simplefilter("ignore")
         try:
             while exp.episode < episodes:
-                m = exp.run_episode(evaluate=True)
-                out["curve"].append(round(m.success_rate, 3))
+                m = exp.run_episode()
+                if np.isnan(m.success_rate):  # not an evaluated episode
+                    continue
+                out["curve"].append([m.episode, round(m.success_rate, 3)])
                 print(f"{task} {variant} seed {seed}: episode {m.episode}, {m.interaction_seconds:.1f} s, success "
                       f"{m.success_rate:.2f}, {time.perf_counter() - start:.0f} s wall", file=sys.stderr, flush=True)
                 if m.success_rate >= 0.95 and out["episodes_95"] is None:
@@ -219,6 +224,8 @@ def main() -> None:
     parser.add_argument("--episodes", type=int, default=None, help="episode budget per run (all tasks)")
     parser.add_argument("--tasks", nargs="*", default=list(TASKS))
     parser.add_argument("--jobs", type=int, default=2)
+    parser.add_argument("--eval-every", type=int, default=1,
+                        help="evaluate after every K-th episode and the last (default 1, the protocol's)")
     parser.add_argument("--out", default=None, help="also write the JSON here")
     parser.add_argument("--ceiling", action="store_true",
                         help="FQI on a true-simulator swing-up batch instead (module docstring)")
@@ -235,7 +242,8 @@ def main() -> None:
         budgets = {t: 20 for t in TASKS}
     if args.episodes is not None:
         budgets = {t: args.episodes for t in TASKS}
-    jobs = [(t, v, s, budgets[t]) for t in args.tasks for s in range(args.seeds) for v in ("model-based", "model-free")]
+    jobs = [(t, v, s, budgets[t], args.eval_every)
+            for t in args.tasks for s in range(args.seeds) for v in ("model-based", "model-free")]
     start = time.perf_counter()
     runs = []
     with ProcessPoolExecutor(args.jobs) as pool:
@@ -243,7 +251,7 @@ def main() -> None:
             runs.append(f.result())
     runs.sort(key=lambda r: (r["task"], r["variant"], r["seed"]))
     result = {"benchmark": "model_based", "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
-              "budgets": budgets, "summary": summarise(runs), "runs": runs,
+              "budgets": budgets, "eval_every": args.eval_every, "summary": summarise(runs), "runs": runs,
               "wall_seconds": round(time.perf_counter() - start, 1)}  # fmt: skip
     _print(result, args.out)
 
