@@ -145,6 +145,16 @@ def test_a_lookahead_learner_acts_on_plans_in_its_model() -> None:
     np.testing.assert_array_equal(exploring(obs, np.random.default_rng(0)), explore.argmin(axis=1))
     with pytest.raises(ValueError, match="lookahead optimism must be a number >= 0, got -1"):
         _wrapped_trees(lookahead={"optimism": -1})
+    # `greedy` sets the greedy plans' search alone: here one step, while the exploring plans look 6 ahead.
+    six = {"horizon": 6, "n_candidates": 8, "optimism": 0.05}
+    mb.lookahead = six
+    six_step = mb.exploring_q_values(obs)
+    mb.lookahead = {**six, "greedy": one_step}
+    np.testing.assert_allclose(mb.q_values(obs), expected)
+    np.testing.assert_array_equal(mb.exploring_q_values(obs), six_step)
+    assert not np.allclose(six_step, explore)  # so the line above tells the searches apart
+    with pytest.raises(ValueError, match="lookahead greedy must be a dict with keys from"):
+        _wrapped_trees(lookahead={"greedy": {"optimism": 0.1}})
     # Longer plans are stochastic searches, but reseeded per update: the same observations, the same Q.
     mb.lookahead = {"horizon": 6, "n_candidates": 8}
     np.testing.assert_array_equal(mb.q_values(obs), mb.q_values(obs))

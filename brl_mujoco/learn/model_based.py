@@ -28,7 +28,8 @@ from brl_mujoco.validation import check_integer, check_number
 __all__ = ["MODELS", "ModelBasedFQI", "make_transition_model"]
 
 MODELS = ("gp", "ensemble")
-LOOKAHEAD_KEYS = {"horizon", "n_candidates", "n_elites", "n_iterations", "optimism", "smoothing", "tau"}
+SEARCH_KEYS = {"horizon", "n_candidates", "n_elites", "n_iterations", "smoothing", "tau"}
+LOOKAHEAD_KEYS = SEARCH_KEYS | {"optimism", "greedy"}
 
 
 def make_transition_model(kind: str, params: dict[str, Any] | None = None, **encoding: Any) -> Any:
@@ -67,8 +68,11 @@ class ModelBasedFQI:
             ``n_iterations``, ``smoothing``, ``tau``, ``optimism``); rollouts stop only at the
             observation box unless ``tau`` is given. ``optimism`` (default 0) applies to the
             exploring plans only (`exploring_q_values`; `planners` module docstring): they are
-            drawn to where the model is unsure, while the greedy, evaluated plans are not. FQI's
-            targets and the synthetic planning still use the fitted Q.
+            drawn to where the model is unsure, while the greedy, evaluated plans are not.
+            ``greedy``, a dict of the search keys above, overrides them for the greedy plans only
+            (`q_values`: evaluation and the saved policy), so a larger search where it pays
+            leaves the exploring plans, and so the batch, as they were. FQI's targets and the
+            synthetic planning still use the fitted Q.
         random_state: seed of the planner's generator (start states, action sequences); with
             `lookahead`, the decision-time plans are reseeded from it and the update count, so
             they are a deterministic function of the observations between updates.
@@ -94,6 +98,9 @@ class ModelBasedFQI:
             raise ValueError(f"lookahead must be None or a dict with keys from {sorted(LOOKAHEAD_KEYS)}, "
                              f"got {lookahead!r}")  # fmt: skip
         check_number((lookahead or {}).get("optimism", 0.0), "optimism", context="lookahead ")
+        greedy = (lookahead or {}).get("greedy", {})
+        if not isinstance(greedy, dict) or set(greedy) - SEARCH_KEYS:
+            raise ValueError(f"lookahead greedy must be a dict with keys from {sorted(SEARCH_KEYS)}, got {greedy!r}")
         if lookahead is not None and not fqi.minimize:
             raise ValueError("lookahead plans on the task's costs: it needs an FQI with objective='cost'")
         self.fqi = fqi
@@ -168,8 +175,10 @@ class ModelBasedFQI:
             raise ValueError(f"obs must be a 2-D array (m, n_features), got shape {obs.shape}")
         seed = None if self.random_state is None else [self.random_state, self.fqi.n_updates_]
         params = {"tau": np.inf, "low": self.observation_low, "high": self.observation_high, **self.lookahead}
+        greedy = params.pop("greedy", {})
         if not exploring:
             params.pop("optimism", None)
+            params.update(greedy)
         return lookahead_q(self.model_, obs, self.fqi.n_actions, self.outcome, np.random.default_rng(seed),
                            gamma=self.fqi.gamma, value=self._fitted_value(), **params)  # fmt: skip
 
