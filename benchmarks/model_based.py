@@ -16,10 +16,11 @@ seeds: medians and IQRs (an unreached figure counts as never: a median it decide
 Targets (printed with pass/fail): model-based needs fewer real episodes (median, to 95%) than
 model-free on every task; cart-pole swing-up solved with at most 64 s of simulated interaction
 (PILCO's budget: 1 random + 15 trials of 4 s). The swing-up's model-based learner plans at decision
-time (its ``lookahead``), so each of its evaluations takes about 2.5 minutes on a free core, not
-seconds: about 9 in 10 of a 15-episode run's 30-37 minutes (``--eval-every 5``: about a third of
-that); the model-free one is its FQI alone, acting greedily on the fitted Q. Each evaluation prints
-a progress line to stderr.
+time (its ``lookahead``), so each of its evaluations takes about 8 minutes on a free core (2.5 at
+the exploring plans' smaller search), not seconds, and nearly all of a run's time: a 15-episode run
+evaluated after every episode about 2 hours, with ``--eval-every 5`` about 30 minutes; the
+model-free one is its FQI alone, acting greedily on the fitted Q. Each evaluation prints a progress
+line to stderr.
 
     python benchmarks/model_based.py --quick           # 5 seeds, small budgets, 2 processes
     python benchmarks/model_based.py --seeds 10 --episodes 20 --jobs 2 --out result.json

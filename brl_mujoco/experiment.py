@@ -168,11 +168,16 @@ LEARNERS["model-based-pendulum"] = dataclasses.replace(LEARNERS["trees"], model=
 # The exploring plans are optimistic where the ensemble disagrees (optimism 0.01, one step's cost):
 # on held-out episodes its error was 4x that on its training data, whatever its size, so new data
 # was the limit. Trained 10 episodes, then evaluated on the 100 starts, seeds 0-4 reached 88, 81, 86,
-# 90, 86% success; without optimism 4, 10, 79, 84, 0%.
+# 90, 86% success; without optimism 4, 10, 79, 84, 0%; after 15 episodes 90, 89, 95, 73, 91%
+# (benchmarks/model_based.py --eval-every 5; none all 100). The starts still lost had swung up, then
+# let the cart drift out of X+ or the pole fall; the greedy plans search wider (lookahead greedy:
+# 80 x 3, 8 elites), which leaves the exploring plans and so the batch as they were and triples the
+# cost of an evaluation: seed 0 after 15 episodes 90 -> 97%, seed 1 after 10 81 -> 91%.
 LEARNERS["model-based-cartpole"] = dataclasses.replace(
     LEARNERS["trees-cartpole"],
     model={**_PLAN, "type": "ensemble", "horizon": 30,
-           "lookahead": {"horizon": 15, "n_candidates": 40, "n_elites": 5, "n_iterations": 2, "optimism": 0.01}},
+           "lookahead": {"horizon": 15, "n_candidates": 40, "n_elites": 5, "n_iterations": 2, "optimism": 0.01,
+                         "greedy": {"n_candidates": 80, "n_elites": 8, "n_iterations": 3}}},
 )  # fmt: skip
 # NFQ + Q-Batch on the soccer-robot tasks (benchmarks/robot.py). Rotate: gamma 0.98 (0.95 discounts a
 # 60-step turn to within 5% of never arriving) and epsilon 0.03 (at 0.1 the random +-6 rad/s commands
