@@ -172,7 +172,7 @@ LEARNERS["model-based-pendulum"] = dataclasses.replace(LEARNERS["trees"], model=
 # (benchmarks/model_based.py --eval-every 5; none all 100). The starts still lost had swung up, then
 # let the cart drift out of X+ or the pole fall; the greedy plans search wider (lookahead greedy:
 # 80 x 3, 8 elites), which leaves the exploring plans and so the batch as they were and triples the
-# cost of an evaluation: seed 0 after 15 episodes 90 -> 97%, seed 1 after 10 81 -> 91%.
+# cost of an evaluation: after 10 episodes seed 1 81 -> 91%, seed 2 86 -> 99%; seed 0 after 15, 90 -> 97%.
 LEARNERS["model-based-cartpole"] = dataclasses.replace(
     LEARNERS["trees-cartpole"],
     model={**_PLAN, "type": "ensemble", "horizon": 30,
