@@ -20,7 +20,7 @@ time (its ``lookahead``), so each of its evaluations takes about 8 minutes on a 
 the exploring plans' smaller search), not seconds, and nearly all of a run's time: a 15-episode run
 evaluated after every episode about 2 hours, with ``--eval-every 5`` about 30 minutes; the
 model-free one is its FQI alone, acting greedily on the fitted Q. Each evaluation prints a progress
-line to stderr.
+line to stderr, and each finished run its record as one JSON line.
 
     python benchmarks/model_based.py --quick           # 5 seeds, small budgets, 2 processes
     python benchmarks/model_based.py --seeds 10 --episodes 20 --jobs 2 --out result.json
@@ -90,6 +90,7 @@ def run(task: str, variant: str, seed: int, episodes: int, eval_every: int = 1) 
     out.update(best_success_rate=best.success_rate, best_mean_test_cost=best.mean_test_cost,
                episodes_run=exp.episode, seconds_run=exp.metrics[-1].interaction_seconds if exp.metrics else 0.0,
                wall_seconds=round(time.perf_counter() - start, 1))  # fmt: skip
+    print(json.dumps(out), file=sys.stderr, flush=True)  # the run's record survives an interrupted benchmark
     return out
 
 
