@@ -172,7 +172,10 @@ LEARNERS["model-based-pendulum"] = dataclasses.replace(LEARNERS["trees"], model=
 # (benchmarks/model_based.py --eval-every 5; none all 100). The starts still lost had swung up, then
 # let the cart drift out of X+ or the pole fall; the greedy plans search wider (lookahead greedy:
 # 80 x 3, 8 elites), which leaves the exploring plans and so the batch as they were and triples the
-# cost of an evaluation: after 10 episodes seed 1 81 -> 91%, seed 2 86 -> 99%; seed 0 after 15, 90 -> 97%.
+# cost of an evaluation. With it (benchmarks/model_based.py --seeds 5 --episodes 15 --eval-every 5),
+# success at episodes 5/10/15: seed 0 0/95/97%, 1 82/91/99%, 2 93/99/100% (all 100 starts at 82.1 s of
+# interaction), 3 0/99/73%, 4 44/93/99%: 95% after a median 10 episodes, 53.9 s (model-free: 0%).
+# Scratch probe: a still wider greedy search (160 x 3, 16 elites) took seed 2 after 10 episodes (53.9 s) to 100%.
 LEARNERS["model-based-cartpole"] = dataclasses.replace(
     LEARNERS["trees-cartpole"],
     model={**_PLAN, "type": "ensemble", "horizon": 30,
