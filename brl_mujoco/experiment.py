@@ -176,7 +176,7 @@ LEARNERS["model-based-pendulum"] = dataclasses.replace(LEARNERS["trees"], model=
 # success at episodes 5/10/15: seed 0 0/95/97%, 1 82/91/99%, 2 93/99/100% (all 100 starts at 82.1 s of
 # interaction), 3 0/99/73%, 4 44/93/99%: 95% after a median 10 episodes, 53.9 s (model-free: 0%).
 # Scratch probes: a still wider greedy search (160 x 3, 16 elites; twice the evaluation time) solved all
-# 100 starts after 10 episodes for seed 2 (53.9 s of interaction) and seed 3 (37.6 s).
+# 100 starts after 10 episodes for seed 2 (53.9 s of interaction) and seed 3 (37.6 s); seed 0 95 -> 90%.
 LEARNERS["model-based-cartpole"] = dataclasses.replace(
     LEARNERS["trees-cartpole"],
     model={**_PLAN, "type": "ensemble", "horizon": 30,
