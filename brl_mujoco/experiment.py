@@ -181,7 +181,7 @@ LEARNERS["model-based-cartpole"] = dataclasses.replace(
     LEARNERS["trees-cartpole"],
     model={**_PLAN, "type": "ensemble", "horizon": 30,
            "lookahead": {"horizon": 15, "n_candidates": 40, "n_elites": 5, "n_iterations": 2, "optimism": 0.01,
-                         "greedy": {"n_candidates": 80, "n_elites": 8, "n_iterations": 3}}},
+                         "greedy": {"n_candidates": 160, "n_elites": 16, "n_iterations": 3}}},
 )  # fmt: skip
 # NFQ + Q-Batch on the soccer-robot tasks (benchmarks/robot.py). Rotate: gamma 0.98 (0.95 discounts a
 # 60-step turn to within 5% of never arriving) and epsilon 0.03 (at 0.1 the random +-6 rad/s commands
