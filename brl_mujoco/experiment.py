@@ -175,13 +175,16 @@ LEARNERS["model-based-pendulum"] = dataclasses.replace(LEARNERS["trees"], model=
 # cost of an evaluation. With it (benchmarks/model_based.py --seeds 5 --episodes 15 --eval-every 5),
 # success at episodes 5/10/15: seed 0 0/95/97%, 1 82/91/99%, 2 93/99/100% (all 100 starts at 82.1 s of
 # interaction), 3 0/99/73%, 4 44/93/99%: 95% after a median 10 episodes, 53.9 s (model-free: 0%).
-# Scratch probes: a still wider greedy search (160 x 3, 16 elites; twice the evaluation time) solved all
-# 100 starts after 10 episodes for seed 2 (53.9 s of interaction) and seed 3 (37.6 s); seed 0 95 -> 90%.
+# A still wider greedy search (160 x 3, 16 elites; twice the evaluation time), benchmarks/model_based.py
+# --seeds 5 --episodes 10 --eval-every 10: after 10 episodes seeds 0-4 reached 90, 90, 100, 100, 94%,
+# so it solved all 100 starts within PILCO's 64 s for seeds 2 and 3 (53.9, 37.6 s of interaction), but
+# reached 95% on fewer seeds than 80 x 3 at episode 10 (95, 91, 99, 99, 93%). Neither solves the median
+# seed within 64 s; 80 x 3 stays, at half the evaluation time.
 LEARNERS["model-based-cartpole"] = dataclasses.replace(
     LEARNERS["trees-cartpole"],
     model={**_PLAN, "type": "ensemble", "horizon": 30,
            "lookahead": {"horizon": 15, "n_candidates": 40, "n_elites": 5, "n_iterations": 2, "optimism": 0.01,
-                         "greedy": {"n_candidates": 160, "n_elites": 16, "n_iterations": 3}}},
+                         "greedy": {"n_candidates": 80, "n_elites": 8, "n_iterations": 3}}},
 )  # fmt: skip
 # NFQ + Q-Batch on the soccer-robot tasks (benchmarks/robot.py). Rotate: gamma 0.98 (0.95 discounts a
 # 60-step turn to within 5% of never arriving) and epsilon 0.03 (at 0.1 the random +-6 rad/s commands
