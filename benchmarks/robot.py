@@ -44,16 +44,16 @@ import numpy as np
 
 import brl_mujoco  # noqa: F401  (registers the ids)
 from brl_mujoco.baselines import Evaluation, evaluate_controller
+from brl_mujoco.envs.registry import get_spec
 
 TASKS = ("RobotRotate", "RobotDribble", "RobotReceivePass")
-TWINS = {"deterministic": "", "stochastic": "Stochastic"}  # --twins name: the id's suffix
+TWINS = {"deterministic": False, "stochastic": True}  # --twins name: whether it is the stochastic twin
 #: The LEARNERS entry and episode budget of each task (see the entries' comments in experiment.py).
 #: Dribble's learner needs its 20-episode start curriculum and then about 25 more episodes (tuning
-#: runs: best success >= 90% from episodes 45-55). ReceivePass has a small budget: it did not learn
-#: within 15 episodes in the tuning runs.
+#: runs: best success >= 90% from episodes 45-55). ReceivePass: the tuning runs peaked at episodes 3-18.
 LEARNER = {"RobotRotate": "nfq-qbatch-rotate", "RobotDribble": "nfq-qbatch-dribble",
            "RobotReceivePass": "nfq-qbatch-receive"}  # fmt: skip
-EPISODES = {"RobotRotate": 25, "RobotDribble": 60, "RobotReceivePass": 10}
+EPISODES = {"RobotRotate": 25, "RobotDribble": 60, "RobotReceivePass": 20}
 QUICK_EPISODES = 4
 
 
@@ -148,10 +148,10 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--out", default=None, help="also write the JSON here")
     args = parser.parse_args(argv)
     seeds = list(range(2 if args.quick else args.seeds))
-    twins = ("",) if args.quick else tuple(TWINS[name] for name in dict.fromkeys(args.twins))
+    twins = ("deterministic",) if args.quick else tuple(dict.fromkeys(args.twins))
     t0 = time.perf_counter()
 
-    ids = [(name, f"brl/{name}{twin}-v0") for name in args.tasks for twin in twins]
+    ids = [(name, get_spec(name).env_id(TWINS[twin])) for name in args.tasks for twin in twins]
     hand = {env_id: {"task": env_id, "controller": "hand-coded", **_rounded(evaluate_controller(env_id))}
             for _, env_id in ids}  # fmt: skip
     budget = {name: QUICK_EPISODES if args.quick else (args.episodes or EPISODES[name]) for name in args.tasks}
@@ -178,13 +178,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                            "learned_beats_hand_coded": beats(row, h)})  # fmt: skip
     target = {}
     for twin in twins:
-        won = [c["task"] for c in comparison if c["task"].endswith(f"{twin}-v0") and
-               (twin or "Stochastic" not in c["task"]) and c["learned_beats_hand_coded"]]  # fmt: skip
-        target[twin or "deterministic"] = {"tasks_beaten": won, "target_met": len(won) >= 2}
+        twin_ids = {get_spec(name).env_id(TWINS[twin]) for name in args.tasks}
+        won = [c["task"] for c in comparison if c["task"] in twin_ids and c["learned_beats_hand_coded"]]
+        target[twin] = {"tasks_beaten": won, "target_met": len(won) >= 2}
     result = {
         "seeds": seeds, "hand_coded": list(hand.values()), "learned": learned, "comparison": comparison,
         "target_met": {**target, "all_twins": all(t["target_met"] for t in target.values())},
-        "control_step_speed": {f"brl/{name}-v0": step_speed(f"brl/{name}-v0") for name in args.tasks},
+        "control_step_speed": {get_spec(name).env_id(): step_speed(get_spec(name).env_id()) for name in args.tasks},
         "wall_seconds": round(time.perf_counter() - t0, 1),
     }  # fmt: skip
     text = json.dumps(result, indent=2)

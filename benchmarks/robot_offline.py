@@ -43,24 +43,27 @@ def run(task_name: str, episodes: int, random_fraction: float, rounds: int, iter
     from brl_mujoco.agents import GreedyPolicy
     from brl_mujoco.baselines import controller_for
     from brl_mujoco.data import collect_episodes
+    from brl_mujoco.envs.registry import get_spec
     from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig
 
-    task = f"brl/{task_name}-v0"
-    exp = Experiment(ExperimentConfig(task, LEARNERS[LEARNER[task_name]], episodes=1, seed=seed))
+    task = get_spec(task_name).env_id()
+    learner = LEARNERS[LEARNER[task_name]]
+    exp = Experiment(ExperimentConfig(task, learner, episodes=1, seed=seed))
     controller, n_actions = controller_for(task), exp.spec.n_actions
 
     def perturbed(obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
         actions = controller(obs)
         return np.where(rng.random(len(actions)) < random_fraction, rng.integers(0, n_actions, len(actions)), actions)
 
-    batch = collect_episodes(exp.env, perturbed, episodes, seed=seed)  # the experiment's own environment
+    # The experiment's own environment, deciding as the learner does (its FQI learns on decisions).
+    batch = collect_episodes(exp.env, perturbed, episodes, seed=seed, action_repeat=learner.action_repeat)
     ends = batch.episode_bounds()[1] - 1
     goal_episodes = int(np.sum(batch.terminal[ends] & (batch.cost[ends] == exp.spec.goal_cost)))
     out: dict[str, Any] = {"task": task, "learner": LEARNER[task_name], "episodes": episodes,
                            "transitions": len(batch), "goal_reaching_episodes": goal_episodes, "rounds": []}  # fmt: skip
     start = time.perf_counter()
     for r in range(rounds):
-        exp.fqi.update(batch, n_iterations=iterations)
+        exp.fqi.update(batch.decisions(learner.action_repeat, learner.gamma), n_iterations=iterations)
         res = exp.evaluator(GreedyPolicy(exp.fqi))
         row = {"iterations": (r + 1) * iterations, "success_rate": res.success_rate, "failure_rate": res.failure_rate,
                "mean_test_cost": round(res.mean_test_cost, 2), "fqi_loss": exp.fqi.losses_[-1]}  # fmt: skip
@@ -97,7 +100,7 @@ def main() -> None:
 
     results = [run(t, args.episodes or DEFAULT_EPISODES[t], args.random_fraction, args.rounds, args.iterations,
                    args.seed) for t in args.tasks]  # fmt: skip
-    hand = {t: evaluate_controller(f"brl/{t}-v0").as_dict() for t in args.tasks}
+    hand = {t: evaluate_controller(t).as_dict() for t in args.tasks}
     text = json.dumps({"benchmark": "robot_offline", "random_fraction": args.random_fraction, "seed": args.seed,
                        "results": results, "hand_coded": hand}, indent=2, default=float)  # fmt: skip
     if args.out:

@@ -115,7 +115,9 @@ class InterceptController(_Controller):
     crosses the line ``x = GRAB_X`` ahead of the robot (or to the ball itself when it is
     slow or moving away). Heading: the rotation PD on the ball's bearing. Forward: a closing
     speed proportional to the distance (so a fast ball is met by backing off, a slow one by
-    driving up to it), arriving at about `contact_speed`.
+    driving up to it), arriving at about `contact_speed`. Where the task's heading faces the
+    ball itself (``heading = "face_ball"``, ReceivePass v1), the nearest action ignores this
+    omega: every action's angular component is the same cap.
     """
 
     def __init__(self, spec: TaskSpec, lateral_gain: float = 3.0, closing_gain: float = 1.0,
@@ -177,7 +179,7 @@ def evaluate_controller(task: str, controller=None, *, seed: int = 0, action_rep
     controller's decision period `action_repeat` (a learned policy's `LearnerConfig.action_repeat`).
     """
     spec = get_spec(task)
-    env_id = task if task.startswith("brl/") else f"brl/{task}"
+    env_id = task if task.startswith("brl/") else spec.env_id()
     evaluator = Evaluator(env_id, seed=seed, action_repeat=action_repeat)
     try:
         result = evaluator(controller or controller_for(task))

@@ -193,9 +193,7 @@ LEARNERS["model-based-cartpole"] = dataclasses.replace(
 # episodes 25 and 8.
 LEARNERS["nfq-qbatch-rotate"] = dataclasses.replace(LEARNERS["nfq-qbatch"], gamma=0.98, epsilon=0.03)
 # Dribble and ReceivePass start from the Rotate settings, with 50 and 20 hint states (each is repeated
-# for every one of the 20 and 45 actions). At gamma 0.98, ReceivePass reached <= 14% success (seed 0,
-# 8-15 episodes, epsilon 0.1 or 0.03, 5 or 20 iterations), and 6-13% deciding every 5 cycles; so did
-# NFQ offline from hand-coded episodes with 30% random actions (benchmarks/robot_offline.py).
+# for every one of the 20 and 15 actions).
 # Dribble: exploring episodes never reached its goal until they started near it (start_curriculum:
 # 20 episodes) with a decision every 5 cycles (100 ms: a 20 ms command hardly changes the state).
 # Even then, at gamma 0.98, seeds 0-3 reached only 8, 7, 54 and 23% success in 60 episodes. At 0.985
@@ -204,7 +202,15 @@ LEARNERS["nfq-qbatch-rotate"] = dataclasses.replace(LEARNERS["nfq-qbatch"], gamm
 # 0.99, never arriving (0.01 / (1 - gamma)) costs as much as losing the ball (1).
 LEARNERS["nfq-qbatch-dribble"] = dataclasses.replace(LEARNERS["nfq-qbatch-rotate"], hint_to_goal=50, gamma=0.985,
                                                      action_repeat=5, start_curriculum=20)  # fmt: skip
-LEARNERS["nfq-qbatch-receive"] = dataclasses.replace(LEARNERS["nfq-qbatch-rotate"], hint_to_goal=20)
+# ReceivePass: on v0 (the learner also chose omega in {-1, 0, 1}) it reached <= 14% success (seed 0,
+# 8-15 episodes, epsilon 0.1 or 0.03, 5 or 20 iterations) and 6-13% deciding every 5 cycles; so did
+# NFQ offline from hand-coded episodes with 30% random actions (benchmarks/robot_offline.py). On v1
+# (the heading faces the ball), 20 episodes, evaluated after each, these settings peaked at 44, 86,
+# 42, 51% (seeds 0-3; hand-coded: 96%); epsilon 0.03 deciding every cycle at 31, 32% (seeds 0, 1),
+# with (64, 64) hidden units and 400 epochs too (32%); these settings on v0 at 16% (seed 0). Deciding
+# every 5 cycles lets a lateral command move the robot 4-15 cm; epsilon 0.2 tries other interceptions.
+LEARNERS["nfq-qbatch-receive"] = dataclasses.replace(LEARNERS["nfq-qbatch-rotate"], hint_to_goal=20, action_repeat=5,
+                                                     epsilon=0.2)  # fmt: skip
 
 
 @dataclass(frozen=True)

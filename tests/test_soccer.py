@@ -7,7 +7,8 @@ Expected figures (assets/soccer_robot.xml, 2 ms implicitfast, BENCHMARKS.md sect
   rolling resistance mu_roll = 0.0085 m) and stops after v^2 / 2a = 9.9 m; one launched
   without spin drops to 3/5 of its speed (1.8 m/s) as it starts rolling;
 - the grabber keeps the ball driving forward, through a hard stop (4 m/s^2) and turning at
-  3 rad/s, and loses it turning at 6 rad/s.
+  3 rad/s, and loses it turning at 6 rad/s;
+- the ``face_ball`` heading turns the robot onto the ball's bearing at no more than its cap.
 """
 
 from __future__ import annotations
@@ -23,9 +24,11 @@ from gymnasium.utils.env_checker import check_env
 import brl_mujoco  # noqa: F401
 from brl_mujoco.baselines import evaluate_controller
 from brl_mujoco.envs.domains import soccer
+from brl_mujoco.envs.registry import get_spec
 from brl_mujoco.paths import asset_path
 
-IDS = [f"brl/{n}{s}-v0" for n in ("RobotRotate", "RobotDribble", "RobotReceivePass") for s in ("", "Stochastic")]
+ROTATE, DRIBBLE, RECEIVE = (get_spec(n) for n in ("RobotRotate", "RobotDribble", "RobotReceivePass"))
+IDS = [spec.env_id(twin) for spec in (ROTATE, DRIBBLE, RECEIVE) for twin in (False, True)]
 NO_BALL = [0, 0, 0, 0, 0, 0, 20.0, 0, 0, 0]
 HELD = [0, 0, 0, 0, 0, 0, soccer.GRAB_X, 0, 0, 0]
 
@@ -130,6 +133,34 @@ def test_grabber_loses_ball_turning_fast(sim):
     assert not _kept(f)
 
 
+def _bearing(f: np.ndarray) -> np.ndarray:
+    return np.arctan2(f[:, 7], f[:, 6])
+
+
+@pytest.mark.parametrize("cap", [0.5, 1.0])
+def test_face_ball_heading_turns_onto_the_ball_within_its_cap(sim, cap):
+    ball_left = [0, 0, 0, 0, 0, 0, 2.0, 1.5, 0, 0]  # at rest, 36.9 degrees to the left
+    f = drive(sim, ball_left, [(0.0, 0.0, cap)] * 150, heading="face_ball")
+    omega = f[:, 1]
+    assert omega.max() == pytest.approx(cap, rel=0.05)  # it turns left at the cap, no faster
+    assert omega.min() > -0.05 * cap  # and settles without swinging past
+    assert abs(_bearing(f)[-1]) < np.deg2rad(1.0)
+    # A translation is commanded as given meanwhile: 3 s sideways at 0.4 m/s, still facing the ball
+    # within the PD's lag (bearing rate / p, about 0.05 rad), where not turning leaves it at about 53 deg.
+    f = drive(sim, ball_left, [(0.0, -0.4, cap)] * 150, heading="face_ball")
+    assert abs(_bearing(f)[-1]) < 0.1 and f[-1, 3] == pytest.approx(-0.4, rel=0.05)
+
+
+def test_face_ball_heading_with_zero_cap_does_not_turn(sim):
+    f = drive(sim, [0, 0, 0, 0, 0, 0, 2.0, 1.5, 0, 0], [(0.5, 0.0, 0.0)] * 50, heading="face_ball")
+    assert np.abs(f[:, 1]).max() < 1e-3 and f[-1, 2] == pytest.approx(0.5, rel=0.05)
+
+
+def test_command_layer_refuses_an_unknown_heading():
+    with pytest.raises(ValueError, match=r"unknown heading 'north'; allowed: \['commanded', 'face_ball'\]"):
+        soccer.CommandLayer(1, heading="north")
+
+
 @pytest.mark.parametrize("env_id", IDS)
 def test_check_env_without_warnings(env_id):
     env = gym.make(env_id)
@@ -140,7 +171,7 @@ def test_check_env_without_warnings(env_id):
     assert not [str(w.message) for w in caught]
 
 
-@pytest.mark.parametrize("env_id", ["brl/RobotDribbleStochastic-v0", "brl/RobotReceivePassStochastic-v0"])
+@pytest.mark.parametrize("env_id", [DRIBBLE.env_id(True), RECEIVE.env_id(True)])
 def test_same_seed_same_trajectory(env_id):
     runs = []
     for _ in range(2):
@@ -156,7 +187,7 @@ def test_same_seed_same_trajectory(env_id):
     np.testing.assert_array_equal(runs[0], runs[1])
 
 
-@pytest.mark.parametrize("env_id", ["brl/RobotDribble-v0", "brl/RobotReceivePass-v0"])
+@pytest.mark.parametrize("env_id", [DRIBBLE.env_id(), RECEIVE.env_id()])
 def test_vector_env_matches_single(env_id):
     from brl_mujoco.baselines import controller_for
 
@@ -190,7 +221,7 @@ def test_vector_env_matches_single(env_id):
 
 
 @pytest.mark.parametrize(("env_id", "min_success"), [
-    ("brl/RobotRotate-v0", 1.0), ("brl/RobotDribble-v0", 0.95), ("brl/RobotReceivePass-v0", 0.9),
+    (ROTATE.env_id(), 1.0), (DRIBBLE.env_id(), 0.95), (RECEIVE.env_id(), 0.9),
 ])  # fmt: skip
 def test_hand_coded_controllers_reach_the_goal(env_id, min_success):
     result = evaluate_controller(env_id)

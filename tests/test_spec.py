@@ -43,6 +43,10 @@ def test_shipped_mountain_car_spec_matches_cls2(tmp_path):
         ("position = [-1.2, 1.0]", "speed = [-1.2, 1.0]", "observation.speed", "allowed"),
         ("values = [[-4.0], [4.0]]", "values = [[-4.0, 1.0], [4.0, 1.0]]", "actions.values", "length 1"),
         ("values = [[-4.0], [4.0]]", "values = [[4.0]]", "actions.values", "at least 2"),
+        ("[actions]", '[actions]\nheading = "face_ball"', "actions.heading", "one of ['commanded']"),
+        ("version = 0", "version = 1", "history", "must list 2 strings, 'v0: ...' to 'v1: ...'"),
+        ("version = 0", 'version = 0\nhistory = ["first"]', "history", "one per version"),
+        ("[actions]", "[actions]\nrepeat = 2", "actions.repeat", "allowed: ['heading', 'labels', 'values']"),
         ("terminal = true", "terminal = 1", "goal.terminal", "true or false"),
         ("step = 0.01", "step = nan", "costs.step", "number"),
         ("step = 0.01", "stepp = 0.01", "costs.stepp", "allowed"),
@@ -60,6 +64,18 @@ def test_malformed_spec_names_file_key_and_allowed(tmp_path, old, new, key, allo
         load_spec(path)
     message = str(err.value)
     assert str(path) in message and f"[{key}]" in message and allowed in message, message
+
+
+def test_face_ball_heading_needs_non_negative_turn_caps(tmp_path):
+    good = (tasks_dir() / "robot_receive_pass.toml").read_text()
+    spec = load_spec(write(tmp_path, good))
+    assert spec.heading == "face_ball" and np.all(spec.actions[:, 2] >= 0)
+    for old, new, allowed in [("[0.8, 1.5, 1]", "[0.8, 1.5, -1]", "must be >= 0"),
+                              ('heading = "face_ball"', 'heading = "face_goal"', "['commanded', 'face_ball']")]:
+        assert old in good
+        with pytest.raises(TaskSpecError, match=r"\[actions\.(values|heading)\]") as err:
+            load_spec(write(tmp_path, good.replace(old, new, 1)))
+        assert allowed in str(err.value)
 
 
 def test_toml_syntax_error_is_a_spec_error(tmp_path):

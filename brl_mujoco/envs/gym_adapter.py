@@ -65,7 +65,8 @@ def describe(spec: TaskSpec, stochastic: bool = False) -> str:
         f"    | {i} | {f} | {domain.FEATURES[f].unit} | {lo:g} | {hi:g} | {domain.FEATURES[f].description} |"
         for i, (f, lo, hi) in enumerate(zip(spec.features, spec.observation_low, spec.observation_high))
     )
-    actions = "\n".join(f"    | {i} | {label} | {list(a)} |" for i, (label, a) in enumerate(zip(spec.action_labels, spec.actions)))
+    actions = "\n".join(f"    | {i} | {label} | {a.tolist()} |" for i, (label, a) in enumerate(zip(spec.action_labels, spec.actions)))
+    heading = "" if spec.heading == "commanded" else f"; heading {spec.heading!r}: {domain.HEADINGS[spec.heading]}"
     noise = ""
     if stochastic:
         n = spec.noise
@@ -81,7 +82,7 @@ def describe(spec: TaskSpec, stochastic: bool = False) -> str:
     |---|---|---|---|---|---|
 {rows}
 
-    Actions (Discrete({spec.n_actions})), actuator commands:
+    Actions (Discrete({spec.n_actions})), actuator commands{heading}:
     | index | label | command |
     |---|---|---|
 {actions}
@@ -95,7 +96,7 @@ def describe(spec: TaskSpec, stochastic: bool = False) -> str:
     Evaluation: {len(spec.evaluation.start_states)} fixed start states ({spec.evaluation.source}),
     test cost {spec.evaluation.step_cost:g} per step and {spec.evaluation.failure_cost:g} for a failure.
 {noise}
-    Version history: v{spec.version}: first release.
+    Version history: {"; ".join(spec.history)}.
 """
 
 

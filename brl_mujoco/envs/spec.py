@@ -10,6 +10,7 @@ Layout of a spec (every key is documented in the shipped files under `tasks/`)::
 
     name = "MountainCar"          # the registered id is brl/<name>-v<version>
     version = 0
+    history = ["v0: first release"]  # one line per version; may be left out at version 0
     domain = "mountain_car"       # a module in brl_mujoco.envs.domains
     summary = "..."
     control_period = 0.05         # seconds per control step
@@ -20,6 +21,7 @@ Layout of a spec (every key is documented in the shipped files under `tasks/`)::
     [actions]
     values = [[-4.0], [4.0]]      # one actuator-command vector per discrete action
     labels = ["left", "right"]
+    heading = "commanded"         # soccer only: "face_ball" (the domain's HEADINGS)
     [goal]                        # X+: every listed bound holds (a box)
     terminal = true
     position = [0.7, inf]
@@ -120,6 +122,7 @@ class TaskSpec:
     path: Path
     name: str
     version: int
+    history: tuple[str, ...]  # what each version changed, v0 first
     domain: str
     summary: str
     control_period: float
@@ -129,6 +132,7 @@ class TaskSpec:
     observation_high: np.ndarray
     actions: np.ndarray  # (n_actions, action_dim)
     action_labels: tuple[str, ...]
+    heading: str  # how the commands set the heading: a key of the domain's HEADINGS, or "commanded"
     goal: Box
     goal_terminal: bool
     working: Box
@@ -153,7 +157,7 @@ class TaskSpec:
 
 
 _TOP_KEYS = {
-    "name", "version", "domain", "summary", "control_period", "horizon", "observation",
+    "name", "version", "history", "domain", "summary", "control_period", "horizon", "observation",
     "actions", "goal", "working", "costs", "start", "evaluation", "stochastic",
 }  # fmt: skip
 
@@ -267,6 +271,9 @@ def load_spec(path: str | Path) -> TaskSpec:
         raise r.fail("observation", "every bound must be finite with low < high")
 
     acts = r.table(data, "actions")
+    for key in acts:
+        if key not in ("heading", "labels", "values"):
+            raise r.fail(f"actions.{key}", "unknown key; allowed: ['heading', 'labels', 'values']")
     values = acts.get("values")
     try:
         actions = np.asarray(values, dtype=float)
@@ -277,9 +284,16 @@ def load_spec(path: str | Path) -> TaskSpec:
                      f"{domain.ACTION_DIM} (domain {domain_name!r}), got {values!r}")  # fmt: skip
     if not np.all(np.isfinite(actions)):
         raise r.fail("actions.values", "commands must be finite")
-    labels = acts.get("labels", [str(list(a)) for a in actions])
+    labels = acts.get("labels", [str(a.tolist()) for a in actions])
     if not (isinstance(labels, list) and len(labels) == len(actions) and all(isinstance(s, str) for s in labels)):
         raise r.fail("actions.labels", f"must be {len(actions)} strings, one per action")
+    # How the angular component sets the heading; domains without a choice only command it.
+    headings = getattr(domain, "HEADINGS", {"commanded": "the commands drive the actuators as given"})
+    heading = acts.get("heading", "commanded")
+    if heading not in headings:
+        raise r.fail("actions.heading", f"must be one of {sorted(headings)} (domain {domain_name!r}), got {heading!r}")
+    if heading == "face_ball" and np.any(actions[:, -1] < 0):
+        raise r.fail("actions.values", "with heading 'face_ball' the angular component caps |omega| and must be >= 0")
 
     goal_table = r.table(data, "goal")
     goal_terminal = goal_table.get("terminal")
@@ -330,12 +344,19 @@ def load_spec(path: str | Path) -> TaskSpec:
             raise r.fail("stochastic", "noise levels must be >= 0 and not all zero")
         noise = NoiseSpec(np.full(domain.ACTION_DIM, a), stds["state_noise"], stds["observation_noise"])
 
+    version = r.integer(data, "version", "version", minimum=0)
+    history = data.get("history", ["v0: first release"] if version == 0 else None)
+    if not (isinstance(history, list) and len(history) == version + 1
+            and all(isinstance(h, str) and h.startswith(f"v{i}: ") for i, h in enumerate(history))):  # fmt: skip
+        raise r.fail("history", f"must list {version + 1} strings, 'v0: ...' to 'v{version}: ...', one per version "
+                     f"(what it changed), got {history!r}")  # fmt: skip
+
     return TaskSpec(
-        path=path, name=name, version=r.integer(data, "version", "version", minimum=0),
+        path=path, name=name, version=version, history=tuple(history),
         domain=domain_name, summary=r.string(data, "summary", "summary"),
         control_period=control_period, horizon=horizon, features=features,
         observation_low=obs_low, observation_high=obs_high, actions=actions,
-        action_labels=tuple(labels), goal=goal, goal_terminal=goal_terminal, working=working,
+        action_labels=tuple(labels), heading=heading, goal=goal, goal_terminal=goal_terminal, working=working,
         step_cost=step_cost, goal_cost=goal_cost, failure_cost=failure_cost, start=start,
         evaluation=evaluation, noise=noise,
     )  # fmt: skip

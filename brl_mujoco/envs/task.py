@@ -110,7 +110,7 @@ class CostTask(base.Task):
         # Domains whose actuators are not driven by the commands directly (the soccer robot's
         # velocity-command layer) provide a stateful CommandLayer, run once per control step.
         layer = getattr(domain, "CommandLayer", None)
-        self.command_layer = layer(1) if layer is not None else None
+        self.command_layer = layer(1, heading=spec.heading) if layer is not None else None
         self.rng = np.random.default_rng(random)
         self.initial_state: np.ndarray | None = None
         self.n_sub_steps = 1  # physics steps per control step, set by make_environment

@@ -167,7 +167,7 @@ class BrlVectorEnv(gym.vector.VectorEnv):
         self._low, self._high = self.single_observation_space.low, self.single_observation_space.high
 
         layer = getattr(domain, "CommandLayer", None)
-        self._command_layer = layer(num_envs) if layer is not None else None
+        self._command_layer = layer(num_envs, heading=spec.heading) if layer is not None else None
         self._rngs = [np.random.default_rng() for _ in range(num_envs)]
         self._states = np.zeros((num_envs, spec.n_features))
         self._steps = np.zeros(num_envs, dtype=np.int64)

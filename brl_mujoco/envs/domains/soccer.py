@@ -17,7 +17,11 @@ touch the ball (or at their stop), rollers still. A task that does not observe t
 the `DEFAULTS` ball, parked 20 m ahead of the robot where it never matters.
 
 Commands: ``(vx, vy, omega)`` in the robot frame (m/s, m/s, rad/s), turned into wheel speeds
-by `CommandLayer` once per 20 ms control cycle, as CAMBADA's low-level controller does.
+by `CommandLayer` once per 20 ms control cycle, as CAMBADA's low-level controller does. A task
+chooses how the heading is set (`HEADINGS`, its spec's ``[actions] heading``): ``"commanded"``,
+omega as given; or ``"face_ball"``, omega from the rotation PD on the ball's bearing, as
+CAMBADA's behaviours pair a translation with a heading controller, the third component then
+capping |omega|.
 """
 
 from __future__ import annotations
@@ -27,7 +31,7 @@ import numpy as np
 from brl_mujoco.envs.domains.base import BrlPhysics, Feature, wrap_angle
 
 __all__ = [
-    "ACTION_DIM", "BALL_RADIUS", "CONTROL_PERIOD", "DEFAULTS", "FEATURES", "GRAB_X", "MODEL", "REPLICA_SPACING",
+    "ACTION_DIM", "BALL_RADIUS", "CONTROL_PERIOD", "DEFAULTS", "FEATURES", "GRAB_X", "HEADINGS", "MODEL", "REPLICA_SPACING",
     "CommandLayer", "Physics", "features", "state_from_features", "wheel_speeds",
 ]  # fmt: skip
 
@@ -59,6 +63,13 @@ WHEEL_RADIUS = 0.05
 WHEEL_DISTANCE = 0.2
 WHEEL_AXES = np.deg2rad([30.0, 150.0, 270.0])  # axle directions; drive directions are +90 degrees
 CONTROL_PERIOD = 0.02  # s, CAMBADA's control cycle (every task uses it)
+# How a command's angular component sets the heading (a task spec's ``[actions] heading``).
+HEADINGS = {
+    "commanded": "omega is the command's angular component (rad/s)",
+    "face_ball": "omega turns the robot to face the ball (rotation PD p 3, d 15 on its bearing), "
+                 "|omega| capped at the command's angular component (rad/s, >= 0)",
+}  # fmt: skip
+FACE_BALL_P, FACE_BALL_D = 3.0, 15.0  # CAMBADA's CRotate gains (d per control cycle)
 
 _LEVER_PIVOT = np.array([0.2, 0.0, 0.17])  # x, z in the robot frame (y is +-0.068)
 _LEVER_ARM = np.array([0.0888, 0.0, 0.0406])  # pivot to roller centre at lever angle 0
@@ -166,6 +177,11 @@ class CommandLayer:
     while spinning; three-wheel inverse kinematics gives the wheel speeds (ctrl). Rate
     limiting in the world frame (not the robot frame) keeps a spinning robot's path true.
 
+    With ``heading="face_ball"`` the angular command is first replaced by the rotation PD on
+    the ball's bearing b (robot frame), ``clip(p b - d omega period, -cap, cap)`` with the
+    command's angular component as the cap, so the robot keeps the ball in front while the
+    translation is commanded.
+
     The memory (the last world-frame command) is per robot; `reset(rows)` makes those robots
     start from their measured velocity on the next call.
 
@@ -177,10 +193,14 @@ class CommandLayer:
         max_speed: m/s; 2.0 is CAMBADA's in-play limit (5.0 is the motors').
         max_omega: rad/s; 9.4 is about 90 rpm.
         period: the control cycle in s.
+        heading: a key of `HEADINGS`.
     """
 
     def __init__(self, n: int, acceleration: float = 1.4, angular_acceleration: float = 7.0,
-                 max_speed: float = 2.0, max_omega: float = 9.4, period: float = CONTROL_PERIOD):  # fmt: skip
+                 max_speed: float = 2.0, max_omega: float = 9.4, period: float = CONTROL_PERIOD,
+                 heading: str = "commanded"):  # fmt: skip
+        if heading not in HEADINGS:
+            raise ValueError(f"unknown heading {heading!r}; allowed: {sorted(HEADINGS)}")
         for name, value in (("acceleration", acceleration), ("angular_acceleration", angular_acceleration),
                             ("max_speed", max_speed), ("max_omega", max_omega), ("period", period)):  # fmt: skip
             if not (np.isfinite(value) and value > 0):
@@ -188,6 +208,7 @@ class CommandLayer:
         self.n = n
         self.acceleration, self.angular_acceleration = acceleration, angular_acceleration
         self.max_speed, self.max_omega, self.period = max_speed, max_omega, period
+        self.face_ball = heading == "face_ball"
         self.velocity = np.zeros((n, 3))  # last world-frame command (vx, vy, omega)
         self._fresh = np.ones(n, dtype=bool)
 
@@ -202,11 +223,17 @@ class CommandLayer:
             self.velocity[self._fresh] = qvel[self._fresh][:, [_QX, _QY, _QYAW]]
             self._fresh[:] = False
         c, s = np.cos(theta), np.sin(theta)
+        w = commands[:, 2]
+        if self.face_ball:
+            bx, by = _rotate(c, -s, qpos[:, 7] - qpos[:, _QX], qpos[:, 8] - qpos[:, _QY])
+            cap = np.maximum(w, 0.0)  # a stochastic twin's command noise may push a 0 cap below 0
+            pd = FACE_BALL_P * np.arctan2(by, bx) - FACE_BALL_D * qvel[:, _QYAW] * self.period
+            w = np.clip(pd, -cap, cap)
         wx, wy = _rotate(c, s, commands[:, 0], commands[:, 1])
         speed = np.hypot(wx, wy)
         scale = np.minimum(1.0, self.max_speed / np.maximum(speed, 1e-12))
         wx, wy = wx * scale, wy * scale
-        w = np.clip(commands[:, 2], -self.max_omega, self.max_omega)
+        w = np.clip(w, -self.max_omega, self.max_omega)
         dx, dy = wx - self.velocity[:, 0], wy - self.velocity[:, 1]
         dv = np.hypot(dx, dy)
         step = self.acceleration * self.period
