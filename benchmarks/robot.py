@@ -151,11 +151,11 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     twins = ("deterministic",) if args.quick else tuple(dict.fromkeys(args.twins))
     t0 = time.perf_counter()
 
-    ids = [(name, get_spec(name).env_id(TWINS[twin])) for name in args.tasks for twin in twins]
+    ids = [(name, twin, get_spec(name).env_id(TWINS[twin])) for name in args.tasks for twin in twins]
     hand = {env_id: {"task": env_id, "controller": "hand-coded", **_rounded(evaluate_controller(env_id))}
-            for _, env_id in ids}  # fmt: skip
+            for *_, env_id in ids}  # fmt: skip
     budget = {name: QUICK_EPISODES if args.quick else (args.episodes or EPISODES[name]) for name in args.tasks}
-    jobs = [(env_id, LEARNER[name], seed, budget[name]) for name, env_id in ids for seed in seeds]
+    jobs = [(env_id, LEARNER[name], seed, budget[name]) for name, _, env_id in ids for seed in seeds]
     if args.jobs > 1:
         with ProcessPoolExecutor(args.jobs) as pool:
             runs = list(pool.map(train_and_evaluate, *zip(*jobs, strict=True)))
@@ -163,7 +163,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         runs = [train_and_evaluate(*job) for job in jobs]
 
     learned, comparison = [], []
-    for name, env_id in ids:
+    for name, _, env_id in ids:
         per_seed = [r for (task, *_), r in zip(jobs, runs, strict=True) if task == env_id]
         row = {"task": env_id, "controller": LEARNER[name], "episodes": budget[name],
                "seeds": len(per_seed),
@@ -178,13 +178,12 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                            "learned_beats_hand_coded": beats(row, h)})  # fmt: skip
     target = {}
     for twin in twins:
-        twin_ids = {get_spec(name).env_id(TWINS[twin]) for name in args.tasks}
-        won = [c["task"] for c in comparison if c["task"] in twin_ids and c["learned_beats_hand_coded"]]
+        won = [c["task"] for (_, t, _), c in zip(ids, comparison, strict=True) if t == twin and c["learned_beats_hand_coded"]]
         target[twin] = {"tasks_beaten": won, "target_met": len(won) >= 2}
     result = {
         "seeds": seeds, "hand_coded": list(hand.values()), "learned": learned, "comparison": comparison,
         "target_met": {**target, "all_twins": all(t["target_met"] for t in target.values())},
-        "control_step_speed": {get_spec(name).env_id(): step_speed(get_spec(name).env_id()) for name in args.tasks},
+        "control_step_speed": {i: step_speed(i) for i in (get_spec(name).env_id() for name in args.tasks)},
         "wall_seconds": round(time.perf_counter() - t0, 1),
     }  # fmt: skip
     text = json.dumps(result, indent=2)

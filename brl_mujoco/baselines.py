@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from brl_mujoco.envs.domains.soccer import GRAB_X
+from brl_mujoco.envs.registry import env_id as registered_id
 from brl_mujoco.envs.registry import get_spec
 from brl_mujoco.envs.spec import TaskSpec
 from brl_mujoco.evaluate import Evaluator
@@ -179,7 +180,7 @@ def evaluate_controller(task: str, controller=None, *, seed: int = 0, action_rep
     controller's decision period `action_repeat` (a learned policy's `LearnerConfig.action_repeat`).
     """
     spec = get_spec(task)
-    env_id = task if task.startswith("brl/") else spec.env_id()
+    env_id = registered_id(task)
     evaluator = Evaluator(env_id, seed=seed, action_repeat=action_repeat)
     try:
         result = evaluator(controller or controller_for(task))

@@ -216,3 +216,11 @@ def test_single_state_outcome_matches_the_batched_rule(spec):
     for i, state in enumerate(states):
         one = Outcome.of(spec, state, bool(diverged[i]))
         assert (one.entered, one.cost, one.terminal) == (batched.entered[i], batched.cost[i], batched.terminal[i])
+
+
+def test_env_id_names_the_registered_twin_and_version():
+    from brl_mujoco.envs.registry import env_id, get_spec
+
+    version = get_spec("RobotReceivePass").version
+    assert env_id("RobotReceivePassStochastic") == f"brl/RobotReceivePassStochastic-v{version}"
+    assert env_id("brl/MountainCar-v0") == "brl/MountainCar-v0"

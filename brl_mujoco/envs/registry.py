@@ -17,7 +17,7 @@ import gymnasium as gym
 
 from brl_mujoco.envs.spec import TaskSpec, shipped_specs
 
-__all__ = ["OVERRIDABLE", "TaskInfo", "get_spec", "list_tasks", "load", "register_all"]
+__all__ = ["OVERRIDABLE", "TaskInfo", "env_id", "get_spec", "list_tasks", "load", "register_all"]
 
 ENTRY_POINT = "brl_mujoco.envs.gym_adapter:BrlEnv"
 VECTOR_ENTRY_POINT = "brl_mujoco.envs.vector:BrlVectorEnv"
@@ -59,6 +59,12 @@ def _parse(task: str) -> tuple[TaskSpec, bool]:
     if m["stochastic"] and spec.noise is None:
         raise ValueError(f"task {task!r}: {spec.name} has no stochastic twin")
     return spec, bool(m["stochastic"])
+
+
+def env_id(task: str) -> str:
+    """The registered id of a task name or id (``"RobotReceivePassStochastic"`` -> ``"brl/RobotReceivePassStochastic-v1"``)."""
+    spec, stochastic = _parse(task)
+    return spec.env_id(stochastic)
 
 
 def get_spec(task: str, **overrides: Any) -> TaskSpec:

@@ -171,6 +171,12 @@ class _Reader:
     def fail(self, key: str, problem: str) -> TaskSpecError:
         return TaskSpecError(self.path, key, problem)
 
+    def known_keys(self, table: dict, allowed: set[str] | list[str], where: str = "") -> None:
+        """Refuse the first (sorted) key of `table` outside `allowed`; `where` prefixes its name."""
+        unknown = sorted(set(table) - set(allowed))
+        if unknown:
+            raise self.fail(f"{where}.{unknown[0]}" if where else unknown[0], f"unknown key; allowed: {sorted(allowed)}")
+
     def table(self, data: dict, key: str, required: bool = True) -> dict:
         if key not in data:
             if required:
@@ -244,9 +250,7 @@ def load_spec(path: str | Path) -> TaskSpec:
         data = tomllib.loads(path.read_text())
     except (OSError, tomllib.TOMLDecodeError) as e:
         raise TaskSpecError(path, "<file>", f"cannot be read as TOML: {e}") from None
-    unknown = set(data) - _TOP_KEYS
-    if unknown:
-        raise r.fail(min(unknown), f"unknown key; allowed: {sorted(_TOP_KEYS)}")
+    r.known_keys(data, _TOP_KEYS)
 
     name = r.string(data, "name", "name")
     if not name.isidentifier() or not name[0].isupper():
@@ -271,9 +275,7 @@ def load_spec(path: str | Path) -> TaskSpec:
         raise r.fail("observation", "every bound must be finite with low < high")
 
     acts = r.table(data, "actions")
-    for key in acts:
-        if key not in ("heading", "labels", "values"):
-            raise r.fail(f"actions.{key}", "unknown key; allowed: ['heading', 'labels', 'values']")
+    r.known_keys(acts, ["heading", "labels", "values"], "actions")
     values = acts.get("values")
     try:
         actions = np.asarray(values, dtype=float)
@@ -305,9 +307,7 @@ def load_spec(path: str | Path) -> TaskSpec:
     working = Box(np.maximum(working.low, obs_low), np.minimum(working.high, obs_high))
 
     costs = r.table(data, "costs")
-    for key in costs:
-        if key not in ("step", "goal", "failure"):
-            raise r.fail(f"costs.{key}", "unknown key; allowed: ['failure', 'goal', 'step']")
+    r.known_keys(costs, ["failure", "goal", "step"], "costs")
     step_cost = r.number(costs, "step", "costs.step")
     goal_cost = r.number(costs, "goal", "costs.goal")
     failure_cost = r.number(costs, "failure", "costs.failure")
@@ -327,10 +327,7 @@ def load_spec(path: str | Path) -> TaskSpec:
     noise = None
     if "stochastic" in data:
         table = r.table(data, "stochastic")
-        allowed = ["action_noise", "observation_noise", "state_noise"]
-        for key in table:
-            if key not in allowed:
-                raise r.fail(f"stochastic.{key}", f"unknown key; allowed: {allowed}")
+        r.known_keys(table, ["action_noise", "observation_noise", "state_noise"], "stochastic")
         a = r.number(table, "action_noise", "stochastic.action_noise", default=0.0)
         stds = {}
         for kind in ("state_noise", "observation_noise"):
@@ -364,10 +361,7 @@ def load_spec(path: str | Path) -> TaskSpec:
 
 def _evaluation(r: _Reader, table: dict, features: tuple[str, ...], start: Box, working: Box,
                 horizon: int) -> EvaluationSpec:  # fmt: skip
-    allowed = ["box", "count", "failure_cost", "file", "horizon", "seed", "step_cost"]
-    for key in table:
-        if key not in allowed:
-            raise r.fail(f"evaluation.{key}", f"unknown key; allowed: {allowed}")
+    r.known_keys(table, ["box", "count", "failure_cost", "file", "horizon", "seed", "step_cost"], "evaluation")
     if "file" in table:
         if "seed" in table or "count" in table:
             raise r.fail("evaluation", "give either file or seed and count, not both")
