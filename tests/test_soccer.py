@@ -161,6 +161,26 @@ def test_command_layer_refuses_an_unknown_heading():
         soccer.CommandLayer(1, heading="north")
 
 
+@pytest.mark.parametrize("heading", sorted(soccer.HEADINGS))
+def test_one_robot_float_paths_give_the_batched_paths_bits(heading):
+    """The single environment's float paths (`features`, `CommandLayer(1)`) against the numpy code the vector env runs."""
+    rng = np.random.default_rng(3)
+    values = rng.uniform(-3, 3, size=(300, len(soccer.FEATURES)))
+    qpos, qvel = soccer.state_from_features(values)
+    qpos[:, 2] = rng.uniform(-10, 10, 300)  # unwrapped headings
+    np.testing.assert_array_equal([soccer.features(q, v) for q, v in zip(qpos, qvel)], soccer.features(qpos, qvel))
+    commands = rng.uniform(-3, 3, size=(300, 3))  # past the speed limit, the rate limits, and negative caps
+    commands[::7, 2] = 0.0
+    one, batched = soccer.CommandLayer(1, heading=heading), soccer.CommandLayer(2, heading=heading)
+    for i, (q, v, c) in enumerate(zip(qpos, qvel, commands)):  # one robot's sequence, memory included
+        if i % 50 == 0:
+            one.reset(np.array([0]))
+            batched.reset(np.array([0, 1]))
+        ctrl = one(c[None], q[None], v[None])
+        np.testing.assert_array_equal(ctrl, batched(np.stack([c, c]), np.stack([q, q]), np.stack([v, v]))[:1])
+        np.testing.assert_array_equal(one.velocity[0], batched.velocity[0])
+
+
 @pytest.mark.parametrize("env_id", IDS)
 def test_check_env_without_warnings(env_id):
     env = gym.make(env_id)

@@ -40,6 +40,7 @@ class TaskFeatures:
         self.spec, self.domain = spec, domain
         self.index = np.array([names.index(f) for f in spec.features])
         self.periodic = np.array([domain.FEATURES[f].periodic for f in spec.features])
+        self.any_periodic = bool(self.periodic.any())
         self.n_domain = len(names)
         self.all_in_order = self.index.tolist() == list(range(self.n_domain))
         # Values of the features a task omits: 0 unless the domain says otherwise (DEFAULTS).
@@ -58,7 +59,8 @@ class TaskFeatures:
         return self.domain.state_from_features(full)
 
     def wrap(self, states: np.ndarray) -> np.ndarray:
-        return np.where(self.periodic, wrap_angle(states), states)
+        """`states` with the periodic features wrapped to [-pi, pi)."""
+        return np.where(self.periodic, wrap_angle(states), states) if self.any_periodic else states
 
 
 @dataclass(frozen=True)
@@ -105,6 +107,9 @@ class CostTask(base.Task):
         super().__init__(random=random)
         self.spec = spec
         self.stochastic = stochastic
+        # Which noises a step draws (checked once here: numpy's per-call cost adds up in a single env's step).
+        self._state_noise = stochastic and bool(spec.noise.state_noise.any())
+        self._observation_noise = stochastic and bool(spec.noise.observation_noise.any())
         domain = get_domain(spec.domain)
         self.features = TaskFeatures(spec, domain)
         # Domains whose actuators are not driven by the commands directly (the soccer robot's
@@ -152,7 +157,7 @@ class CostTask(base.Task):
         self.physics_warnings = physics.last_warnings
         previous = self.state
         state = self.features.from_physics(data.qpos, data.qvel)
-        if self.stochastic and self.spec.noise.state_noise.any():
+        if self._state_noise:
             state = self.features.wrap(state + self.rng.normal(0.0, self.spec.noise.state_noise))
             self._write_state(physics, state)
         self.diverged = bool(self.physics_warnings) or not all(map(math.isfinite, state.tolist()))
@@ -167,7 +172,7 @@ class CostTask(base.Task):
 
     def get_observation(self, physics: dm_mujoco.Physics) -> collections.OrderedDict:
         state = self.state.copy()
-        if self.stochastic and self.spec.noise.observation_noise.any():
+        if self._observation_noise:
             state = self.features.wrap(state + self.rng.normal(0.0, self.spec.noise.observation_noise))
         return collections.OrderedDict(state=state)
 

@@ -26,6 +26,8 @@ capping |omega|.
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 from brl_mujoco.envs.domains.base import BrlPhysics, Feature, wrap_angle
@@ -87,13 +89,15 @@ _VB_ANG = slice(10, 13)
 NQ, NV = 14, 13
 
 
-def _rotate(c: np.ndarray, s: np.ndarray, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+def _rotate(c, s, x, y):  # arrays or floats
     """(x, y) rotated by the angle whose cosine and sine are (c, s)."""
     return c * x - s * y, s * x + c * y
 
 
 def features(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
     """All domain features (in `FEATURES` order) from batched qpos (..., 14) and qvel (..., 13)."""
+    if qpos.ndim == 1:
+        return np.array(_features_one(qpos.tolist(), qvel.tolist()))
     theta = qpos[..., _QYAW]
     c, s = np.cos(theta), np.sin(theta)
     px, py = qpos[..., _QX], qpos[..., _QY]
@@ -104,6 +108,21 @@ def features(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
     bvx, bvy = _rotate(c, -s, qvel[..., 7] - vxw, qvel[..., 8] - vyw)
     return np.stack([wrap_angle(-theta), qvel[..., _QYAW], vx, vy, tx, ty, bx, by, bvx, bvy], axis=-1)
 
+
+
+def _features_one(qpos: list[float], qvel: list[float]) -> list[float]:
+    """`features` of one robot in Python floats: the same operations in the same order, so the
+    same bits (tests/test_soccer.py), without numpy's per-call cost, which would otherwise be
+    most of a single environment's step."""
+    theta = qpos[_QYAW]
+    c, s = math.cos(theta), math.sin(theta)
+    px, py = qpos[_QX], qpos[_QY]
+    vxw, vyw = qvel[_QX], qvel[_QY]
+    vx, vy = _rotate(c, -s, vxw, vyw)
+    tx, ty = _rotate(c, -s, -px, -py)
+    bx, by = _rotate(c, -s, qpos[7] - px, qpos[8] - py)
+    bvx, bvy = _rotate(c, -s, qvel[7] - vxw, qvel[8] - vyw)
+    return [(-theta + math.pi) % (2 * math.pi) - math.pi, qvel[_QYAW], vx, vy, tx, ty, bx, by, bvx, bvy]
 
 def _lever_angles(ball_x: np.ndarray, ball_y: np.ndarray) -> np.ndarray:
     """Lever angles (..., 2) at which each roller just presses on a ball at (ball_x, ball_y) on the floor.
@@ -158,6 +177,10 @@ def state_from_features(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     qvel[..., 7], qvel[..., 8] = ball_vx, ball_vy
     qvel[..., 10], qvel[..., 11] = -ball_vy / BALL_RADIUS, ball_vx / BALL_RADIUS  # rolling: z x v / r
     return qpos, qvel
+
+
+_DRIVE_X = (-np.sin(WHEEL_AXES)).tolist()  # each wheel's drive direction, robot frame
+_DRIVE_Y = np.cos(WHEEL_AXES).tolist()
 
 
 def wheel_speeds(vx: np.ndarray, vy: np.ndarray, omega: np.ndarray) -> np.ndarray:
@@ -218,6 +241,8 @@ class CommandLayer:
 
     def __call__(self, commands: np.ndarray, qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
         """Wheel-speed controls (n, 5) (the two roller drives ignore theirs) for (n, 3) commands."""
+        if self.n == 1:
+            return self._call_one(commands[0].tolist(), qpos[0].tolist(), qvel[0].tolist())
         theta = qpos[:, _QYAW]
         if self._fresh.any():
             self.velocity[self._fresh] = qvel[self._fresh][:, [_QX, _QY, _QYAW]]
@@ -248,6 +273,40 @@ class CommandLayer:
         ctrl = np.zeros((len(commands), 5))
         ctrl[:, :3] = wheel_speeds(bx, by, self.velocity[:, 2])
         return ctrl
+
+    def _call_one(self, command: list[float], qpos: list[float], qvel: list[float]) -> np.ndarray:
+        """`__call__` for one robot in Python floats: the same operations in the same order, so
+        the same bits (tests/test_soccer.py). numpy's per-call cost on arrays of one row was
+        most of a single environment's step; ``np.arctan2`` and ``np.hypot`` stay, because
+        `math`'s differ from them in the last bit."""
+        if self._fresh[0]:
+            self.velocity[0] = [qvel[_QX], qvel[_QY], qvel[_QYAW]]
+            self._fresh[0] = False
+        v0, v1, v2 = self.velocity[0].tolist()
+        theta = qpos[_QYAW]
+        c, s = math.cos(theta), math.sin(theta)
+        w = command[2]
+        if self.face_ball:
+            bx, by = _rotate(c, -s, qpos[7] - qpos[_QX], qpos[8] - qpos[_QY])
+            cap = max(w, 0.0)
+            pd = FACE_BALL_P * float(np.arctan2(by, bx)) - FACE_BALL_D * qvel[_QYAW] * self.period
+            w = min(max(pd, -cap), cap)
+        wx, wy = _rotate(c, s, command[0], command[1])
+        scale = min(1.0, self.max_speed / max(float(np.hypot(wx, wy)), 1e-12))
+        wx, wy = wx * scale, wy * scale
+        w = min(max(w, -self.max_omega), self.max_omega)
+        dx, dy = wx - v0, wy - v1
+        k = min(1.0, self.acceleration * self.period / max(float(np.hypot(dx, dy)), 1e-12))
+        v0 += k * dx
+        v1 += k * dy
+        dw = self.angular_acceleration * self.period
+        v2 += min(max(w - v2, -dw), dw)
+        self.velocity[0] = [v0, v1, v2]
+        ahead = theta + v2 * self.period / 2
+        ca, sa = math.cos(ahead), math.sin(ahead)
+        bx, by = _rotate(ca, -sa, v0, v1)
+        omega = WHEEL_DISTANCE * v2
+        return np.array([[(_DRIVE_X[i] * bx + _DRIVE_Y[i] * by + omega) / WHEEL_RADIUS for i in range(3)] + [0.0, 0.0]])
 
 
 class Physics(BrlPhysics):
