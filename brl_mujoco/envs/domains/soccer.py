@@ -109,7 +109,6 @@ def features(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
     return np.stack([wrap_angle(-theta), qvel[..., _QYAW], vx, vy, tx, ty, bx, by, bvx, bvy], axis=-1)
 
 
-
 def _features_one(qpos: list[float], qvel: list[float]) -> list[float]:
     """`features` of one robot in Python floats: the same operations in the same order, so the
     same bits (tests/test_soccer.py), without numpy's per-call cost, which would otherwise be
@@ -123,6 +122,7 @@ def _features_one(qpos: list[float], qvel: list[float]) -> list[float]:
     bx, by = _rotate(c, -s, qpos[7] - px, qpos[8] - py)
     bvx, bvy = _rotate(c, -s, qvel[7] - vxw, qvel[8] - vyw)
     return [(-theta + math.pi) % (2 * math.pi) - math.pi, qvel[_QYAW], vx, vy, tx, ty, bx, by, bvx, bvy]
+
 
 def _lever_angles(ball_x: np.ndarray, ball_y: np.ndarray) -> np.ndarray:
     """Lever angles (..., 2) at which each roller just presses on a ball at (ball_x, ball_y) on the floor.
@@ -179,14 +179,14 @@ def state_from_features(values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return qpos, qvel
 
 
-_DRIVE_X = (-np.sin(WHEEL_AXES)).tolist()  # each wheel's drive direction, robot frame
-_DRIVE_Y = np.cos(WHEEL_AXES).tolist()
+_DRIVE_X, _DRIVE_Y = -np.sin(WHEEL_AXES), np.cos(WHEEL_AXES)  # each wheel's drive direction, robot frame
+_DRIVES = tuple(zip(_DRIVE_X.tolist(), _DRIVE_Y.tolist()))  # the same as floats
 
 
 def wheel_speeds(vx: np.ndarray, vy: np.ndarray, omega: np.ndarray) -> np.ndarray:
     """Three-wheel inverse kinematics: wheel speeds (..., 3) in rad/s for a robot-frame velocity."""
     vx, vy, omega = (np.asarray(v, dtype=float)[..., None] for v in (vx, vy, omega))
-    return (-np.sin(WHEEL_AXES) * vx + np.cos(WHEEL_AXES) * vy + WHEEL_DISTANCE * omega) / WHEEL_RADIUS
+    return (_DRIVE_X * vx + _DRIVE_Y * vy + WHEEL_DISTANCE * omega) / WHEEL_RADIUS
 
 
 class CommandLayer:
@@ -306,7 +306,7 @@ class CommandLayer:
         ca, sa = math.cos(ahead), math.sin(ahead)
         bx, by = _rotate(ca, -sa, v0, v1)
         omega = WHEEL_DISTANCE * v2
-        return np.array([[(_DRIVE_X[i] * bx + _DRIVE_Y[i] * by + omega) / WHEEL_RADIUS for i in range(3)] + [0.0, 0.0]])
+        return np.array([[(ux * bx + uy * by + omega) / WHEEL_RADIUS for ux, uy in _DRIVES] + [0.0, 0.0]])
 
 
 class Physics(BrlPhysics):
