@@ -209,6 +209,11 @@ LEARNERS["nfq-qbatch-dribble"] = dataclasses.replace(LEARNERS["nfq-qbatch-rotate
 # 42, 51% (seeds 0-3; hand-coded: 96%); epsilon 0.03 deciding every cycle at 31, 32% (seeds 0, 1),
 # with (64, 64) hidden units and 400 epochs too (32%); these settings on v0 at 16% (seed 0). Deciding
 # every 5 cycles lets a lateral command move the robot 4-15 cm; epsilon 0.2 tries other interceptions.
+# Peaks scatter with the seed more than with these variants (20 episodes each): the mean of 3 fits
+# (averaged_fits, robot.py's 5 seeds) reached a median 57% (deterministic) and 42% (stochastic),
+# against 51% and 44%; Watkins Q(0.8) 66, 53, 79% (seeds 0-2); gamma 0.985 55 and 28% (seeds 0, 2);
+# 60 hint states 47% (seed 2); the ball's crossing point and time to it as extra inputs 74, 40, 22,
+# 34% (seeds 0-3).
 LEARNERS["nfq-qbatch-receive"] = dataclasses.replace(LEARNERS["nfq-qbatch-rotate"], hint_to_goal=20, action_repeat=5,
                                                      epsilon=0.2)  # fmt: skip
 
