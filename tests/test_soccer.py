@@ -163,17 +163,28 @@ def test_command_layer_refuses_an_unknown_heading():
 
 @pytest.mark.parametrize("heading", sorted(soccer.HEADINGS))
 def test_one_robot_float_paths_give_the_batched_paths_bits(heading):
-    """The single environment's float paths (`features`, `CommandLayer(1)`) against the numpy code the vector env runs."""
-    rng = np.random.default_rng(3)
-    values = rng.uniform(-3, 3, size=(300, len(soccer.FEATURES)))
+    """The single environment's float paths (`features`, `CommandLayer(1)`) against the numpy code the vector env runs.
+
+    Last-bit differences must show (`math.atan2` in place of `np.arctan2` differs on a few percent
+    of these bearings): half the rows are random, past the speed and rate limits, with negative
+    caps and a command memory kept over 50 calls; the other half restart each call already
+    turning at about the face-ball PD's rate, under caps above it, so no limit rounds the PD away.
+    """
+    n, rng = 4000, np.random.default_rng(3)
+    near = slice(n // 2, None)
+    values = rng.uniform(-3, 3, size=(n, len(soccer.FEATURES)))
+    values[near, 6], values[near, 7] = rng.uniform(0.4, 3, n // 2), rng.uniform(-1.5, 1.5, n // 2)  # ball ahead
+    pd = soccer.FACE_BALL_P * np.arctan2(values[near, 7], values[near, 6])  # minus the d term, 0.3 omega
+    values[near, 1] = pd / 1.3 + rng.uniform(-0.1, 0.1, n // 2)  # omega: within 0.13 of the PD's output
     qpos, qvel = soccer.state_from_features(values)
-    qpos[:, 2] = rng.uniform(-10, 10, 300)  # unwrapped headings
+    qpos[: n // 2, 2] = rng.uniform(-10, 10, n // 2)  # unwrapped headings
     np.testing.assert_array_equal([soccer.features(q, v) for q, v in zip(qpos, qvel)], soccer.features(qpos, qvel))
-    commands = rng.uniform(-3, 3, size=(300, 3))  # past the speed limit, the rate limits, and negative caps
+    commands = rng.uniform(-3, 3, size=(n, 3))
     commands[::7, 2] = 0.0
+    commands[near, 2] = rng.uniform(0, 10, n // 2)
     one, batched = soccer.CommandLayer(1, heading=heading), soccer.CommandLayer(2, heading=heading)
-    for i, (q, v, c) in enumerate(zip(qpos, qvel, commands)):  # one robot's sequence, memory included
-        if i % 50 == 0:
+    for i, (q, v, c) in enumerate(zip(qpos, qvel, commands)):
+        if i % 50 == 0 or i >= n // 2:
             one.reset(np.array([0]))
             batched.reset(np.array([0, 1]))
         ctrl = one(c[None], q[None], v[None])

@@ -111,8 +111,8 @@ def features(qpos: np.ndarray, qvel: np.ndarray) -> np.ndarray:
 
 def _features_one(qpos: list[float], qvel: list[float]) -> list[float]:
     """`features` of one robot in Python floats: the same operations in the same order, so the
-    same bits (tests/test_soccer.py), without numpy's per-call cost, which would otherwise be
-    most of a single environment's step."""
+    same bits (tests/test_soccer.py), without numpy's per-call cost, which was most of a single
+    environment's step."""
     theta = qpos[_QYAW]
     c, s = math.cos(theta), math.sin(theta)
     px, py = qpos[_QX], qpos[_QY]
@@ -276,9 +276,9 @@ class CommandLayer:
 
     def _call_one(self, command: list[float], qpos: list[float], qvel: list[float]) -> np.ndarray:
         """`__call__` for one robot in Python floats: the same operations in the same order, so
-        the same bits (tests/test_soccer.py). numpy's per-call cost on arrays of one row was
-        most of a single environment's step; ``np.arctan2`` and ``np.hypot`` stay, because
-        `math`'s differ from them in the last bit."""
+        the same bits for finite inputs (tests/test_soccer.py). numpy's per-call cost on arrays
+        of one row was most of a single environment's step; ``np.arctan2`` and ``np.hypot``
+        stay, because `math`'s differ from them in the last bit."""
         if self._fresh[0]:
             self.velocity[0] = [qvel[_QX], qvel[_QY], qvel[_QYAW]]
             self._fresh[0] = False
