@@ -139,7 +139,6 @@ class BrlEnv(gym.Env[np.ndarray, np.int64]):
         self._low, self._high = self.observation_space.low, self.observation_space.high
         self._physics = self._env.physics
         self._n_sub_steps = self._task.n_sub_steps
-        self._noisy_obs = stochastic and bool(s.noise.observation_noise.any())
         self._steps = 0
         self.render_mode, self._width, self._height = render_mode, width, height
         self.metadata = {**self.metadata, "render_fps": round(1 / s.control_period)}
@@ -184,8 +183,8 @@ class BrlEnv(gym.Env[np.ndarray, np.int64]):
         info = {"cost": cost, "entered": ENTERED[entered], "physics_warnings": task.physics_warnings,
                 "diverged": task.diverged}  # fmt: skip
         # Only a state outside the working set (or a noisy reading) can leave the bounds.
-        state = task.get_observation(physics)["state"] if self._noisy_obs else task.state
-        obs = self._observe(state, clip=entered == FAILURE or self._noisy_obs)
+        state = task.get_observation(physics)["state"] if task.noisy_observation else task.state
+        obs = self._observe(state, clip=entered == FAILURE or task.noisy_observation)
         truncated = not terminated and self._steps >= self.spec_.horizon
         return obs, -cost, terminated, truncated, info
 

@@ -108,8 +108,8 @@ class CostTask(base.Task):
         self.spec = spec
         self.stochastic = stochastic
         # Which noises a step draws (checked once here: numpy's per-call cost adds up in a single env's step).
-        self._state_noise = stochastic and bool(spec.noise.state_noise.any())
-        self._observation_noise = stochastic and bool(spec.noise.observation_noise.any())
+        self.noisy_state = stochastic and bool(spec.noise.state_noise.any())
+        self.noisy_observation = stochastic and bool(spec.noise.observation_noise.any())
         domain = get_domain(spec.domain)
         self.features = TaskFeatures(spec, domain)
         # Domains whose actuators are not driven by the commands directly (the soccer robot's
@@ -157,7 +157,7 @@ class CostTask(base.Task):
         self.physics_warnings = physics.last_warnings
         previous = self.state
         state = self.features.from_physics(data.qpos, data.qvel)
-        if self._state_noise:
+        if self.noisy_state:
             state = self.features.wrap(state + self.rng.normal(0.0, self.spec.noise.state_noise))
             self._write_state(physics, state)
         self.diverged = bool(self.physics_warnings) or not all(map(math.isfinite, state.tolist()))
@@ -172,7 +172,7 @@ class CostTask(base.Task):
 
     def get_observation(self, physics: dm_mujoco.Physics) -> collections.OrderedDict:
         state = self.state.copy()
-        if self._observation_noise:
+        if self.noisy_observation:
             state = self.features.wrap(state + self.rng.normal(0.0, self.spec.noise.observation_noise))
         return collections.OrderedDict(state=state)
 
