@@ -8,13 +8,16 @@ For each robot task and twin (deterministic, stochastic):
 * ``learned``: one growing-batch `Experiment` per seed with the task's learner config from
   `brl_mujoco.experiment.LEARNERS` (`LEARNER` below), evaluated after every episode; each seed's
   best policy (highest success rate, then lowest mean test cost) is then run through the same
-  `evaluate_controller` as the
-  hand-coded row, so both rows are the same protocol and metrics (in a stochastic twin the
-  re-run draws the hand-coded row's noise, seed 0, not the noise the best policy was picked
-  on). Per seed and the median over seeds.
+  `evaluate_controller` as the hand-coded row, so both rows are the same protocol and metrics
+  (in a stochastic twin the re-run draws the hand-coded row's noise, seed 0, not the noise the
+  best policy was picked on). Per seed and the median over seeds.
+* ``held_out`` (in both rows): the same on as many other starts from the task's start box
+  (`held_out_starts`). The best policy was picked on the evaluation starts, so its figures there
+  are the best of many evaluations; on these starts no choice was made.
 * ``comparison``: the learned controller beats the hand-coded one when its median success rate
   is higher, or equal and its median mean time to goal lower. The issue's target: it beats it
-  on at least 2 of the 3 tasks; ``target_met`` is judged per twin and overall (both twins).
+  on at least 2 of the 3 tasks; ``target_met`` is judged per twin and overall (both twins), on
+  the evaluation starts (the protocol); ``held_out_tasks_beaten`` says where it holds off them.
 
 Then the time of one 20 ms control step through the Gymnasium API on one core. Each episode prints
 a progress line to stderr, and each finished seed its figures as one JSON line there, so a run cut
@@ -55,6 +58,8 @@ LEARNER = {"RobotRotate": "nfq-qbatch-rotate", "RobotDribble": "nfq-qbatch-dribb
            "RobotReceivePass": "nfq-qbatch-receive"}  # fmt: skip
 EPISODES = {"RobotRotate": 25, "RobotDribble": 60, "RobotReceivePass": 20}
 QUICK_EPISODES = 4
+#: Seed of the held-out starts (the tasks' evaluation starts are drawn with seed 2015).
+HELD_OUT_SEED = 7
 
 
 def _rounded(e: Evaluation) -> dict[str, Any]:
@@ -63,11 +68,27 @@ def _rounded(e: Evaluation) -> dict[str, Any]:
             for k, v in e.as_dict().items() if k != "task"}  # fmt: skip
 
 
+def held_out_starts(env_id: str) -> np.ndarray:
+    """As many fresh starts as the task's evaluation, from its start box with `HELD_OUT_SEED`.
+
+    Each seed's best policy is the best of its evaluations on the task's evaluation starts, so its
+    figures there are picked on them; these starts, seen by no selection, show what carries over.
+    """
+    spec = get_spec(env_id)
+    evaluation = spec.evaluation.start_states
+    if not spec.evaluation.source.startswith("seed=") or not spec.start.contains(evaluation).all():
+        raise ValueError(f"{env_id}: held-out starts need evaluation starts drawn from the start box, "
+                         f"got {spec.evaluation.source!r}")  # fmt: skip
+    rng = np.random.default_rng(HELD_OUT_SEED)
+    return rng.uniform(spec.start.low, spec.start.high, size=evaluation.shape)
+
+
 def train_and_evaluate(env_id: str, learner: str, seed: int, episodes: int) -> dict[str, Any]:
     """One growing-batch run; its best policy evaluated like the hand-coded controller.
 
-    Returns the seed's `Evaluation` fields plus the best episode, the training wall-clock and
-    the learning curve's success rates.
+    Returns the seed's `Evaluation` fields (on the task's evaluation starts) and ``held_out`` (on
+    `held_out_starts`), plus the best episode, the training wall-clock and the learning curve's
+    success rates.
     """
     import torch
 
@@ -92,8 +113,10 @@ def train_and_evaluate(env_id: str, learner: str, seed: int, episodes: int) -> d
                 best_key, best_fqi, best_episode = key, copy.deepcopy(exp.fqi), m.episode
     finally:
         exp.close()
-    e = evaluate_controller(env_id, GreedyPolicy(best_fqi), action_repeat=LEARNERS[learner].action_repeat)
-    out = {"seed": seed, **_rounded(e), "best_episode": best_episode,
+    repeat = LEARNERS[learner].action_repeat
+    e = evaluate_controller(env_id, GreedyPolicy(best_fqi), action_repeat=repeat)
+    held = evaluate_controller(env_id, GreedyPolicy(best_fqi), action_repeat=repeat, start_states=held_out_starts(env_id))
+    out = {"seed": seed, **_rounded(e), "held_out": _rounded(held), "best_episode": best_episode,
            "train_seconds": round(time.perf_counter() - start, 1),
            "curve_success": [round(m.success_rate, 2) for m in exp.metrics]}  # fmt: skip
     print(json.dumps({"task": env_id, **out}), file=sys.stderr, flush=True)
@@ -152,7 +175,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     t0 = time.perf_counter()
 
     ids = [(name, twin, get_spec(name).env_id(TWINS[twin])) for name in args.tasks for twin in twins]
-    hand = {env_id: {"task": env_id, "controller": "hand-coded", **_rounded(evaluate_controller(env_id))}
+    hand = {env_id: {"task": env_id, "controller": "hand-coded", **_rounded(evaluate_controller(env_id)),
+                     "held_out": _rounded(evaluate_controller(env_id, start_states=held_out_starts(env_id)))}
             for *_, env_id in ids}  # fmt: skip
     budget = {name: QUICK_EPISODES if args.quick else (args.episodes or EPISODES[name]) for name in args.tasks}
     jobs = [(env_id, LEARNER[name], seed, budget[name]) for name, _, env_id in ids for seed in seeds]
@@ -170,16 +194,24 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                "success_rate": _median([r["success_rate"] for r in per_seed]),
                "mean_time_to_goal": _median([r["mean_time_to_goal"] for r in per_seed]),
                "failure_rate": _median([r["failure_rate"] for r in per_seed]),
+               "held_out": {k: _median([r["held_out"][k] for r in per_seed])
+                            for k in ("success_rate", "mean_time_to_goal", "failure_rate")},
                "per_seed": per_seed}  # fmt: skip
         learned.append(row)
         h = hand[env_id]
         comparison.append({"task": env_id, "hand_coded": [h["success_rate"], h["mean_time_to_goal"]],
                            "learned_median": [row["success_rate"], row["mean_time_to_goal"]],
-                           "learned_beats_hand_coded": beats(row, h)})  # fmt: skip
+                           "learned_beats_hand_coded": beats(row, h),
+                           "held_out": {"hand_coded": [h["held_out"]["success_rate"], h["held_out"]["mean_time_to_goal"]],
+                                        "learned_median": [row["held_out"]["success_rate"],
+                                                           row["held_out"]["mean_time_to_goal"]],
+                                        "learned_beats_hand_coded": beats(row["held_out"], h["held_out"])}})  # fmt: skip
     target = {}
     for twin in twins:
-        won = [c["task"] for (_, t, _), c in zip(ids, comparison, strict=True) if t == twin and c["learned_beats_hand_coded"]]
-        target[twin] = {"tasks_beaten": won, "target_met": len(won) >= 2}
+        rows = [c for (_, t, _), c in zip(ids, comparison, strict=True) if t == twin]
+        won = [c["task"] for c in rows if c["learned_beats_hand_coded"]]
+        target[twin] = {"tasks_beaten": won, "target_met": len(won) >= 2,
+                        "held_out_tasks_beaten": [c["task"] for c in rows if c["held_out"]["learned_beats_hand_coded"]]}
     result = {
         "seeds": seeds, "hand_coded": list(hand.values()), "learned": learned, "comparison": comparison,
         "target_met": {**target, "all_twins": all(t["target_met"] for t in target.values())},

@@ -172,16 +172,18 @@ class Evaluation:
         return {k: getattr(self, k) for k in self.__dataclass_fields__}
 
 
-def evaluate_controller(task: str, controller=None, *, seed: int = 0, action_repeat: int = 1) -> Evaluation:
+def evaluate_controller(task: str, controller=None, *, seed: int = 0, action_repeat: int = 1,
+                        start_states: np.ndarray | None = None) -> Evaluation:  # fmt: skip
     """Run `controller` (default: the task's hand-coded one) on the fixed evaluation starts.
 
     The learners' protocol: `brl_mujoco.evaluate.Evaluator` (one vector environment, every
     start until it terminates or the evaluation horizon ends, CLS2 test costs), with the
     controller's decision period `action_repeat` (a learned policy's `LearnerConfig.action_repeat`).
+    `start_states` (n, n_features) replaces the task's evaluation starts (a held-out set).
     """
     spec = get_spec(task)
     env_id = registered_id(task)
-    evaluator = Evaluator(env_id, seed=seed, action_repeat=action_repeat)
+    evaluator = Evaluator(env_id, start_states=start_states, seed=seed, action_repeat=action_repeat)
     try:
         result = evaluator(controller or controller_for(task))
     finally:

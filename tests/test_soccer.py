@@ -258,3 +258,15 @@ def test_hand_coded_controllers_reach_the_goal(env_id, min_success):
     result = evaluate_controller(env_id)
     assert result.success_rate >= min_success
     assert result.failure_rate <= 0.05
+
+
+def test_evaluate_controller_on_given_start_states():
+    starts, env_id = ROTATE.evaluation.start_states, ROTATE.env_id()
+    one = evaluate_controller(env_id, start_states=starts[:1])
+    repeated = evaluate_controller(env_id, start_states=np.repeat(starts[:1], 3, axis=0))
+    several = evaluate_controller(env_id, start_states=starts[:4])
+    assert (one.n_starts, repeated.n_starts, several.n_starts) == (1, 3, 4)
+    assert repeated.mean_steps_to_goal == one.mean_steps_to_goal
+    assert several.mean_steps_to_goal != one.mean_steps_to_goal
+    with pytest.raises(ValueError, match="initial_state must have shape"):
+        evaluate_controller(env_id, start_states=starts[:2, :1])
