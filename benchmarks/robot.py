@@ -53,10 +53,11 @@ TASKS = ("RobotRotate", "RobotDribble", "RobotReceivePass")
 TWINS = {"deterministic": False, "stochastic": True}  # --twins name: whether it is the stochastic twin
 #: The LEARNERS entry and episode budget of each task (see the entries' comments in experiment.py).
 #: Dribble's learner needs its 20-episode start curriculum and then about 25 more episodes (tuning
-#: runs: best success >= 90% from episodes 45-55). ReceivePass: the tuning runs peaked at episodes 3-18.
+#: runs: best success >= 90% from episodes 45-55). ReceivePass: 20 episodes peaked at 44-86%; given
+#: 150, every seed passed 90% (first at episodes 66-119, deterministic) and peaked at episodes 114-150.
 LEARNER = {"RobotRotate": "nfq-qbatch-rotate", "RobotDribble": "nfq-qbatch-dribble",
            "RobotReceivePass": "nfq-qbatch-receive"}  # fmt: skip
-EPISODES = {"RobotRotate": 25, "RobotDribble": 60, "RobotReceivePass": 20}
+EPISODES = {"RobotRotate": 25, "RobotDribble": 60, "RobotReceivePass": 150}
 QUICK_EPISODES = 4
 #: Seed of the held-out starts (the tasks' evaluation starts are drawn with seed 2015).
 HELD_OUT_SEED = 7
