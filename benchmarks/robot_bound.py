@@ -32,14 +32,13 @@ os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import gymnasium as gym
 import numpy as np
+from robot import LEARNER
 
 import brl_mujoco  # noqa: F401  (registers the ids)
 from brl_mujoco.baselines import CONTROLLERS, controller_for
 from brl_mujoco.envs.registry import get_spec
 from brl_mujoco.envs.task import GOAL
-
-#: Each task's decision period in the learner's config (`benchmarks/robot.py`'s LEARNER).
-DEFAULT_REPEAT = {"RobotRotate": 1, "RobotDribble": 5, "RobotReceivePass": 5}
+from brl_mujoco.experiment import LEARNERS
 
 
 class _Rollouts:
@@ -123,14 +122,14 @@ def main() -> None:
     parser.add_argument("--tasks", nargs="+", default=["RobotDribble", "RobotReceivePass"], choices=sorted(CONTROLLERS))
     parser.add_argument("--starts", type=int, default=100, help="the first N evaluation starts of each task")
     parser.add_argument("--action-repeat", type=int, default=None,
-                        help="control steps per decision (default: the task's learner's, DEFAULT_REPEAT)")  # fmt: skip
+                        help="control steps per decision (default: that of the task's learner in robot.py)")  # fmt: skip
     parser.add_argument("--out", default=None, help="also write the JSON here")
     args = parser.parse_args()
     for name in ("starts", "action_repeat"):
         value = getattr(args, name)
         if value is not None and value < 1:
             parser.error(f"--{name.replace('_', '-')} must be at least 1, got {value}")
-    results = [run(t, args.starts, args.action_repeat or DEFAULT_REPEAT[t]) for t in args.tasks]
+    results = [run(t, args.starts, args.action_repeat or LEARNERS[LEARNER[t]].action_repeat) for t in args.tasks]
     text = json.dumps({"benchmark": "robot_bound", "results": results}, indent=2)
     if args.out:
         Path(args.out).write_text(text + "\n")

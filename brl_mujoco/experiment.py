@@ -213,7 +213,11 @@ LEARNERS["nfq-qbatch-dribble"] = dataclasses.replace(LEARNERS["nfq-qbatch-rotate
 # (averaged_fits, robot.py's 5 seeds) reached a median 57% (deterministic) and 42% (stochastic),
 # against 51% and 44%; Watkins Q(0.8) 66, 53, 79% (seeds 0-2); gamma 0.985 55 and 28% (seeds 0, 2);
 # 60 hint states 47% (seed 2); the ball's crossing point and time to it as extra inputs 74, 40, 22,
-# 34% (seeds 0-3).
+# 34% (seeds 0-3). The budget was the limit, not these settings: given 150 episodes (benchmarks/robot.py,
+# seeds 0-4), each deterministic curve first passed 90% at episodes 66-119, and the best policies
+# reached the goal from 98, 98, 97, 96, 98% of the starts in 1.43-1.69 s (hand-coded: 96%, 1.75 s);
+# on 100 held-out starts 94-98% (hand-coded 97%). Stochastic twin: 97, 97, 91, 93, 91% in 1.57-1.72 s
+# (hand-coded 96%, 1.72 s; held-out 89-96% against 97%).
 LEARNERS["nfq-qbatch-receive"] = dataclasses.replace(LEARNERS["nfq-qbatch-rotate"], hint_to_goal=20, action_repeat=5,
                                                      epsilon=0.2)  # fmt: skip
 
