@@ -140,6 +140,13 @@ def beats(learned: dict[str, Any], hand: dict[str, Any]) -> bool:
     return lt is not None and (ht is None or not np.isfinite(ht) or lt < ht)
 
 
+def _compare(learned: dict[str, Any], hand: dict[str, Any]) -> dict[str, Any]:
+    """Both rows' (success rate, mean time to goal) and whether the learned one `beats` the other."""
+    return {"hand_coded": [hand["success_rate"], hand["mean_time_to_goal"]],
+            "learned_median": [learned["success_rate"], learned["mean_time_to_goal"]],
+            "learned_beats_hand_coded": beats(learned, hand)}  # fmt: skip
+
+
 def step_speed(env_id: str, n_steps: int = 2000) -> dict:
     """Seconds per control step of the single Gymnasium environment, random actions."""
     env = gym.make(env_id)
@@ -200,13 +207,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                "per_seed": per_seed}  # fmt: skip
         learned.append(row)
         h = hand[env_id]
-        comparison.append({"task": env_id, "hand_coded": [h["success_rate"], h["mean_time_to_goal"]],
-                           "learned_median": [row["success_rate"], row["mean_time_to_goal"]],
-                           "learned_beats_hand_coded": beats(row, h),
-                           "held_out": {"hand_coded": [h["held_out"]["success_rate"], h["held_out"]["mean_time_to_goal"]],
-                                        "learned_median": [row["held_out"]["success_rate"],
-                                                           row["held_out"]["mean_time_to_goal"]],
-                                        "learned_beats_hand_coded": beats(row["held_out"], h["held_out"])}})  # fmt: skip
+        comparison.append({"task": env_id, **_compare(row, h), "held_out": _compare(row["held_out"], h["held_out"])})
     target = {}
     for twin in twins:
         rows = [c for (_, t, _), c in zip(ids, comparison, strict=True) if t == twin]

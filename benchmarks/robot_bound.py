@@ -38,6 +38,7 @@ import brl_mujoco  # noqa: F401  (registers the ids)
 from brl_mujoco.baselines import CONTROLLERS, controller_for
 from brl_mujoco.envs.registry import get_spec
 from brl_mujoco.envs.task import GOAL
+from brl_mujoco.evaluate import Evaluator
 from brl_mujoco.experiment import LEARNERS
 
 
@@ -52,9 +53,8 @@ class _Rollouts:
         self.env = gym.make_vec(env_id, num_envs=self.n, vectorization_mode="vector_entry_point",
                                 horizon=self.spec.evaluation.horizon, n_threads=1)  # fmt: skip
 
-    def __call__(self, start: np.ndarray, prefix: list[int], first: np.ndarray | None) -> np.ndarray:
-        """(n,) steps to the goal, inf where the episode fails or times out; `first` None: the
-        controller from the first step on."""
+    def __call__(self, start: np.ndarray, prefix: list[int], first: np.ndarray) -> np.ndarray:
+        """(n,) steps to the goal, inf where the episode fails or times out."""
         obs, _ = self.env.reset(seed=0, options={"initial_state": np.repeat(start[None], self.n, axis=0)})
         t = 0
         for action in prefix:  # every copy replays the same prefix (none of it ended the episode)
@@ -64,16 +64,13 @@ class _Rollouts:
         active, steps = np.ones(self.n, dtype=bool), np.full(self.n, np.inf)
         k = 0
         while active.any():
-            actions = first if first is not None and k < self.repeat else self.controller(obs)
+            actions = first if k < self.repeat else self.controller(obs)
             obs, _, terminated, truncated, info = self.env.step(np.asarray(actions, dtype=np.int64))
             t, k = t + 1, k + 1
             ended = active & (terminated | truncated)
             steps[ended & (info["entered"] == GOAL)] = t
             active &= ~ended
         return steps
-
-    def controller_steps(self, start: np.ndarray) -> float:
-        return float(self(start, [], None)[0])
 
     def rollout_steps(self, start: np.ndarray) -> float:
         prefix: list[int] = []
@@ -97,7 +94,11 @@ def run(task_name: str, n_starts: int, action_repeat: int) -> dict[str, Any]:
     t0 = time.perf_counter()
     starts = rollouts.spec.evaluation.start_states[:n_starts]
     try:
-        hand = np.array([rollouts.controller_steps(s) for s in starts])
+        # The controller itself, deciding every control step: the learners' evaluation protocol.
+        evaluator = Evaluator(env_id, start_states=starts)
+        result = evaluator(rollouts.controller)
+        evaluator.close()
+        hand = np.where(result.success, result.steps, np.inf)
         improved = np.array([rollouts.rollout_steps(s) for s in starts])
     finally:
         rollouts.close()
