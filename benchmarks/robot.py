@@ -54,7 +54,7 @@ TWINS = {"deterministic": False, "stochastic": True}  # --twins name: whether it
 #: The LEARNERS entry and episode budget of each task (see the entries' comments in experiment.py).
 #: Dribble's learner needs its 20-episode start curriculum and then about 25 more episodes (tuning
 #: runs: best success >= 90% from episodes 45-55). ReceivePass: 20 episodes peaked at 44-86%; given
-#: 150, every seed passed 90% (first at episodes 66-119, deterministic) and peaked at episodes 114-150.
+#: 150, every seed passed 90% (first at episodes 23-77) and its best policy came at episodes 65-121.
 LEARNER = {"RobotRotate": "nfq-qbatch-rotate", "RobotDribble": "nfq-qbatch-dribble",
            "RobotReceivePass": "nfq-qbatch-receive"}  # fmt: skip
 EPISODES = {"RobotRotate": 25, "RobotDribble": 60, "RobotReceivePass": 150}

@@ -214,12 +214,15 @@ LEARNERS["nfq-qbatch-dribble"] = dataclasses.replace(LEARNERS["nfq-qbatch-rotate
 # against 51% and 44%; Watkins Q(0.8) 66, 53, 79% (seeds 0-2); gamma 0.985 55 and 28% (seeds 0, 2);
 # 60 hint states 47% (seed 2); the ball's crossing point and time to it as extra inputs 74, 40, 22,
 # 34% (seeds 0-3). The budget was the limit, not these settings: given 150 episodes (benchmarks/robot.py,
-# seeds 0-4), each deterministic curve first passed 90% at episodes 66-119, and the best policies
-# reached the goal from 98, 98, 97, 96, 98% of the starts in 1.43-1.69 s (hand-coded: 96%, 1.75 s);
-# on 100 held-out starts 94-98% (hand-coded 97%). Stochastic twin: 97, 97, 91, 93, 91% in 1.57-1.72 s
-# (hand-coded 96%, 1.72 s; held-out 89-96% against 97%).
+# seeds 0-4), a single fit's deterministic curves first passed 90% at episodes 66-119 and the best
+# policies reached the goal from 98, 98, 97, 96, 98% of the starts (hand-coded: 96%, 1.75 s); the
+# stochastic twin's 97, 97, 91, 93, 91% (hand-coded 96%, 1.72 s). Those curves swung by 10-40 points
+# from one episode to the next; the mean of the last 3 fits steadies them, and over 150 episodes it
+# learns faster too: deterministic curves first pass 90% at episodes 23-52, stochastic at 34-77, and
+# the best policies reach the goal from 98% of the starts on every deterministic seed, in 1.46-1.57 s,
+# and 98, 98, 98, 96, 97% stochastic, in 1.44-1.57 s; on 100 held-out starts 94-97% (hand-coded 97%).
 LEARNERS["nfq-qbatch-receive"] = dataclasses.replace(LEARNERS["nfq-qbatch-rotate"], hint_to_goal=20, action_repeat=5,
-                                                     epsilon=0.2)  # fmt: skip
+                                                     epsilon=0.2, averaged_fits=3)  # fmt: skip
 
 
 @dataclass(frozen=True)
