@@ -96,8 +96,10 @@ def run(task_name: str, n_starts: int, action_repeat: int) -> dict[str, Any]:
     try:
         # The controller itself, deciding every control step: the learners' evaluation protocol.
         evaluator = Evaluator(env_id, start_states=starts)
-        result = evaluator(rollouts.controller)
-        evaluator.close()
+        try:
+            result = evaluator(rollouts.controller)
+        finally:
+            evaluator.close()
         hand = np.where(result.success, result.steps, np.inf)
         improved = np.array([rollouts.rollout_steps(s) for s in starts])
     finally:
