@@ -37,7 +37,7 @@ from brl_mujoco.learn.update_rules import make_update_rule
 from brl_mujoco.validation import check_integer
 
 __all__ = ["EXPLORATIONS", "LEARNERS", "EpisodeMetrics", "Experiment", "ExperimentConfig", "LearnerConfig",
-           "make_exploration", "make_regressor"]  # fmt: skip
+           "cost_to_go_bounds", "make_exploration", "make_regressor"]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -51,6 +51,8 @@ class LearnerConfig:
         action_encoding: ``"input"`` (the action's command as an extra input) or ``"per_action"``.
         gamma, iterations_per_episode: discount per control step and fitted-Q iterations after each episode.
         averaged_fits: the Q-function is the mean of this many latest fits (`FittedQIteration`).
+        bounded_values: clip the successor values into the task's cost-to-go range
+            (`cost_to_go_bounds`) before the update rule (`FittedQIteration`'s ``value_bounds``).
         epsilon, epsilon_decay, min_epsilon: epsilon-greedy exploration, decayed per episode.
         hint_to_goal: number of goal states sampled for NFQ's hint-to-goal (0: off).
         random_episodes: episodes collected with uniformly random actions before learning.
@@ -79,6 +81,7 @@ class LearnerConfig:
     gamma: float = 0.95
     iterations_per_episode: int = 5
     averaged_fits: int = 1
+    bounded_values: bool = False
     epsilon: float = 0.3
     epsilon_decay: float = 1.0
     min_epsilon: float = 0.0
@@ -295,6 +298,27 @@ def make_regressor(config: LearnerConfig, seed: int, n_features: int, input_rang
     raise ValueError(f"unknown regressor {config.regressor!r}; allowed: ['extra_trees', 'gp', 'local_gp', 'neural']")
 
 
+def cost_to_go_bounds(spec: Any, gamma: float) -> tuple[float, float]:
+    """The interval every discounted cost-to-go of the task lies in, at discount `gamma` per step.
+
+    A return is a discounted sum of per-step costs (the step cost, or the goal's while a goal
+    that is not terminal holds) plus at most one terminal cost (failure, or a terminal goal), so
+    it lies in ``[min(0, c_lo / (1 - gamma)) + min(0, c_term), max(0, c_hi / (1 - gamma)) + max(0, c_term)]``
+    with c_lo, c_hi the smallest and largest per-step cost. A decision held k steps sums k such
+    steps, so the same interval bounds it.
+
+    Raises:
+        ValueError: for ``gamma >= 1``, where a cost-to-go of nonzero per-step costs is unbounded.
+    """
+    if not 0.0 <= gamma < 1.0:
+        raise ValueError(f"bounded values need a discount in [0, 1), got gamma={gamma!r}")
+    per_step = (spec.step_cost, spec.goal_cost)
+    terminal = (spec.failure_cost, spec.goal_cost)
+    low = min(0.0, min(per_step) / (1.0 - gamma)) + min(0.0, *terminal)
+    high = max(0.0, max(per_step) / (1.0 - gamma)) + max(0.0, *terminal)
+    return float(low), float(high)
+
+
 def episode_seed(seed: int, k: int) -> int:
     """The environment and policy seed of episode `k` (0-based) of a run with `seed` (`brl replay` resets with it)."""
     return int(np.random.SeedSequence([seed, k]).generate_state(1)[0])
@@ -407,6 +431,7 @@ class Experiment:
             gamma=learner.gamma**learner.action_repeat,
             n_iterations=learner.iterations_per_episode, action_encoding=learner.action_encoding,
             action_features=spec.actions, hint_states=hints, averaged_fits=learner.averaged_fits,
+            value_bounds=cost_to_go_bounds(spec, learner.gamma) if learner.bounded_values else None,
         )  # fmt: skip
         if learner.model:  # plans in a learned model; self.batch stays real-only
             self.fqi = _model_based(self.fqi, learner.model, spec, config.seed, action_repeat=learner.action_repeat,

@@ -7,10 +7,13 @@ import json
 import subprocess
 import sys
 
+import gymnasium
 import numpy as np
 import pytest
 
-from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig
+from brl_mujoco.data import collect_episodes
+from brl_mujoco.envs.registry import get_spec
+from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig, cost_to_go_bounds
 
 DETERMINISM = """
 import json, sys, numpy as np, dataclasses
@@ -77,6 +80,40 @@ def test_hint_to_goal_states_are_goal_states_inside_the_working_set():
         hints, spec = exp.fqi.hint_states, exp.spec
         assert len(hints) == 50
         assert spec.goal.contains(hints).all() and spec.working.contains(hints).all()  # not ball-lost states
+    finally:
+        exp.close()
+
+
+@pytest.mark.parametrize("task", ["brl/MountainCar-v0", "brl/CartPoleBalance-v0"])
+def test_cost_to_go_bounds_hold_every_observed_return_and_reach_the_learner(task):
+    """Every discounted return observed from a state of random episodes lies in the bounds (on the
+    mountain car [0, 0.01 / 0.05 + 1]: step costs forever, then a failure), and bounded_values
+    hands them to the FQI."""
+    spec, gamma = get_spec(task), 0.95
+    low, high = cost_to_go_bounds(spec, gamma)
+    if task == "brl/MountainCar-v0":
+        assert (low, high) == (0.0, pytest.approx(0.01 / 0.05 + 1.0))
+    env = gymnasium.make(task)
+    try:
+        batch = collect_episodes(env, lambda obs, rng: rng.integers(0, spec.n_actions, len(obs)), 5, seed=0)
+    finally:
+        env.close()
+    for episode in batch.episodes():
+        returns = np.zeros(len(episode))
+        following = 0.0
+        for t in range(len(episode) - 1, -1, -1):
+            following = returns[t] = episode.cost[t] + gamma * following
+        assert np.all((low <= returns) & (returns <= high))
+    with pytest.raises(ValueError, match=r"discount in \[0, 1\)"):
+        cost_to_go_bounds(spec, 1.0)
+    exp = Experiment(ExperimentConfig(task, dataclasses.replace(LEARNERS["nfq-qbatch"], bounded_values=True)))
+    try:
+        assert exp.fqi.value_bounds == (low, high)
+    finally:
+        exp.close()
+    exp = Experiment(ExperimentConfig(task, LEARNERS["nfq-qbatch"]))
+    try:
+        assert exp.fqi.value_bounds is None
     finally:
         exp.close()
 

@@ -193,3 +193,29 @@ def test_averaged_fits_average_targets_and_policy_over_the_latest_fits(encoding)
     assert not np.allclose(averaged.q_values(x), single.q_values(x))
     with pytest.raises(ValueError, match="averaged_fits"):
         FittedQIteration(**make, averaged_fits=0)
+
+
+@pytest.mark.parametrize("rule", [q_learning, q_batch])
+def test_value_bounds_clip_the_successor_values_not_the_policys(rule):
+    """A Q fitted below the cost-to-go range (a constant -5, as a net extrapolating past 0) reaches
+    the update rule clipped to the bounds; the Q-function the policy reads stays unclipped."""
+    batch, _ = both()
+    make = {"regressor": DummyRegressor(strategy="constant", constant=-5.0), "n_actions": 2, "objective": "cost",
+            "gamma": GAMMA}  # fmt: skip
+    seen = []
+
+    def spy(b, next_q, gamma, minimize):
+        seen.append((next_q, rule(b, next_q, gamma, minimize)))
+        return seen[-1][1]
+
+    bounded = FittedQIteration(**make, update_rule=spy, n_iterations=2, value_bounds=(0.0, 10.0)).fit(batch)
+    np.testing.assert_array_equal(seen[-1][0], np.zeros((len(batch), 2)))  # -5 clipped up to 0
+    # From successors worth 0 both rules give the costs (episode a's terminal, b's truncation).
+    np.testing.assert_allclose(seen[-1][1], [0.1, 0.2, 0.3, 1.0])
+    np.testing.assert_array_equal(bounded.q_values(batch.obs.astype(float)), np.full((len(batch), 2), -5.0))
+    FittedQIteration(**make, update_rule=spy, n_iterations=2).fit(batch)
+    np.testing.assert_array_equal(seen[-1][0], np.full((len(batch), 2), -5.0))
+    np.testing.assert_allclose(seen[-1][1], [0.1 - 2.5, 0.2 - 2.5, 0.3, 1.0 - 2.5])  # without: below 0
+    for bad in [(1.0, 0.0), (0.0, float("inf")), "ab", (0.0, 1.0, 2.0), 3.0]:
+        with pytest.raises(ValueError, match="value_bounds"):
+            FittedQIteration(**make, value_bounds=bad)

@@ -18,6 +18,14 @@ estimate of the backup; now and then a neural fit goes wrong everywhere, and a g
 off it alone fails from every start (NFQ on the mountain car: test costs jumping from 28 to 300 or
 1000 late in a run). Averaging divides the noise's variance by about k, at the price of slower
 propagation: each average carries k - 1 older, less propagated fits.
+
+With ``value_bounds=(low, high)`` the successor values are clipped into the interval every true
+value lies in (for a task's costs, `brl_mujoco.experiment.cost_to_go_bounds`) before the update
+rule sees them. A fitted Q extrapolates past it (a cost-to-go below 0), and the rules that take
+the best of several values pick those errors first: Q-Batch's best of the bootstrapped value and
+the observed return carries one along a whole episode in one iteration (a 40-40 NFQ on the
+mountain car held targets down to -0.10 after 7 episodes). The policy reads the unclipped Q, so
+clipping creates no ties between actions.
 """
 
 from __future__ import annotations
@@ -50,6 +58,8 @@ class FittedQIteration:
         hint_states: goal states for Riedmiller's hint-to-goal: passed, encoded with every
             action, as the regressor's ``hint_to_goal`` parameter (regressors that have one).
         averaged_fits: how many of the latest fits the Q-function averages (module docstring).
+        value_bounds: ``(low, high)`` the successor values are clipped into before the update
+            rule (module docstring); None: no clipping.
 
     Attributes:
         regressors_: the fitted regressors of the last `averaged_fits` fits, oldest first, each
@@ -61,7 +71,7 @@ class FittedQIteration:
                  update_rule: UpdateRule = q_learning, gamma: float = 0.95, n_iterations: int = 5,
                  action_encoding: Literal["input", "per_action"] = "input",
                  action_features: np.ndarray | None = None, hint_states: np.ndarray | None = None,
-                 averaged_fits: int = 1):  # fmt: skip
+                 averaged_fits: int = 1, value_bounds: tuple[float, float] | None = None):  # fmt: skip
         if objective not in ("cost", "reward"):
             raise ValueError(f"objective must be 'cost' or 'reward', got {objective!r}")
         if action_encoding not in ("input", "per_action"):
@@ -71,6 +81,8 @@ class FittedQIteration:
             raise ValueError(f"gamma must be a number in [0, 1], got {gamma!r}")
         n_iterations = check_integer(n_iterations, "n_iterations")
         averaged_fits = check_integer(averaged_fits, "averaged_fits")
+        if value_bounds is not None:
+            value_bounds = _check_bounds(value_bounds)
         self.regressor = regressor
         self.n_actions = n_actions
         self.objective = objective
@@ -86,6 +98,7 @@ class FittedQIteration:
         self.action_features = features
         self.hint_states = None if hint_states is None else np.asarray(hint_states, dtype=float)
         self.averaged_fits = averaged_fits
+        self.value_bounds = value_bounds
         self.regressors_: list[Any] | None = None
         self.losses_: list[float] = []  # mean squared Bellman residual after each iteration
         self.n_updates_ = 0
@@ -177,7 +190,10 @@ class FittedQIteration:
             raise ValueError(f"batch actions must lie in 0..{self.n_actions - 1}, got {np.unique(batch.action)}")
         obs = batch.obs.astype(float)
         for i in range(self.n_iterations if n_iterations is None else n_iterations):
-            targets = self.update_rule(batch, self.q_values(batch.next_obs), self.gamma, self.minimize)
+            next_q = self.q_values(batch.next_obs)
+            if self.value_bounds is not None:
+                next_q = np.clip(next_q, *self.value_bounds)
+            targets = self.update_rule(batch, next_q, self.gamma, self.minimize)
             keep = (self.averaged_fits - 1) * self.regressors_per_fit  # regressors of the older fits kept
             older = self.regressors_[-keep:] if keep and self.regressors_ is not None else []
             self.regressors_ = older + self._fit_regressors(obs, batch.action, targets)
@@ -205,6 +221,17 @@ class FittedQIteration:
                                  "action needs at least 2 samples of each (explore more or use action_encoding='input')")  # fmt: skip
             regs.append(clone(self.regressor).fit(obs[rows], targets[rows]))
         return regs
+
+
+def _check_bounds(bounds: Any) -> tuple[float, float]:
+    """``(low, high)``: two finite numbers, low < high."""
+    try:
+        low, high = (float(b) for b in bounds)
+    except (TypeError, ValueError):
+        raise ValueError(f"value_bounds must be two numbers (low, high), got {bounds!r}") from None
+    if not (np.isfinite(low) and np.isfinite(high) and low < high):
+        raise ValueError(f"value_bounds must be finite with low < high, got {bounds!r}")
+    return low, high
 
 
 def _supports_std(regressor: Any) -> bool:
