@@ -116,13 +116,13 @@ LEARNERS: dict[str, LearnerConfig] = {
     "nfq-qbatch-averaged": LearnerConfig("neural", _NFQ, "q_batch", hint_to_goal=100, epsilon=0.1, averaged_fits=5),
     # The same with tighter fits: 40-40 units and 1000 Rprop epochs, the successor values clipped to
     # the cost-to-go range (bounded_values). Why: nfq-qbatch's fits stop while their loss still falls
-    # (on its own mountain-car targets, 200 epochs end at a scaled MSE of up to 2.6e-3, 40-40/1000 at
-    # 2e-5), and its late collapses come with those loose fits; the tighter net let Q-Batch's targets
-    # fall below 0 (to -0.10 by episode 7, seed 3), hence the clipping. Measured against nfq-qbatch in
-    # one run (benchmarks/learners.py, mountain car, 5 seeds, 20 episodes): shallower collapses (the
-    # worst success after first solving, median 57% against 8%; the final success, median 98% against
-    # 74%), but no sooner solved (median 7 episodes against 6), a higher best test cost (median 29.19
-    # against 27.72), and 1.9x the wall time.
+    # (on its own mountain-car targets, seed 0: a scaled MSE of up to 2.6e-3 after 200 epochs, 2e-5
+    # with 40-40/1000), and its two worst collapses there came with its two loosest fits; the tighter
+    # net let Q-Batch's targets fall below 0 (to -0.10 by episode 7, seed 3), hence the clipping.
+    # Measured against nfq-qbatch in one run (benchmarks/learners.py, mountain car, 5 seeds, 20
+    # episodes): shallower collapses (the worst success after first solving, median 57% against 8%;
+    # the final success, median 98% against 74%), but no sooner solved (median 7 episodes against 6),
+    # a higher best test cost (median 29.19 against 27.72), and 1.9x the wall time.
     "nfq-qbatch-large": LearnerConfig("neural", {**_NFQ, "hidden_layer_sizes": (40, 40), "n_epochs": 1000},
                                       "q_batch", hint_to_goal=100, epsilon=0.1, bounded_values=True),
     "nfq-watkins": LearnerConfig("neural", _NFQ, "watkins_q_lambda", {"lam": 0.8}, hint_to_goal=100, epsilon=0.1),

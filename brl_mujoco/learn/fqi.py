@@ -21,7 +21,7 @@ propagation: each average carries k - 1 older, less propagated fits.
 
 With ``value_bounds=(low, high)`` the successor values are clipped into the interval every true
 value lies in (for a task's costs, `brl_mujoco.experiment.cost_to_go_bounds`) before the update
-rule sees them. A fitted Q extrapolates past it (a cost-to-go below 0), and the rules that take
+rule sees them. A fitted Q can extrapolate past it (a cost-to-go below 0), and the rules that take
 the best of several values pick those errors first: Q-Batch's best of the bootstrapped value and
 the observed return carries one along a whole episode in one iteration (a 40-40 NFQ on the
 mountain car held targets down to -0.10 after 7 episodes). The policy reads the unclipped Q, so
