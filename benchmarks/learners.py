@@ -2,7 +2,7 @@
 
 Part 1, ours. For each task (``brl/MountainCar-v0``, ``brl/MountainCarStochastic-v0``,
 ``brl/CartPoleBalance-v0``), learner (``nfq``, ``nfq-qbatch``, ``nfq-qbatch-averaged``,
-``nfq-watkins``, ``trees``; their configs are read from `brl_mujoco.experiment.LEARNERS` when
+``nfq-qbatch-large-averaged``, ``nfq-watkins``, ``trees``; their configs are read from `brl_mujoco.experiment.LEARNERS` when
 the run starts) and seed, one growing-batch `Experiment` with an evaluation on the task's fixed
 start states after every episode (on the 20 ms cart-pole, each learner's ``-cartpole`` entry, `TASK_VARIANT`,
 for 60 episodes, `TASK_EPISODES`). Per run: episodes and simulated interaction seconds until the first evaluation that
@@ -53,7 +53,7 @@ from typing import Any, BinaryIO
 import numpy as np
 
 TASKS = ("brl/MountainCar-v0", "brl/MountainCarStochastic-v0", "brl/CartPoleBalance-v0")
-OURS = ("nfq", "nfq-qbatch", "nfq-qbatch-averaged", "nfq-watkins", "trees")
+OURS = ("nfq", "nfq-qbatch", "nfq-qbatch-averaged", "nfq-qbatch-large-averaged", "nfq-watkins", "trees")
 PEERS = ("mushroom-fqi", "d3rlpy-nfq", "d3rlpy-dqn")
 #: Tasks whose learners run as a LEARNERS variant: on the 20 ms cart-pole cycle each learner runs as its
 #: ``-cartpole`` entry (gamma 0.98, no hint-to-goal, a decision every 3 cycles; the reasons are at those

@@ -95,6 +95,7 @@ class LearnerConfig:
 
 
 _NFQ = {"hidden_layer_sizes": (20, 20), "n_epochs": 200, "n_threads": 1}
+_NFQ_LARGE = {**_NFQ, "hidden_layer_sizes": (40, 40), "n_epochs": 1000}
 
 
 def _gp(regressor: str, length_scale: list[float], **params: Any) -> LearnerConfig:
@@ -123,8 +124,17 @@ LEARNERS: dict[str, LearnerConfig] = {
     # episodes): shallower collapses (the worst success after first solving, median 57% against 8%;
     # the final success, median 98% against 74%), but no sooner solved (median 7 episodes against 6),
     # a higher best test cost (median 29.19 against 27.72), and 1.9x the wall time.
-    "nfq-qbatch-large": LearnerConfig("neural", {**_NFQ, "hidden_layer_sizes": (40, 40), "n_epochs": 1000},
-                                      "q_batch", hint_to_goal=100, epsilon=0.1, bounded_values=True),
+    "nfq-qbatch-large": LearnerConfig("neural", _NFQ_LARGE, "q_batch", hint_to_goal=100, epsilon=0.1,
+                                      bounded_values=True),
+    # nfq-qbatch-large with its Q-function the mean of its last 3 fits: the tighter fits let averaging
+    # steady the policy without nfq-qbatch-averaged's slow start (5 fits of the 20-20 net: median 10
+    # episodes). Measured in one benchmarks/learners.py run (mountain car, 5 seeds, 20 episodes; the
+    # figures above from the run before it, same machine): solved at episode 7 on every seed but one
+    # (15), best test cost median 27.31 (26.54 on seed 0; the limit is 26.97), the largest later rise
+    # over the best median 14% (0% on seed 4, 114% on seed 3; nfq-qbatch-large 1017%, nfq-qbatch 937%),
+    # final success 100% on every seed. It fits as many networks as nfq-qbatch-large (seed 4: 379 s).
+    "nfq-qbatch-large-averaged": LearnerConfig("neural", _NFQ_LARGE, "q_batch", hint_to_goal=100, epsilon=0.1,
+                                               bounded_values=True, averaged_fits=3),
     "nfq-watkins": LearnerConfig("neural", _NFQ, "watkins_q_lambda", {"lam": 0.8}, hint_to_goal=100, epsilon=0.1),
     "trees": LearnerConfig(
         "extra_trees", {"n_estimators": 50, "min_samples_leaf": 2}, "q_learning", action_encoding="per_action"
@@ -164,7 +174,8 @@ _PLAN = {"type": "gp", "planner": "shooting", "synthetic_ratio": 3, "horizon": 4
 # every 5 (seeds 0, 1): <= 4%, too coarse to stay in the goal box. benchmarks/learners.py, 5 seeds: median
 # best success nfq 39%, nfq-qbatch 83%, -averaged 54%, -watkins 13%, trees 1% (every cycle: 11, 4, 6, 12, 1%).
 LEARNERS.update({f"{name}-cartpole": dataclasses.replace(LEARNERS[name], gamma=0.98, hint_to_goal=0, action_repeat=3)
-                 for name in ("nfq", "nfq-qbatch", "nfq-qbatch-averaged", "nfq-watkins", "trees")})
+                 for name in ("nfq", "nfq-qbatch", "nfq-qbatch-averaged", "nfq-qbatch-large-averaged", "nfq-watkins",
+                              "trees")})
 LEARNERS["model-based"] = dataclasses.replace(LEARNERS["trees"], model=_PLAN)
 LEARNERS["model-based-pendulum"] = dataclasses.replace(LEARNERS["trees"], model={**_PLAN, "horizon": 20})
 # The swing-up: trees-cartpole in a torch-ensemble model whose policies, exploring and greedy, plan at
