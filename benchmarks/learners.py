@@ -2,8 +2,8 @@
 
 Part 1, ours. For each task (``brl/MountainCar-v0``, ``brl/MountainCarStochastic-v0``,
 ``brl/CartPoleBalance-v0``), learner (``nfq``, ``nfq-qbatch``, ``nfq-qbatch-averaged``,
-``nfq-qbatch-large-averaged``, ``nfq-watkins``, ``trees``; their configs are read from `brl_mujoco.experiment.LEARNERS` when
-the run starts) and seed, one growing-batch `Experiment` with an evaluation on the task's fixed
+``nfq-qbatch-large-averaged``, ``nfq-watkins``, ``trees``; their configs are read from
+`brl_mujoco.experiment.LEARNERS` when the run starts) and seed, one growing-batch `Experiment` with an evaluation on the task's fixed
 start states after every episode (on the 20 ms cart-pole, each learner's ``-cartpole`` entry, `TASK_VARIANT`,
 for 60 episodes, `TASK_EPISODES`). Per run: episodes and simulated interaction seconds until the first evaluation that
 reached X+ from every start (``solved``), the best mean test cost and its success rate, the final
