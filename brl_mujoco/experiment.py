@@ -133,10 +133,10 @@ LEARNERS: dict[str, LearnerConfig] = {
     # (15), best test cost median 27.31 (26.54 on seed 0; the limit is 26.97), the largest later rise
     # over the best median 14% (0% on seed 4, 114% on seed 3; nfq-qbatch-large 1017%, nfq-qbatch 937%),
     # final success 100% on every seed. It fits as many networks as nfq-qbatch-large (seed 4: 379 s).
-    # Why 5 fitted-Q iterations per episode: at 10 (one run, same benchmark) it solved sooner (at
-    # episodes 2, 14, 3, 9, 4: median 4), but less steadily (the worst success after first solving,
-    # median 76% against 98%; the largest later rise, median 350%); at 10 averaging 5 fits, slower
-    # (seeds 0-3: episodes 6, 10, 12, 9).
+    # Why 5 fitted-Q iterations per episode: at 10 (a later run, same benchmark and settings) it solved
+    # sooner (at episodes 2, 14, 3, 9, 4: median 4), but less steadily (the worst success after first
+    # solving, median 76% against 98%; the largest later rise, median 350% against 14%); at 10
+    # averaging 5 fits, slower (seeds 0-3: episodes 6, 10, 12, 9).
     "nfq-qbatch-large-averaged": LearnerConfig("neural", _NFQ_LARGE, "q_batch", hint_to_goal=100, epsilon=0.1,
                                                bounded_values=True, averaged_fits=3),
     "nfq-watkins": LearnerConfig("neural", _NFQ, "watkins_q_lambda", {"lam": 0.8}, hint_to_goal=100, epsilon=0.1),
