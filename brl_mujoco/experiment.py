@@ -184,7 +184,9 @@ _PLAN = {"type": "gp", "planner": "shooting", "synthetic_ratio": 3, "horizon": 4
 # every 5: best success (in X+ at the end) 76, 85, 7, 33, 9% and best test cost 251, 189, 470, 428,
 # 493, against 4, 11, 0, 2, 0% and 493-604 deciding every cycle; every 2 cycles: 3, 96, 6, 85, 1%;
 # every 5 (seeds 0, 1): <= 4%, too coarse to stay in the goal box. benchmarks/learners.py, 5 seeds: median
-# best success nfq 39%, nfq-qbatch 83%, -averaged 54%, -watkins 13%, trees 1% (every cycle: 11, 4, 6, 12, 1%).
+# best success nfq 39%, nfq-qbatch 83%, -averaged 54%, -watkins 13%, trees 1% (every cycle: 11, 4, 6, 12, 1%);
+# nfq-qbatch-large-averaged (a later run, the same 60 episodes evaluated after each) 92, 85, 5, 91, 1%:
+# median 85% (nfq-qbatch: 83%), yet 2 of the 5 seeds never balanced from more than 5% of the starts.
 LEARNERS.update({f"{name}-cartpole": dataclasses.replace(LEARNERS[name], gamma=0.98, hint_to_goal=0, action_repeat=3)
                  for name in ("nfq", "nfq-qbatch", "nfq-qbatch-averaged", "nfq-qbatch-large-averaged", "nfq-watkins",
                               "trees")})
