@@ -148,6 +148,7 @@ def run_ours(task: str, learner: str, seed: int, episodes: int, save_to: str | N
                        extra={"learner": learner, "episodes": len(metrics)})  # fmt: skip
         costs = [m.mean_test_cost for m in metrics]
         solved, best = exp.solved_at, exp.best
+        accepted = getattr(exp.fqi, "accepted_", None)  # an acceptance-gated learner: per update
         return {
             "task": task, "learner": learner, "seed": seed, "episodes": len(metrics),
             "config": json.loads(config.to_json())["learner"],
@@ -163,6 +164,7 @@ def run_ours(task: str, learner: str, seed: int, episodes: int, save_to: str | N
             "learn_and_collect_wall_s": wall - eval_seconds,
             "one_evaluation_wall_s": one_eval, "n_eval_starts": len(final.test_cost),
             "transitions": metrics[-1].transitions,
+            "accepted_updates": accepted,
             "curve": [{"episode": m.episode, "interaction_s": m.interaction_seconds, "mean_test_cost": m.mean_test_cost,
                        "success_rate": m.success_rate, "failure_rate": m.failure_rate} for m in metrics],
             "saved_batch": save_to,

@@ -66,6 +66,14 @@ class LearnerConfig:
             greedy, evaluated) holds its action this long, and the FQI learns on one row per decision
             (`Batch.decisions`) with discount ``gamma ** action_repeat``. The batch keeps every step.
             With a `model`, the model too learns decisions, and the planner plans in decisions.
+        acceptance: empty for none, else the greedy policy changes only where a model learned from
+            the batch rates the new one no worse (`brl_mujoco.learn.acceptance.AcceptanceGatedFQI`):
+            after each update both greedy policies are rolled out in a transition model fitted on
+            the real transitions, from validation starts drawn from the task's start box and from
+            the batch's visited states, and scored by the task's evaluation costs. Keys: ``model``
+            (``"gp"`` or ``"ensemble"``, default ``"gp"``), ``params`` (the model's keyword
+            arguments), ``n_starts`` (from each source, default 500). The exploring policy acts on
+            the learner's own, latest Q. Not with `model` or an `action_repeat` above 1.
         start_curriculum: a reverse curriculum (Florensa et al. 2017) over the first N training
             episodes, for goals that random exploration never reaches: episode k < N starts at
             ``c + (k + 1) / N * (x - c)``, x uniform in the task's start box and c the middle of the
@@ -91,6 +99,7 @@ class LearnerConfig:
     exploration_params: dict[str, Any] = field(default_factory=dict)
     model: dict[str, Any] = field(default_factory=dict)
     action_repeat: int = 1
+    acceptance: dict[str, Any] = field(default_factory=dict)
     start_curriculum: int = 0
 
 
@@ -187,6 +196,11 @@ _PLAN = {"type": "gp", "planner": "shooting", "synthetic_ratio": 3, "horizon": 4
 # best success nfq 39%, nfq-qbatch 83%, -averaged 54%, -watkins 13%, trees 1% (every cycle: 11, 4, 6, 12, 1%);
 # nfq-qbatch-large-averaged (a later run, the same 60 episodes evaluated after each) 92, 85, 5, 91, 1%:
 # median 85% (nfq-qbatch: 83%), yet 2 of the 5 seeds never balanced from more than 5% of the starts.
+# nfq-qbatch-large-averaged behind the acceptance gate (LearnerConfig.acceptance): its greedy policy
+# changes only where a GP model of the batch's transitions rates the new one no worse. The gate leaves
+# the batch and the learner's own Q as they were, so its policies are the ungated run's, some kept longer.
+LEARNERS["nfq-qbatch-gated"] = dataclasses.replace(LEARNERS["nfq-qbatch-large-averaged"],
+                                                   acceptance={"model": "gp", "params": {}, "n_starts": 500})  # fmt: skip
 LEARNERS.update({f"{name}-cartpole": dataclasses.replace(LEARNERS[name], gamma=0.98, hint_to_goal=0, action_repeat=3)
                  for name in ("nfq", "nfq-qbatch", "nfq-qbatch-averaged", "nfq-qbatch-large-averaged", "nfq-watkins",
                               "trees")})
@@ -433,6 +447,48 @@ def _model_based(fqi: FittedQIteration, model: dict[str, Any], spec: Any, seed: 
                                      observation_high=spec.observation_high, seed=seed)  # fmt: skip
 
 
+ACCEPTANCE_KEYS = {"model": "gp", "params": {}, "n_starts": 500}
+
+
+def _acceptance_gated(fqi: FittedQIteration, learner: LearnerConfig, spec: Any, seed: int) -> Any:
+    """`fqi` behind `LearnerConfig.acceptance`'s gate, scored by the task's evaluation costs."""
+    from brl_mujoco.envs.domains import get_domain
+    from brl_mujoco.envs.task import FAILURE, GOAL, Outcome
+    from brl_mujoco.learn.acceptance import AcceptanceGatedFQI
+    from brl_mujoco.learn.model_based import make_transition_model
+
+    if not isinstance(learner.acceptance, dict) or set(learner.acceptance) - set(ACCEPTANCE_KEYS):
+        raise ValueError(f"acceptance must be a dict with keys from {sorted(ACCEPTANCE_KEYS)}, "
+                         f"got {learner.acceptance!r}")  # fmt: skip
+    if learner.model or learner.action_repeat != 1:
+        raise ValueError("acceptance is not implemented with a model-based learner (model) or action_repeat > 1")
+    config = {**ACCEPTANCE_KEYS, **learner.acceptance}
+    n_starts = check_integer(config["n_starts"], "n_starts", context="acceptance: ")
+    if not isinstance(config["params"], dict):
+        raise TypeError(f"acceptance params must be a dict of the model's keyword arguments, got {config['params']!r}")
+    features = get_domain(spec.domain).FEATURES
+    periodic = np.array([features[f].periodic for f in spec.features])
+    try:
+        model = make_transition_model(config["model"], {"random_state": seed, **config["params"]}, periodic=periodic,
+                                      action_features=spec.actions)  # fmt: skip
+    except TypeError as e:
+        raise ValueError(f"acceptance params: {e}") from None
+    test = spec.evaluation
+
+    def outcome(states: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        o = Outcome.of(spec, states)  # the Evaluator's costs: none in the goal, failure_cost for a failed path
+        return np.where(o.entered == GOAL, 0.0, test.step_cost), o.terminal, o.entered == FAILURE
+
+    def starts(batch: Batch, rng: np.random.Generator) -> np.ndarray:
+        visited = batch.real().obs
+        return np.concatenate([rng.uniform(spec.start.low, spec.start.high, size=(n_starts, spec.n_features)),
+                               visited[rng.integers(0, len(visited), n_starts)]])  # fmt: skip
+
+    return AcceptanceGatedFQI(fqi, model, outcome, starts, horizon=test.horizon, failure_cost=test.failure_cost,
+                              observation_low=spec.observation_low, observation_high=spec.observation_high,
+                              random_state=seed)  # fmt: skip
+
+
 class Experiment:
     """A growing-batch run, one episode at a time (`run_episode`), or to its budget (`run`)."""
 
@@ -472,6 +528,8 @@ class Experiment:
         if learner.model:  # plans in a learned model; self.batch stays real-only
             self.fqi = _model_based(self.fqi, learner.model, spec, config.seed, action_repeat=learner.action_repeat,
                                     gamma=learner.gamma)  # fmt: skip
+        if learner.acceptance:
+            self.fqi = _acceptance_gated(self.fqi, learner, spec, config.seed)
         self.exploration, self.counts = make_exploration(learner, self.fqi, spec)
         self.batch = Batch.empty(spec.n_features)
         self.metrics: list[EpisodeMetrics] = []

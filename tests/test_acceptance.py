@@ -1,0 +1,173 @@
+"""The acceptance gate: model rollout costs against the Evaluator's, and which updates it accepts."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import gymnasium as gym
+import numpy as np
+import pytest
+from sklearn.base import BaseEstimator
+from sklearn.ensemble import ExtraTreesRegressor
+
+from brl_mujoco.data import Batch
+from brl_mujoco.envs.registry import get_spec
+from brl_mujoco.evaluate import Evaluator
+from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig
+from brl_mujoco.learn.acceptance import AcceptanceGatedFQI, rollout_cost
+from brl_mujoco.learn.fqi import FittedQIteration
+
+MOUNTAIN_CAR = "brl/MountainCar-v0"
+
+
+class ChainModel(BaseEstimator):
+    """The integer chain s' = s - 1 (action 0) or s + 1 (action 1), known exactly (fit learns nothing)."""
+
+    def fit(self, obs, actions, next_obs):
+        return self
+
+    def predict(self, obs, actions):
+        return obs + np.where(actions == 1, 1.0, -1.0)[:, None], np.zeros_like(obs)
+
+
+def chain_outcome(states):
+    """Goal s >= 3 (free, terminal), failure s <= -3 (terminal), 1 a step elsewhere."""
+    goal, failed = states[:, 0] >= 3, states[:, 0] <= -3
+    return np.where(goal, 0.0, 1.0), goal | failed, failed
+
+
+def right(obs):
+    return np.ones(len(obs), np.int64)
+
+
+def left(obs):
+    return np.zeros(len(obs), np.int64)
+
+
+def test_rollout_cost_counts_steps_to_the_goal_and_charges_failures() -> None:
+    starts = np.array([[0.0], [2.0], [-1.0]])
+    # Right from 0: 1, 2 (a cost each), 3 enters the goal (free); from 2 straight in; from -1: 4 steps.
+    np.testing.assert_array_equal(rollout_cost(ChainModel(), starts, right, chain_outcome, horizon=10,
+                                               failure_cost=100.0), [2.0, 0.0, 3.0])  # fmt: skip
+    # Left from 0 reaches -3: the whole path costs failure_cost, as in the Evaluator.
+    np.testing.assert_array_equal(rollout_cost(ChainModel(), starts, left, chain_outcome, horizon=10,
+                                               failure_cost=100.0), [100.0, 100.0, 100.0])  # fmt: skip
+    # Out of steps: the steps so far; leaving the box short of a terminal set: a failure.
+    np.testing.assert_array_equal(rollout_cost(ChainModel(), starts, right, chain_outcome, horizon=2,
+                                               failure_cost=100.0), [2.0, 0.0, 2.0])  # fmt: skip
+    boxed = rollout_cost(ChainModel(), starts, right, chain_outcome, horizon=10, failure_cost=100.0,
+                         low=np.array([-5.0]), high=np.array([1.5]))  # fmt: skip
+    np.testing.assert_array_equal(boxed, [100.0, 0.0, 100.0])  # 2 lies outside; 3 is the goal
+
+
+class SimulatorModel(BaseEstimator):
+    """The MuJoCo mountain car itself as a model: each prediction resets the env to the state and steps it."""
+
+    def fit(self, obs, actions, next_obs):
+        return self
+
+    def predict(self, obs, actions):
+        env = gym.make(MOUNTAIN_CAR)
+        out = np.empty_like(obs)
+        for i, (s, a) in enumerate(zip(obs, actions)):
+            env.reset(options={"initial_state": s})
+            out[i] = env.step(int(a))[0]
+        env.close()
+        return out, np.zeros_like(obs)
+
+
+def test_rollout_cost_in_the_simulator_matches_the_evaluator() -> None:
+    """The same policy scored in a model that is the task's own dynamics gets the Evaluator's test costs."""
+    from brl_mujoco.experiment import _acceptance_gated
+
+    spec = get_spec(MOUNTAIN_CAR)
+    starts = spec.evaluation.start_states[:40]
+
+    def pump(obs):  # push along the velocity: reaches X+ from most starts, fails from some
+        return (obs[:, 1] >= 0).astype(np.int64)
+
+    learner = dataclasses.replace(LEARNERS["trees"], acceptance={"n_starts": 1})
+    fqi = FittedQIteration(ExtraTreesRegressor(n_estimators=2), 2, objective="cost")
+    gate = _acceptance_gated(fqi, learner, spec, seed=0)
+    ours = rollout_cost(SimulatorModel(), starts, pump, gate.outcome, horizon=gate.horizon,
+                        failure_cost=gate.failure_cost, low=gate.observation_low, high=gate.observation_high)  # fmt: skip
+    evaluator = Evaluator(MOUNTAIN_CAR, start_states=starts)
+    theirs = evaluator(pump).test_cost
+    evaluator.close()
+    assert 0 < np.sum(theirs == 1000.0) < len(starts)  # the comparison sees both outcomes
+    np.testing.assert_array_equal(ours, theirs)
+
+
+def chain_batch(goal_right: bool) -> Batch:
+    """Every integer state -2..2 with both actions; the goal at +3 (or, for a misleading batch, at -3)."""
+    obs = np.repeat(np.arange(-2.0, 3.0), 2)[:, None]
+    action = np.tile([0, 1], 5)
+    next_obs = obs + np.where(action == 1, 1.0, -1.0)[:, None]
+    goal = next_obs[:, 0] == (3 if goal_right else -3)
+    end = np.abs(next_obs[:, 0]) == 3
+    n = len(obs)
+    return Batch.from_arrays(obs=obs, action=action, cost=np.where(goal, 0.0, np.where(end, 1.0, 0.1)),
+                             next_obs=next_obs, terminal=end, truncated=np.zeros(n, bool),
+                             episode_id=np.arange(n), step=np.zeros(n, np.int64))  # fmt: skip
+
+
+def test_gate_keeps_the_accepted_policy_when_the_model_rates_the_new_one_worse() -> None:
+    fqi = FittedQIteration(ExtraTreesRegressor(n_estimators=10, random_state=0), 2, objective="cost",
+                           n_iterations=8, action_encoding="per_action")  # fmt: skip
+    gate = AcceptanceGatedFQI(fqi, ChainModel(), chain_outcome, lambda batch, rng: rng.integers(-2, 3, (20, 1)),
+                              horizon=10, failure_cost=100.0, random_state=0)  # fmt: skip
+    states = np.arange(-2.0, 3.0)[:, None]
+    gate.update(chain_batch(goal_right=True))
+    assert gate.accepted_ == [True] and gate.scores_[0][1] == np.inf
+    np.testing.assert_array_equal(gate.greedy_actions(states), 1)  # heads for the goal the model knows
+    accepted = gate.regressors_
+    # A misleading batch turns the learner left; in the model every left path fails: not accepted.
+    gate.update(chain_batch(goal_right=False))
+    assert gate.accepted_ == [True, False]
+    new, old = gate.scores_[1]
+    assert new == 100.0 and old < new
+    np.testing.assert_array_equal(fqi.greedy_actions(states), 0)
+    assert gate.regressors_ is accepted
+    np.testing.assert_array_equal(gate.greedy_actions(states), 1)
+    np.testing.assert_array_equal(gate.q_values(states), gate._accepted.q_values(states))
+    np.testing.assert_array_equal(gate.exploring_q_values(states), fqi.q_values(states))
+    # The right goal again: the learner comes back, and a policy as good is accepted (no worse).
+    gate.update(chain_batch(goal_right=True))
+    assert gate.accepted_ == [True, False, True]
+    assert all(a is b for a, b in zip(gate.regressors_, fqi.regressors_, strict=True))
+    assert gate.n_updates_ == fqi.n_updates_ == 24  # read through from the learner
+
+
+@pytest.mark.parametrize(
+    ("acceptance", "error", "match"),
+    [({"modle": "gp"}, ValueError, "keys from"), ({"model": "tree"}, ValueError, "unknown transition model"),
+     ({"n_starts": 0}, ValueError, "n_starts"), ({"params": 3}, TypeError, "params must be a dict"),
+     ({"params": {"max_exactt": 10}}, ValueError, "acceptance params: .*max_exactt")],
+)  # fmt: skip
+def test_bad_acceptance_config_names_what_is_allowed(acceptance, error, match) -> None:
+    learner = dataclasses.replace(LEARNERS["trees"], acceptance=acceptance)
+    with pytest.raises(error, match=match):
+        Experiment(ExperimentConfig(task=MOUNTAIN_CAR, learner=learner))
+
+
+def test_acceptance_with_a_model_based_learner_is_refused() -> None:
+    learner = dataclasses.replace(LEARNERS["model-based"], acceptance={"model": "gp"})
+    with pytest.raises(ValueError, match="not implemented with a model-based learner"):
+        Experiment(ExperimentConfig(task=MOUNTAIN_CAR, learner=learner))
+
+
+def test_gated_experiment_explores_with_the_learner_and_evaluates_the_accepted_policy() -> None:
+    # 5 trees, 10 starts from each source: the rollouts predict Q once a step (300 steps where they never arrive).
+    learner = dataclasses.replace(LEARNERS["trees"], regressor_params={"n_estimators": 5}, acceptance={"n_starts": 10})
+    config = ExperimentConfig(task=MOUNTAIN_CAR, learner=learner, episodes=2, seed=1)
+    assert ExperimentConfig.from_json(config.to_json()) == config
+    exp = Experiment(config)
+    for _ in range(2):
+        exp.run_episode(evaluate=False)
+    gate = exp.fqi
+    assert isinstance(gate, AcceptanceGatedFQI) and gate.accepted_[0] and len(gate.accepted_) == 2
+    assert exp.exploration.q_function == gate.exploring_q_values
+    assert np.all(np.isfinite(gate.scores_[1]))
+    assert all(a is b for a, b in zip(gate.regressors_, gate.fqi.regressors_, strict=True)) == gate.accepted_[1]
+    starts = exp.spec.evaluation.start_states
+    np.testing.assert_array_equal(gate.q_values(starts), gate._accepted.q_values(starts))
