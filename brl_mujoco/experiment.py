@@ -174,6 +174,21 @@ LEARNERS: dict[str, LearnerConfig] = {
     # The marginal-likelihood variant: the kernel above as the optimiser's starting point.
     "gp-ml": _gp("gp", [0.3, 1.0], hyperparameters="marginal_likelihood"),
 }
+# nfq-qbatch-large-averaged behind the acceptance gate (LearnerConfig.acceptance): its greedy policy
+# changes only where a GP model of the batch's transitions rates the new one no worse. The gate leaves
+# the batch and the learner's own Q as they were, so its policies are the ungated run's, some kept longer.
+# Measured in one benchmarks/learners.py run (mountain car, 5 seeds, 20 episodes, 2 jobs; the ungated
+# figures in nfq-qbatch-large-averaged's comment): the largest later rise over the best 0.8, 0, 0, 0,
+# 0% (ungated: median 14%, worst 114%); best test cost 26.54, 31.94, 28.42, 27.31, 27.31 (median
+# 27.31, as ungated); solved at episodes 7, never, 7, 7, 9 (ungated 7, 15, 7, 7, 7); final success
+# 100% on every seed but seed 1. The price is that stall: on seed 1 it kept, from episode 5, a policy
+# reaching X+ from 99.6% of the starts (test cost 31.94) and rejected all 15 updates after it, the
+# one that solved ungated at episode 15 among them. It accepted 13, 3, 9, 6, 12 of the 20 updates,
+# few after episode 13. 677-1078 s a run (ungated seed 4: 379 s). At 10 iterations per episode
+# (seeds 0, 1 of a stopped run) it solved at episodes 2 and 14, best 26.70 and 28.61: the ungated
+# 10-iteration run's pace, which the gate cannot beat.
+LEARNERS["nfq-qbatch-gated"] = dataclasses.replace(LEARNERS["nfq-qbatch-large-averaged"],
+                                                   acceptance={"model": "gp", "params": {}, "n_starts": 500})  # fmt: skip
 # Model learning and planning (thesis Alg. 10): Extra-Trees FQI on real transitions plus synthetic
 # ones planned in a per-output GP model (benchmarks/model_based.py compares with model={}).
 _PLAN = {"type": "gp", "planner": "shooting", "synthetic_ratio": 3, "horizon": 40, "tau": 0.5,
@@ -196,20 +211,6 @@ _PLAN = {"type": "gp", "planner": "shooting", "synthetic_ratio": 3, "horizon": 4
 # best success nfq 39%, nfq-qbatch 83%, -averaged 54%, -watkins 13%, trees 1% (every cycle: 11, 4, 6, 12, 1%);
 # nfq-qbatch-large-averaged (a later run, the same 60 episodes evaluated after each) 92, 85, 5, 91, 1%:
 # median 85% (nfq-qbatch: 83%), yet 2 of the 5 seeds never balanced from more than 5% of the starts.
-# nfq-qbatch-large-averaged behind the acceptance gate (LearnerConfig.acceptance): its greedy policy
-# changes only where a GP model of the batch's transitions rates the new one no worse. The gate leaves
-# the batch and the learner's own Q as they were, so its policies are the ungated run's, some kept longer.
-# Measured in one benchmarks/learners.py run (mountain car, 5 seeds, 20 episodes, 2 jobs; the ungated
-# figures above): the largest later rise over the best 0.8, 0, 0, 0, 0% (ungated: median 14%, worst
-# 114%); best test cost 26.54, 31.94, 28.42, 27.31, 27.31 (median 27.31, as ungated); solved at
-# episodes 7, never, 7, 7, 9 (ungated 7, 15, 7, 7, 7); final success 100% but seed 1. The price is that
-# stall: on seed 1 it kept, from episode 5, a policy reaching X+ from 99.6% of the starts (test cost
-# 31.94) and rejected all 15 updates after it, the one that solved ungated at episode 15 among them.
-# It accepted 13, 3, 9, 6, 12 of the 20 updates, few after episode 13. 677-1078 s a run (ungated seed
-# 4: 379 s). At 10 iterations per episode (seeds 0, 1 of a stopped run) it solved at episodes 2 and 14,
-# best 26.70 and 28.61: the ungated 10-iteration run's pace, which the gate cannot beat.
-LEARNERS["nfq-qbatch-gated"] = dataclasses.replace(LEARNERS["nfq-qbatch-large-averaged"],
-                                                   acceptance={"model": "gp", "params": {}, "n_starts": 500})  # fmt: skip
 LEARNERS.update({f"{name}-cartpole": dataclasses.replace(LEARNERS[name], gamma=0.98, hint_to_goal=0, action_repeat=3)
                  for name in ("nfq", "nfq-qbatch", "nfq-qbatch-averaged", "nfq-qbatch-large-averaged", "nfq-watkins",
                               "trees")})

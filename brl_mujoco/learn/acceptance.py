@@ -2,8 +2,8 @@
 
 A fresh-refit FQI changes its greedy policy after every update, and not always for the better:
 on the mountain car, the same batch and starting Q refitted with 5 weight inits gave greedy
-policies whose test costs spread by 7-19%, and late updates of a policy that already solved the
-task now and then failed from a tenth of the starts. `AcceptanceGatedFQI` keeps two Q-functions:
+policies whose test costs spread by 7-19%, and an NFQ + Q-Batch run that reached X+ from every
+start at episode 2 (10 iterations per episode, seed 0) reached it from 88% at episode 13. `AcceptanceGatedFQI` keeps two Q-functions:
 
 - the learner's own, which FQI continues from and the exploring policy acts on (so the batch
   grows as without the gate);
