@@ -136,6 +136,9 @@ def test_gate_keeps_the_accepted_policy_when_the_model_rates_the_new_one_worse()
     assert gate.accepted_ == [True, False, True]
     assert all(a is b for a, b in zip(gate.regressors_, fqi.regressors_, strict=True))
     assert gate.n_updates_ == fqi.n_updates_ == 24  # read through from the learner
+    gate.fit(chain_batch(goal_right=False))  # from scratch: the first fit is accepted, whatever it scores
+    assert gate.accepted_ == [True] and gate.n_updates_ == 8
+    np.testing.assert_array_equal(gate.greedy_actions(states), 0)
 
 
 @pytest.mark.parametrize(

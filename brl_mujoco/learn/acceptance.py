@@ -3,7 +3,8 @@
 A fresh-refit FQI changes its greedy policy after every update, and not always for the better:
 on the mountain car, the same batch and starting Q refitted with 5 weight inits gave greedy
 policies whose test costs spread by 7-19%, and an NFQ + Q-Batch run that reached X+ from every
-start at episode 2 (10 iterations per episode, seed 0) reached it from 88% at episode 13. `AcceptanceGatedFQI` keeps two Q-functions:
+start at episode 2 (10 iterations per episode, seed 0) reached it from 88% at episode 13.
+`AcceptanceGatedFQI` keeps two Q-functions:
 
 - the learner's own, which FQI continues from and the exploring policy acts on (so the batch
   grows as without the gate);
@@ -138,9 +139,9 @@ class AcceptanceGatedFQI:
         return self.q_values(obs)
 
     def fit(self, batch: Batch) -> AcceptanceGatedFQI:
-        """Start from Q = 0, with nothing accepted, and update on `batch`."""
+        """Start from Q = 0, with nothing accepted and no history, and update on `batch`."""
         self.fqi.regressors_, self.fqi.losses_, self.fqi.n_updates_ = None, [], 0
-        self._accepted.regressors_ = None
+        self._accepted.regressors_, self.scores_, self.accepted_ = None, [], []
         return self.update(batch)
 
     def update(self, batch: Batch, n_iterations: int | None = None,
