@@ -60,6 +60,15 @@ def test_rollout_cost_counts_steps_to_the_goal_and_charges_failures() -> None:
     np.testing.assert_array_equal(boxed, [100.0, 0.0, 100.0])  # 2 lies outside; 3 is the goal
 
 
+@pytest.mark.parametrize(("kwargs", "match"), [({"starts": np.zeros(3)}, "2-D array"),
+                                              ({"low": np.zeros(1)}, "both low and high"),
+                                              ({"horizon": 0}, "horizon")])  # fmt: skip
+def test_rollout_cost_refuses_bad_input(kwargs, match) -> None:
+    args = {"starts": np.zeros((3, 1)), "horizon": 5, **kwargs}
+    with pytest.raises(ValueError, match=match):
+        rollout_cost(ChainModel(), args.pop("starts"), right, chain_outcome, failure_cost=1.0, **args)
+
+
 class SimulatorModel(BaseEstimator):
     """The MuJoCo mountain car itself as a model: each prediction resets the env to the state and steps it."""
 

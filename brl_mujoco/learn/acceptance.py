@@ -51,6 +51,10 @@ def rollout_cost(model: Any, starts: np.ndarray, policy: Callable[[np.ndarray], 
     non-finite state. This is `brl_mujoco.evaluate.Evaluator`'s test cost, in the model.
     """
     states = np.array(starts, dtype=float)
+    if states.ndim != 2:
+        raise ValueError(f"starts must be a 2-D array (m, n_features), got shape {states.shape}")
+    if (low is None) != (high is None):
+        raise ValueError("give both low and high (the observation box) or neither")
     horizon = check_integer(horizon, "horizon")
     m = len(states)
     cost, failed, active = np.zeros(m), np.zeros(m, bool), np.ones(m, bool)
