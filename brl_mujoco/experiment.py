@@ -432,6 +432,14 @@ def make_exploration(learner: LearnerConfig, fqi: FittedQIteration, spec: Any) -
     return GPOptimismPolicy(q_mean_std, counts, c=p["c"]), counts
 
 
+def _periodic(spec: Any) -> np.ndarray:
+    """Which of the task's state features are angles (the transition models wrap their differences)."""
+    from brl_mujoco.envs.domains import get_domain
+    from brl_mujoco.envs.task import TaskFeatures
+
+    return TaskFeatures(spec, get_domain(spec.domain)).periodic
+
+
 def _model_based(fqi: FittedQIteration, model: dict[str, Any], spec: Any, seed: int, *, action_repeat: int = 1,
                  gamma: float = 1.0) -> Any:  # fmt: skip
     """`fqi` wrapped in model learning and planning, with the task's (not learned) cost and terminal sets.
@@ -441,7 +449,6 @@ def _model_based(fqi: FittedQIteration, model: dict[str, Any], spec: Any, seed: 
     set its end state lies in had held for the whole hold (``sum_{i<k} gamma^i`` step or goal
     costs), and a terminal one pays its terminal cost once.
     """
-    from brl_mujoco.envs.domains import get_domain
     from brl_mujoco.envs.task import Outcome
     from brl_mujoco.learn.model_based import ModelBasedFQI
 
@@ -451,9 +458,7 @@ def _model_based(fqi: FittedQIteration, model: dict[str, Any], spec: Any, seed: 
         o = Outcome.of(spec, states)
         return np.where(o.terminal, o.cost, hold * o.cost), o.terminal  # hold == 1 without a decision period
 
-    features = get_domain(spec.domain).FEATURES
-    periodic = np.array([features[f].periodic for f in spec.features])
-    return ModelBasedFQI.from_config(fqi, model, outcome, periodic=periodic, observation_low=spec.observation_low,
+    return ModelBasedFQI.from_config(fqi, model, outcome, periodic=_periodic(spec), observation_low=spec.observation_low,
                                      observation_high=spec.observation_high, seed=seed)  # fmt: skip
 
 
@@ -462,7 +467,6 @@ ACCEPTANCE_KEYS = {"model": "gp", "params": {}, "n_starts": 500}
 
 def _acceptance_gated(fqi: FittedQIteration, learner: LearnerConfig, spec: Any, seed: int) -> Any:
     """`fqi` behind `LearnerConfig.acceptance`'s gate, scored by the task's evaluation costs."""
-    from brl_mujoco.envs.domains import get_domain
     from brl_mujoco.envs.task import FAILURE, GOAL, Outcome
     from brl_mujoco.learn.acceptance import AcceptanceGatedFQI
     from brl_mujoco.learn.model_based import make_transition_model
@@ -476,10 +480,8 @@ def _acceptance_gated(fqi: FittedQIteration, learner: LearnerConfig, spec: Any, 
     n_starts = check_integer(config["n_starts"], "n_starts", context="acceptance: ")
     if not isinstance(config["params"], dict):
         raise TypeError(f"acceptance params must be a dict of the model's keyword arguments, got {config['params']!r}")
-    features = get_domain(spec.domain).FEATURES
-    periodic = np.array([features[f].periodic for f in spec.features])
     try:
-        model = make_transition_model(config["model"], {"random_state": seed, **config["params"]}, periodic=periodic,
+        model = make_transition_model(config["model"], {"random_state": seed, **config["params"]}, periodic=_periodic(spec),
                                       action_features=spec.actions)  # fmt: skip
     except TypeError as e:
         raise ValueError(f"acceptance params: {e}") from None
