@@ -90,6 +90,28 @@ def test_hint_to_goal_pulls_goal_predictions_to_hint_target():
     assert hinted.target_scale_ * 0.0 + hinted.target_offset_ == pytest.approx(-1.0)
 
 
+def test_hint_targets_one_per_pattern_pull_each_region_to_its_own_target():
+    # Goal patterns past x0 > 0.85 (cost to go 0) and failure patterns below x0 < -0.85 (cost 5):
+    # one array of targets, one per pattern; the data in between is still fit.
+    rng = np.random.default_rng(0)
+    X = np.column_stack([rng.uniform(-0.8, 0.8, 500), rng.uniform(-1, 1, 500)])
+    y = 2 + X[:, 0]
+    goal = np.column_stack([rng.uniform(0.85, 1, 50), rng.uniform(-1, 1, 50)])
+    fail = np.column_stack([rng.uniform(-1, -0.85, 50), rng.uniform(-1, 1, 50)])
+    targets = np.repeat([0.0, 5.0], 50)
+    model = NeuralQRegressor(n_epochs=300, random_state=0, n_threads=1, hint_to_goal=np.vstack([goal, fail]),
+                             hint_target=targets).fit(X, y)  # fmt: skip
+    assert np.abs(model.predict(goal)).mean() < 0.3
+    assert np.abs(model.predict(fail) - 5.0).mean() < 0.3  # unhinted, the net extrapolates ~1.1 there
+    assert rmse(model.predict(X), y) < 0.1
+    config, tensors = model.to_state()
+    loaded = NeuralQRegressor.from_state(json.loads(json.dumps(config)), tensors)
+    np.testing.assert_array_equal(loaded.get_params()["hint_target"], targets)
+    np.testing.assert_array_equal(loaded.predict(X), model.predict(X))
+    with pytest.raises(ValueError, match=r"one per hint pattern \(100\), got shape \(99,\)"):
+        clone(model).set_params(hint_target=targets[:99]).fit(X, y)
+
+
 def test_dynamic_output_scaling_is_target_scale_free():
     X, f = smooth_function(500, seed=0)
     X_test, f_test = smooth_function(2000, seed=1)
@@ -162,6 +184,7 @@ def test_bad_input_raises_value_error(X_fit, y_fit, X_predict):
         {"hint_to_goal": np.zeros((3, 5))},
         {"hint_to_goal": np.array([[np.nan, 0.0]])},
         {"hint_weight": -1.0},
+        {"hint_target": np.array([0.0, np.nan])},
         {"dtype": "float16"},
         {"n_threads": 0},
     ],

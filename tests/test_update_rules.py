@@ -142,6 +142,10 @@ def test_fqi_refits_a_fresh_clone_and_validates():
         fqi.update(Batch.empty(1))
     with pytest.raises(ValueError, match="at least 2 samples"):
         FittedQIteration(template, 2, objective="cost", action_encoding="per_action").fit(chain_batch())
+    with pytest.raises(ValueError, match=r"one cost to go per hint state \(3\), got shape \(2,\)"):
+        FittedQIteration(template, 2, objective="cost", hint_states=np.zeros((3, 1)), hint_targets=[0.0, 1.0])
+    with pytest.raises(ValueError, match=r"per hint state \(0\)"):
+        FittedQIteration(template, 2, objective="cost", hint_targets=[0.0])
     with pytest.raises(ValueError, match=r"0\.\.2"):
         FittedQIteration(template, 3, objective="cost").fit(
             Batch.from_episode(np.zeros((2, 1), np.float32), np.array([5]), np.array([1.0]), terminal=True)

@@ -55,8 +55,11 @@ class FittedQIteration:
         n_iterations: fitted-Q iterations per call to `fit` / `update`.
         action_encoding: ``"input"`` or ``"per_action"`` (module docstring).
         action_features: (n_actions, k) features of each action for ``"input"``; one-hot if None.
-        hint_states: goal states for Riedmiller's hint-to-goal: passed, encoded with every
-            action, as the regressor's ``hint_to_goal`` parameter (regressors that have one).
+        hint_states: states of known cost to go for Riedmiller's hint-to-goal: passed, encoded
+            with every action, as the regressor's ``hint_to_goal`` parameter (regressors that
+            have one).
+        hint_targets: each hint state's cost to go (its ``hint_target``, repeated for every
+            action); None: 0 for all, as for goal states.
         averaged_fits: how many of the latest fits the Q-function averages (module docstring).
         value_bounds: ``(low, high)`` the successor values are clipped into before the update
             rule (module docstring); None: no clipping.
@@ -71,7 +74,8 @@ class FittedQIteration:
                  update_rule: UpdateRule = q_learning, gamma: float = 0.95, n_iterations: int = 5,
                  action_encoding: Literal["input", "per_action"] = "input",
                  action_features: np.ndarray | None = None, hint_states: np.ndarray | None = None,
-                 averaged_fits: int = 1, value_bounds: tuple[float, float] | None = None):  # fmt: skip
+                 hint_targets: np.ndarray | None = None, averaged_fits: int = 1,
+                 value_bounds: tuple[float, float] | None = None):  # fmt: skip
         if objective not in ("cost", "reward"):
             raise ValueError(f"objective must be 'cost' or 'reward', got {objective!r}")
         if action_encoding not in ("input", "per_action"):
@@ -97,6 +101,12 @@ class FittedQIteration:
             raise ValueError(f"action_features must have {n_actions} rows, got shape {features.shape}")
         self.action_features = features
         self.hint_states = None if hint_states is None else np.asarray(hint_states, dtype=float)
+        self.hint_targets = None if hint_targets is None else np.asarray(hint_targets, dtype=float)
+        if self.hint_targets is not None and (self.hint_states is None
+                                              or self.hint_targets.shape != self.hint_states.shape[:1]):
+            raise ValueError(f"hint_targets must give one cost to go per hint state "
+                             f"({0 if self.hint_states is None else len(self.hint_states)}), "
+                             f"got shape {self.hint_targets.shape}")  # fmt: skip
         self.averaged_fits = averaged_fits
         self.value_bounds = value_bounds
         self.regressors_: list[Any] | None = None
@@ -212,6 +222,8 @@ class FittedQIteration:
                 hints = self.encode(np.repeat(self.hint_states, self.n_actions, axis=0),
                                     np.tile(np.arange(self.n_actions), n))  # fmt: skip
                 reg.set_params(hint_to_goal=hints)
+                if self.hint_targets is not None:
+                    reg.set_params(hint_target=np.repeat(self.hint_targets, self.n_actions))
             return [reg.fit(self.encode(obs, actions), targets)]
         regs = []
         for a in range(self.n_actions):

@@ -9,7 +9,8 @@ clones a fresh estimator each iteration). It follows the scikit-learn estimator 
 * **hint-to-goal** (Riedmiller 2005): artificial training patterns from the goal region,
   given as the hyperparameter ``hint_to_goal`` (an array of input patterns, i.e. goal states
   already combined with actions) with the target ``hint_target`` (0: no cost to go from the
-  goal), appended to every fit's training set. A hyperparameter rather than a fit parameter,
+  goal; one target per pattern for hints of several kinds, e.g. failure states at the failure
+  cost), appended to every fit's training set. A hyperparameter rather than a fit parameter,
   so FQI stays regressor-agnostic: it clones and calls ``fit(X, y)`` and the hints travel with
   the clone.
 * **dynamic output scaling** (Hafner & Riedmiller 2011): Q-targets grow over FQI iterations in
@@ -91,8 +92,8 @@ class NeuralQRegressor(RegressorMixin, BaseEstimator):
             interval mapped onto the output range; None feeds the targets unscaled.
         hint_to_goal: Hint-to-goal input patterns, shape ``(n_hints, n_features)``, appended to
             every training set; None disables the heuristic.
-        hint_target: Target of every hint pattern, in the units of ``y``; dynamic scaling
-            includes it in the target range.
+        hint_target: Target of every hint pattern (a number), or of each (an array of shape
+            ``(n_hints,)``), in the units of ``y``; dynamic scaling includes it in the target range.
         hint_weight: Weight of each hint pattern, in the units of ``sample_weight`` (a sample
             without explicit weight counts 1).
         warm_start: Continue from the previous fit's weights and input scaling instead of
@@ -131,7 +132,7 @@ class NeuralQRegressor(RegressorMixin, BaseEstimator):
         dynamic_output_scaling: bool = True,
         target_range: tuple[float, float] | None = None,
         hint_to_goal: ArrayLike | None = None,
-        hint_target: float = 0.0,
+        hint_target: float | ArrayLike = 0.0,
         hint_weight: float = 1.0,
         warm_start: bool = False,
         dtype: str = "float64",
@@ -253,6 +254,9 @@ class NeuralQRegressor(RegressorMixin, BaseEstimator):
         if params["hint_to_goal"] is not None:
             tensors["hint_to_goal"] = np.array(params["hint_to_goal"], dtype=np.float64)
         params["hint_to_goal"] = None
+        if np.ndim(params["hint_target"]):  # one target per hint pattern: an array, not config
+            tensors["hint_target"] = np.array(params["hint_target"], dtype=np.float64)
+            params["hint_target"] = None
         config: dict[str, Any] = {
             "format": _STATE_FORMAT,
             "version": _STATE_VERSION,
@@ -294,6 +298,8 @@ class NeuralQRegressor(RegressorMixin, BaseEstimator):
             params["target_range"] = tuple(params["target_range"])
         if "hint_to_goal" in tensors:
             params["hint_to_goal"] = np.array(tensors["hint_to_goal"], dtype=np.float64)
+        if "hint_target" in tensors:
+            params["hint_target"] = np.array(tensors["hint_target"], dtype=np.float64)
         est = cls(**params)
         fitted = config["fitted"]
         est.n_features_in_ = int(fitted["n_features_in"])
@@ -336,7 +342,7 @@ class NeuralQRegressor(RegressorMixin, BaseEstimator):
             low, high = (float(v) for v in self.target_range)
             if not (math.isfinite(low) and math.isfinite(high) and low < high):
                 raise ValueError(f"target_range must be finite (low, high) with low < high, got {self.target_range!r}")
-        if not math.isfinite(float(self.hint_target)):
+        if not np.all(np.isfinite(np.asarray(self.hint_target, dtype=np.float64))):
             raise ValueError(f"hint_target must be finite, got {self.hint_target!r}")
         if not (math.isfinite(float(self.hint_weight)) and self.hint_weight >= 0):
             raise ValueError(f"hint_weight must be finite and >= 0, got {self.hint_weight!r}")
@@ -352,7 +358,11 @@ class NeuralQRegressor(RegressorMixin, BaseEstimator):
         hint_X = check_array(self.hint_to_goal, dtype=np.float64, input_name="hint_to_goal")
         if hint_X.shape[1] != n_features:
             raise ValueError(f"hint_to_goal has {hint_X.shape[1]} features, but X has {n_features}")
-        return hint_X, np.full(hint_X.shape[0], float(self.hint_target))
+        hint_y = np.asarray(self.hint_target, dtype=np.float64)
+        if hint_y.ndim not in (0, 1) or (hint_y.ndim == 1 and hint_y.shape != (hint_X.shape[0],)):
+            raise ValueError(f"hint_target must be a number or one per hint pattern ({hint_X.shape[0]}), "
+                             f"got shape {hint_y.shape}")  # fmt: skip
+        return hint_X, np.broadcast_to(hint_y, hint_X.shape[:1]).copy()
 
     def _target_map(self, y: NDArray[np.float64], hint_y: NDArray[np.float64]) -> tuple[float, float]:
         """``(k, c)`` of ``y_scaled = k * y + c`` for this fit."""
