@@ -37,7 +37,7 @@ from brl_mujoco.learn.update_rules import make_update_rule
 from brl_mujoco.validation import check_integer
 
 __all__ = ["EXPLORATIONS", "LEARNERS", "EpisodeMetrics", "Experiment", "ExperimentConfig", "LearnerConfig",
-           "cost_to_go_bounds", "make_exploration", "make_regressor"]  # fmt: skip
+           "cost_to_go_bounds", "failure_hint_states", "make_exploration", "make_regressor"]  # fmt: skip
 
 
 @dataclass(frozen=True)
@@ -55,6 +55,11 @@ class LearnerConfig:
             (`cost_to_go_bounds`) before the update rule (`FittedQIteration`'s ``value_bounds``).
         epsilon, epsilon_decay, min_epsilon: epsilon-greedy exploration, decayed per episode.
         hint_to_goal: number of goal states sampled for NFQ's hint-to-goal (0: off).
+        hint_to_failure: number of failure states sampled as hints whose cost to go is the task's
+            failure cost (0: off): hint-to-goal's counterpart for the failure set, drawn just past
+            the edges the task's ``[working]`` table sets (`failure_hint_states`). Without them an
+            early batch that never failed tells the fit nothing of the edge: NFQ extrapolates
+            low costs past it, and its greedy policy drives off it.
         random_episodes: episodes collected with uniformly random actions before learning.
         exploration: the exploring policy, a name in `EXPLORATIONS`: ``"epsilon_greedy"`` (the
             epsilon fields above), ``"boltzmann"``, ``"ucb1"`` or ``"gp_optimism"`` (thesis eq. 2.18,
@@ -94,6 +99,7 @@ class LearnerConfig:
     epsilon_decay: float = 1.0
     min_epsilon: float = 0.0
     hint_to_goal: int = 0
+    hint_to_failure: int = 0
     random_episodes: int = 1
     exploration: str = "epsilon_greedy"
     exploration_params: dict[str, Any] = field(default_factory=dict)
@@ -432,6 +438,28 @@ def make_exploration(learner: LearnerConfig, fqi: FittedQIteration, spec: Any) -
     return GPOptimismPolicy(q_mean_std, counts, c=p["c"]), counts
 
 
+def failure_hint_states(spec: Any, n: int, rng: np.random.Generator, margin: float = 0.05) -> np.ndarray:
+    """`n` failure states just past the edges that `spec`'s ``[working]`` table sets (`TaskSpec.failure_edges`).
+
+    Each state lies in a slab `margin` times that feature's working range deep beyond one such
+    bound (sides drawn uniformly), its other features uniform in the working set. The
+    observation box's edges are not among them: there the task sets no failure of its own.
+    """
+    if n == 0:
+        return np.empty((0, spec.n_features))
+    edges, periodic = spec.failure_edges, _periodic(spec)
+    sides = [(f, bound, sign) for f in np.flatnonzero(~periodic)
+             for bound, sign in ((edges.low[f], -1.0), (edges.high[f], 1.0)) if np.isfinite(bound)]  # fmt: skip
+    if not sides:
+        raise ValueError("hint_to_failure needs a failure edge: a finite bound in the task's [working] table")
+    low, high = spec.working.low, spec.working.high
+    states = rng.uniform(low, high, size=(n, spec.n_features))
+    for i, side in enumerate(rng.integers(0, len(sides), n)):
+        f, bound, sign = sides[side]
+        states[i, f] = bound + sign * margin * (1.0 - rng.random()) * (high[f] - low[f])  # depth in (0, margin]
+    return states
+
+
 def _periodic(spec: Any) -> np.ndarray:
     """Which of the task's state features are angles (the transition models wrap their differences)."""
     from brl_mujoco.envs.domains import get_domain
@@ -521,10 +549,13 @@ class Experiment:
                              f"start_curriculum need goal states; set them to 0")  # fmt: skip
         self.evaluator = Evaluator(config.task, seed=config.seed, action_repeat=learner.action_repeat)  # validates it
         self.env = gym.make(config.task)
-        hints = None
-        if learner.hint_to_goal:
-            rng = np.random.default_rng([config.seed, 2**31])
-            hints = rng.uniform(self._goal_low, self._goal_high, size=(learner.hint_to_goal, spec.n_features))
+        check_integer(learner.hint_to_goal, "hint_to_goal", 0, note="goal states; 0: off")
+        check_integer(learner.hint_to_failure, "hint_to_failure", 0, note="failure states; 0: off")
+        rng = np.random.default_rng([config.seed, 2**31])
+        goal = rng.uniform(self._goal_low, self._goal_high, size=(learner.hint_to_goal, spec.n_features))
+        failure = failure_hint_states(spec, learner.hint_to_failure, np.random.default_rng([config.seed, 2**31 + 1]))
+        hints = np.concatenate([goal, failure]) if len(goal) + len(failure) else None
+        hint_costs = np.repeat([0.0, spec.failure_cost], [len(goal), len(failure)])
         n_inputs = spec.n_features + (spec.actions.shape[1] if learner.action_encoding == "input" else 0)
         ranges = spec.observation_high - spec.observation_low  # per input: the observation box, then the actions
         if learner.action_encoding == "input":
@@ -535,6 +566,7 @@ class Experiment:
             gamma=learner.gamma**learner.action_repeat,
             n_iterations=learner.iterations_per_episode, action_encoding=learner.action_encoding,
             action_features=spec.actions, hint_states=hints, averaged_fits=learner.averaged_fits,
+            hint_targets=hint_costs if len(failure) else None,
             value_bounds=cost_to_go_bounds(spec, learner.gamma) if learner.bounded_values else None,
         )  # fmt: skip
         if learner.model:  # plans in a learned model; self.batch stays real-only

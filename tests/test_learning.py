@@ -13,7 +13,7 @@ import pytest
 
 from brl_mujoco.data import collect_episodes
 from brl_mujoco.envs.registry import get_spec
-from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig, cost_to_go_bounds
+from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig, cost_to_go_bounds, failure_hint_states
 
 DETERMINISM = """
 import json, sys, numpy as np, dataclasses
@@ -82,6 +82,37 @@ def test_hint_to_goal_states_are_goal_states_inside_the_working_set():
         assert spec.goal.contains(hints).all() and spec.working.contains(hints).all()  # not ball-lost states
     finally:
         exp.close()
+
+
+def test_failure_hint_states_lie_just_past_the_working_tables_own_edges():
+    spec = get_spec("brl/MountainCar-v0")  # [working] sets position >= -1.2 only
+    states = failure_hint_states(spec, 300, np.random.default_rng(0))
+    assert states.shape == (300, 2) and not spec.working.contains(states).any()
+    depth = spec.working.low[0] - states[:, 0]
+    assert np.all((depth > 0) & (depth <= 0.05 * 2.2))  # 5% of the working range [-1.2, 1.0] deep
+    # The velocity's edges are the observation box's, not a failure the task sets: spread inside them.
+    assert spec.working.contains(np.column_stack([np.zeros(300), states[:, 1]])).all() and np.ptp(states[:, 1]) > 10
+    pendulum = get_spec("brl/PendulumSwingup-v0")  # a wrapping angle, no [working] table
+    with pytest.raises(ValueError, match="needs a failure edge"):
+        failure_hint_states(pendulum, 10, np.random.default_rng(0))
+
+
+def test_hint_to_failure_labels_failure_hints_with_the_failure_cost_and_the_fit_learns_it():
+    learner = dataclasses.replace(LEARNERS["nfq-qbatch"], hint_to_failure=100, iterations_per_episode=3)
+    exp = Experiment(ExperimentConfig("brl/MountainCar-v0", learner, episodes=1, seed=0))
+    try:
+        fqi, spec = exp.fqi, exp.spec
+        np.testing.assert_array_equal(fqi.hint_targets, np.repeat([0.0, spec.failure_cost], 100))
+        assert spec.goal.contains(fqi.hint_states[:100]).all() and not spec.working.contains(fqi.hint_states[100:]).any()
+        exp.run_episode(evaluate=False)  # the random episode: it never fails
+        assert not exp.batch.terminal.any()
+        left_edge = fqi.hint_states[100:][fqi.hint_states[100:, 0] < spec.working.low[0]]
+        q = fqi.q_values(left_edge)
+        assert np.abs(q - spec.failure_cost).mean() < 0.15  # learned from the hints alone
+    finally:
+        exp.close()
+    with pytest.raises(ValueError, match="hint_to_failure"):
+        Experiment(ExperimentConfig("brl/MountainCar-v0", dataclasses.replace(learner, hint_to_failure=-1)))
 
 
 @pytest.mark.parametrize("task", ["brl/MountainCar-v0", "brl/CartPoleBalance-v0"])

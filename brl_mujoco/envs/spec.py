@@ -136,6 +136,7 @@ class TaskSpec:
     goal: Box
     goal_terminal: bool
     working: Box
+    failure_edges: Box  # the [working] table's own bounds, +-inf where it sets none: where X- begins
     step_cost: float
     goal_cost: float
     failure_cost: float
@@ -302,9 +303,9 @@ def load_spec(path: str | Path) -> TaskSpec:
     if not isinstance(goal_terminal, bool):
         raise r.fail("goal.terminal", f"must be true or false, got {goal_terminal!r}")
     goal = r.box(goal_table, "goal", features, skip=("terminal",))
-    working = r.box(r.table(data, "working", required=False), "working", features)
+    failure_edges = r.box(r.table(data, "working", required=False), "working", features)
     # The working set never reaches past the observation bounds: there is no unobserved state.
-    working = Box(np.maximum(working.low, obs_low), np.minimum(working.high, obs_high))
+    working = Box(np.maximum(failure_edges.low, obs_low), np.minimum(failure_edges.high, obs_high))
 
     costs = r.table(data, "costs")
     r.known_keys(costs, ["failure", "goal", "step"], "costs")
@@ -354,7 +355,7 @@ def load_spec(path: str | Path) -> TaskSpec:
         control_period=control_period, horizon=horizon, features=features,
         observation_low=obs_low, observation_high=obs_high, actions=actions,
         action_labels=tuple(labels), heading=heading, goal=goal, goal_terminal=goal_terminal, working=working,
-        step_cost=step_cost, goal_cost=goal_cost, failure_cost=failure_cost, start=start,
+        failure_edges=failure_edges, step_cost=step_cost, goal_cost=goal_cost, failure_cost=failure_cost, start=start,
         evaluation=evaluation, noise=noise,
     )  # fmt: skip
 
