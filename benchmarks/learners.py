@@ -134,10 +134,24 @@ def run_ours(task: str, learner: str, seed: int, episodes: int, save_to: str | N
     exp = Experiment(config)
     timed = TimedEvaluator(exp.evaluator)
     exp.evaluator = timed
+    # An acceptance-gated learner explores and learns as without its gate, so the learner's own
+    # greedy policy after each episode is the ungated run's: evaluated beside the gated one (untimed).
+    own = getattr(exp.fqi, "exploring_q_values", None)
+    own_costs, own_solved, own_seconds = [], None, 0.0
+
+    def evaluate_own(m: Any) -> None:
+        nonlocal own_solved, own_seconds
+        t = time.perf_counter()
+        result = timed.evaluator(GreedyPolicy(own))
+        own_seconds += time.perf_counter() - t
+        own_costs.append(result.mean_test_cost)
+        if own_solved is None and result.solved:
+            own_solved = m.episode
+
     start = time.perf_counter()
     try:
-        metrics = exp.run()
-        wall = time.perf_counter() - start
+        metrics = exp.run(on_episode=None if own is None else evaluate_own)
+        wall = time.perf_counter() - start - own_seconds
         eval_seconds, eval_calls = timed.seconds, timed.calls
         t = time.perf_counter()
         final = timed.evaluator(GreedyPolicy(exp.fqi))  # once more, to time one evaluation of the final policy
@@ -165,6 +179,9 @@ def run_ours(task: str, learner: str, seed: int, episodes: int, save_to: str | N
             "one_evaluation_wall_s": one_eval, "n_eval_starts": len(final.test_cost),
             "transitions": metrics[-1].transitions,
             "accepted_updates": accepted,
+            "ungated": None if own is None else {  # the learner's own policies: the run without the gate
+                "solved_episode": own_solved, "best_mean_test_cost": min(own_costs), **later_degradation(own_costs),
+                "mean_test_costs": own_costs},
             "curve": [{"episode": m.episode, "interaction_s": m.interaction_seconds, "mean_test_cost": m.mean_test_cost,
                        "success_rate": m.success_rate, "failure_rate": m.failure_rate} for m in metrics],
             "saved_batch": save_to,
@@ -174,8 +191,14 @@ def run_ours(task: str, learner: str, seed: int, episodes: int, save_to: str | N
 
 
 def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
-    """Medians and IQRs over the seeds of one (task, learner)."""
-    return {
+    """Medians and IQRs over the seeds of one (task, learner); for a gated one, its ungated run's too."""
+    own = [r["ungated"] for r in runs if r.get("ungated")]
+    ungated = {} if not own else {"ungated": {
+        "episodes_to_solve": quantiles([u["solved_episode"] for u in own]),
+        "best_mean_test_cost": quantiles([u["best_mean_test_cost"] for u in own]),
+        "max_later_degradation": quantiles([u["max_later_degradation"] for u in own]),
+        "worst_later_degradation": max((u["max_later_degradation"] or 0.0) for u in own)}}  # fmt: skip
+    return {**ungated,
         "seeds": [r["seed"] for r in runs],
         "solved_seeds": sum(r["solved_episode"] is not None for r in runs),
         "episodes_to_solve": quantiles([r["solved_episode"] for r in runs]),
