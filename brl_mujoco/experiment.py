@@ -157,7 +157,10 @@ LEARNERS: dict[str, LearnerConfig] = {
     # The weight init alone moves one update's test cost by more than the 1% later-rise target: from
     # the batch and Q of seeds 0 and 4 after 14 episodes, episode 15's update gave costs of
     # 26.54-31.58 and 27.54-29.49 over 5 init seeds (the run's own and 4 others); each fit the mean
-    # of 3 inits did not narrow it (26.88-29.05 and 27.72-31.13 over 5 draws).
+    # of 3 inits did not narrow it (26.88-29.05 and 27.72-31.13 over 5 draws). Nor did either speed
+    # solving at 10 iterations (seeds 0-2, at most 5 episodes; without: 2, 14, 3): every iteration the
+    # mean of 3 inits, solved at 4, never, 4; temporally extended epsilon-greedy exploration (Dabney et
+    # al. 2021: epsilon 0.1, the random action held for a Zipf(2) number of steps), at 2, never, never.
     # On the stochastic twin (same benchmark): seeds 0-4 solved at episodes 5, 12, never (best 99.3%),
     # 10, 9; best test cost median 27.47; largest later rise median 9%.
     "nfq-qbatch-large-averaged": LearnerConfig("neural", _NFQ_LARGE, "q_batch", hint_to_goal=100, epsilon=0.1,
@@ -188,9 +191,12 @@ LEARNERS: dict[str, LearnerConfig] = {
 # 0% (ungated: median 14%, worst 114%); best test cost 26.54, 31.94, 28.42, 27.31, 27.31 (median
 # 27.31, as ungated); solved at episodes 7, never, 7, 7, 9 (ungated 7, 15, 7, 7, 7); final success
 # 100% on every seed but seed 1. The price is that stall: on seed 1 it kept, from episode 5, a policy
-# reaching X+ from 99.6% of the starts (test cost 31.94) and rejected all 15 updates after it, the
-# one that solved ungated at episode 15 among them. It accepted 13, 3, 9, 6, 12 of the 20 updates,
-# few after episode 13. 677-1078 s a run (ungated seed 4: 379 s). At 10 iterations per episode
+# reaching X+ from 99.6% of the starts (test cost 31.94) and rejected all 15 updates after it. By the
+# test cost itself it was right to, but for two: the learner's own policies cost 84-392 at episodes
+# 6-14 and 32.79-41.64 (X+ from every start) at 15-20, but for 31.10 and 31.27 at episodes 18 and 19,
+# which the model rated 2% and 5% worse than the kept one (the held policy's 4 failures cost it 4.0
+# of its mean; a policy that solves is not always the cheaper). It accepted 13, 3, 9, 6, 12 of the 20
+# updates, few after episode 13. 677-1078 s a run (ungated seed 4: 379 s). At 10 iterations per episode
 # (seeds 0, 1 of a stopped run) it solved at episodes 2 and 14, best 26.70 and 28.61: the ungated
 # 10-iteration run's pace, which the gate cannot beat.
 LEARNERS["nfq-qbatch-gated"] = dataclasses.replace(LEARNERS["nfq-qbatch-large-averaged"],
