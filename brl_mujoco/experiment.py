@@ -152,16 +152,18 @@ LEARNERS: dict[str, LearnerConfig] = {
     # sooner (at episodes 2, 14, 3, 9, 4, and on seeds 5-9 at 8, 4, 3, 6, 2: median 4 over the 10),
     # but less steadily (the worst success after first solving, median 76% against 98%; the largest
     # later rise, median 350% against 14%); at 10 averaging 5 fits, slower (seeds 0-3: episodes 6, 10,
-    # 12, 9); at 10 after each of the first 4 episodes, then 5, at episodes 2, 8, 3, 9, 4 (median 4), neither steady (worst success after
-    # solving, median 83%; largest later rise, median 67%) nor as good (best test cost median 28.00).
+    # 12, 9); at 10 after each of the first 4 episodes, then 5, at episodes 2, 8, 3, 9, 4 (median 4),
+    # neither steady (worst success after solving, median 83%; largest later rise, median 67%) nor as
+    # good (best test cost median 28.00).
     # The weight init alone moves one update's test cost by more than the 1% later-rise target: from
     # the batch and Q of seeds 0 and 4 after 14 episodes, episode 15's update gave costs of
     # 26.54-31.58 and 27.54-29.49 over 5 init seeds (the run's own and 4 others); each fit the mean
-    # of 3 inits did not narrow it (26.88-29.05 and 27.72-31.13 over 5 draws). Nor did any of these speed
-    # solving at 10 iterations (seeds 0-2, at most 5 episodes; without: 2, 14, 3): every iteration the
-    # mean of 3 inits, solved at 4, never, 4; temporally extended epsilon-greedy exploration (Dabney et
-    # al. 2021: epsilon 0.1, the random action held for a Zipf(2) number of steps), at 2, never, never;
-    # each fit warm-started from the last one's weights, at 1, never, never (seed 3 too: never).
+    # of 3 inits did not narrow it (26.88-29.05 and 27.72-31.13 over 5 draws). Nor did any of these
+    # speed solving at 10 iterations (seeds 0-2, at most 5 episodes; without: 2, 14, 3): every
+    # iteration the mean of 3 inits, solved at 4, never, 4; temporally extended epsilon-greedy
+    # exploration (Dabney et al. 2021: epsilon 0.1, the random action held for a Zipf(2) number of
+    # steps), at 2, never, never; each fit warm-started from the last one's weights, at 1, never,
+    # never (seed 3 too: never).
     # On the stochastic twin (same benchmark): seeds 0-4 solved at episodes 5, 12, never (best 99.3%),
     # 10, 9; best test cost median 27.47; largest later rise median 9%.
     "nfq-qbatch-large-averaged": LearnerConfig("neural", _NFQ_LARGE, "q_batch", hint_to_goal=100, epsilon=0.1,
