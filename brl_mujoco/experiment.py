@@ -204,6 +204,26 @@ LEARNERS: dict[str, LearnerConfig] = {
 # 10-iteration run's pace, which the gate cannot beat.
 LEARNERS["nfq-qbatch-gated"] = dataclasses.replace(LEARNERS["nfq-qbatch-large-averaged"],
                                                    acceptance={"model": "gp", "params": {}, "n_starts": 500})  # fmt: skip
+# nfq-qbatch-large-averaged at 10 iterations whose policies, exploring and greedy, plan at decision
+# time: a cross-entropy search over the next 10 decisions (0.5 s; 16 candidates x 2 rounds) in an
+# ensemble model of the batch's transitions, the fitted Q as terminal value (ModelBasedFQI's
+# lookahead). No synthetic transitions: the FQI is NFQ + Q-Batch on the real batch alone; the plans
+# correct its greedy policy where the next half second shows a better way (the left edge's failure,
+# the goal). Scratch runs around Experiment (mountain car, seeds 0-9, at most 4 episodes, stopped
+# once solved, X+ from all 1000 CLS2 starts): solved at episodes 1, 1, never, 2, never, never, 2,
+# never, never, never; the six that did not hovered at 92-99.9% (seed 4 after the random episode:
+# 15 starts lost, 10 of them stuck at the bottom for the 300 steps, 5 off the left edge). So it is
+# bimodal: the only learner here that solves from the random episode alone (seeds 0 and 1; on seed
+# 0 the fitted Q's own greedy policy reaches X+ from none of the first 100 starts), but no surer to
+# solve soon (without the plans, at 10 iterations: 2, 14, 3, 9, 4, 8, 4, 3, 6, 2). Its later
+# episodes are short (36-100 steps: the plans reach the goal) and add little. The plans cost test
+# cost too (solved: 36.4-42.4, against 26.97 at the limit) and evaluation time: 160-300 s for the
+# 1000 starts on one core (a 40 x 2 search, 494 s and 39.45 on seed 1).
+LEARNERS["nfq-qbatch-lookahead"] = dataclasses.replace(
+    LEARNERS["nfq-qbatch-large-averaged"], iterations_per_episode=10,
+    model={"type": "ensemble", "synthetic_ratio": 0,
+           "lookahead": {"horizon": 10, "n_candidates": 16, "n_elites": 4, "n_iterations": 2}},
+)  # fmt: skip
 # Model learning and planning (thesis Alg. 10): Extra-Trees FQI on real transitions plus synthetic
 # ones planned in a per-output GP model (benchmarks/model_based.py compares with model={}).
 _PLAN = {"type": "gp", "planner": "shooting", "synthetic_ratio": 3, "horizon": 40, "tau": 0.5,

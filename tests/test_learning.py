@@ -208,6 +208,26 @@ def test_nfq_qbatch_solves_mountain_car_and_no_later_than_q_learning_on_the_same
 
 
 
+def test_nfq_qbatch_with_lookahead_solves_mountain_car_from_the_random_episode_alone():
+    """nfq-qbatch-lookahead's plans in its ensemble model, after the random episode alone (seed 0),
+    reach X+ from every one of the first 100 CLS2 starts; the greedy policy of the same fitted Q,
+    without the plans, from at most half of them (measured: none; it fails from 91), so the
+    lookahead does it, not the Q alone."""
+    from brl_mujoco.agents import GreedyPolicy
+    from brl_mujoco.evaluate import Evaluator
+
+    exp = Experiment(ExperimentConfig("brl/MountainCar-v0", LEARNERS["nfq-qbatch-lookahead"], episodes=1, seed=0))
+    evaluator = Evaluator("brl/MountainCar-v0", exp.spec.evaluation.start_states[:100])
+    try:
+        exp.run_episode(evaluate=False)
+        planned, fitted = evaluator(GreedyPolicy(exp.fqi)), evaluator(GreedyPolicy(exp.fqi.fqi))
+    finally:
+        exp.close()
+        evaluator.close()
+    assert planned.success_rate == 1.0, planned.summary()
+    assert fitted.success_rate <= 0.5, fitted.summary()
+
+
 def test_extra_trees_fqi_solves_mountain_car():
     """Ernst's Extra-Trees FQI (50 trees, one forest per action) reaches X+ from >= 95% of the
     1000 starts within 12 episodes (seed 0; measured: 98% at episode 11)."""
