@@ -218,7 +218,9 @@ LEARNERS["nfq-qbatch-gated"] = dataclasses.replace(LEARNERS["nfq-qbatch-large-av
 # solve soon (without the plans, at 10 iterations: 2, 14, 3, 9, 4, 8, 4, 3, 6, 2). Its later
 # episodes are short (36-100 steps: the plans reach the goal) and add little. The plans cost test
 # cost too (solved: 36.4-42.4, against 26.97 at the limit) and evaluation time: 160-300 s for the
-# 1000 starts on one core (a 40 x 2 search, 494 s and 39.45 on seed 1).
+# 1000 starts on one core (a 40 x 2 search, 494 s and 39.45 on seed 1). Exploring plans optimistic
+# where the ensemble disagrees (optimism 0.01, as model-based-cartpole's) made the episodes longer
+# but solved none of seeds 2, 4, 7 within 4 episodes either (best 99.7, 99.7, 99.2%).
 LEARNERS["nfq-qbatch-lookahead"] = dataclasses.replace(
     LEARNERS["nfq-qbatch-large-averaged"], iterations_per_episode=10,
     model={"type": "ensemble", "synthetic_ratio": 0,
