@@ -213,7 +213,7 @@ LEARNERS["nfq-qbatch-gated"] = dataclasses.replace(LEARNERS["nfq-qbatch-large-av
 # once solved, X+ from all 1000 CLS2 starts): solved at episodes 1, 1, never, 2, never, never, 2,
 # never, never, never; the six that did not hovered at 92-99.9% (seed 4 after the random episode:
 # 15 starts lost, 10 of them stuck at the bottom for the 300 steps, 5 off the left edge). So it is
-# bimodal: the only learner here that solves from the random episode alone (seeds 0 and 1; on seed
+# bimodal: the one preset measured to solve from the random episode alone (seeds 0 and 1; on seed
 # 0 the fitted Q's own greedy policy reaches X+ from none of the first 100 starts), but no surer to
 # solve soon (without the plans, at 10 iterations: 2, 14, 3, 9, 4, 8, 4, 3, 6, 2). Its later
 # episodes are short (36-100 steps: the plans reach the goal) and add little. The plans cost test

@@ -207,7 +207,6 @@ def test_nfq_qbatch_solves_mountain_car_and_no_later_than_q_learning_on_the_same
     assert solved_q is None or solved_qbatch <= solved_q, (solved_qbatch, solved_q)
 
 
-
 def test_nfq_qbatch_with_lookahead_solves_mountain_car_from_the_random_episode_alone():
     """nfq-qbatch-lookahead's plans in its ensemble model, after the random episode alone (seed 0),
     reach X+ from every one of the first 100 CLS2 starts; the greedy policy of the same fitted Q,
