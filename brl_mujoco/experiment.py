@@ -211,7 +211,7 @@ LEARNERS["nfq-qbatch-gated"] = dataclasses.replace(LEARNERS["nfq-qbatch-large-av
 # correct its greedy policy where the next half second shows a better way (the left edge's failure,
 # the goal). Scratch runs around Experiment (mountain car, seeds 0-9, at most 4 episodes, stopped
 # once solved, X+ from all 1000 CLS2 starts): solved at episodes 1, 1, never, 2, never, never, 2,
-# never, never, never; the six that did not hovered at 92-99.9% (seed 4 after the random episode:
+# never, never, never; the six that did not peaked at 97.5-99.9% (seed 4 after the random episode:
 # 15 starts lost, 10 of them stuck at the bottom for the 300 steps, 5 off the left edge). So it is
 # bimodal: the one preset measured to solve from the random episode alone (seeds 0 and 1; on seed
 # 0 the fitted Q's own greedy policy reaches X+ from none of the first 100 starts), but no surer to
