@@ -220,7 +220,9 @@ LEARNERS["nfq-qbatch-gated"] = dataclasses.replace(LEARNERS["nfq-qbatch-large-av
 # cost too (solved: 36.4-42.4, against 26.97 at the limit) and evaluation time: 160-300 s for the
 # 1000 starts on one core (a 40 x 2 search, 494 s and 39.45 on seed 1). Exploring plans optimistic
 # where the ensemble disagrees (optimism 0.01, as model-based-cartpole's) made the episodes longer
-# but solved none of seeds 2, 4, 7 within 4 episodes either (best 99.7, 99.7, 99.2%).
+# but solved none of seeds 2, 4, 7 within 4 episodes either (best 99.7, 99.7, 99.2%); plans over 20
+# decisions lost fewer starts (seeds 4, 7 at episodes 1-3: 99.0, 99.6, 99.9% and 97.4, 99.0, 98.5%,
+# against 98.5, 98.9, 94.0% and 97.1, 95.6, 97.9%) but solved neither, at twice the evaluation time.
 LEARNERS["nfq-qbatch-lookahead"] = dataclasses.replace(
     LEARNERS["nfq-qbatch-large-averaged"], iterations_per_episode=10,
     model={"type": "ensemble", "synthetic_ratio": 0,
