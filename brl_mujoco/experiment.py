@@ -222,7 +222,8 @@ LEARNERS["nfq-qbatch-gated"] = dataclasses.replace(LEARNERS["nfq-qbatch-large-av
 # where the ensemble disagrees (optimism 0.01, as model-based-cartpole's) made the episodes longer
 # but solved none of seeds 2, 4, 7 within 4 episodes either (best 99.7, 99.7, 99.2%); plans over 20
 # decisions lost fewer starts (seeds 4, 7 at episodes 1-3: 99.0, 99.6, 99.9% and 97.4, 99.0, 98.5%,
-# against 98.5, 98.9, 94.0% and 97.1, 95.6, 97.9%) but solved neither, at twice the evaluation time.
+# against 98.5, 98.9, 94.0% and 97.1, 95.6, 97.9%) but solved neither (seed 4: 927 s for the 3
+# episodes, against 852 s).
 LEARNERS["nfq-qbatch-lookahead"] = dataclasses.replace(
     LEARNERS["nfq-qbatch-large-averaged"], iterations_per_episode=10,
     model={"type": "ensemble", "synthetic_ratio": 0,
