@@ -211,15 +211,15 @@ LEARNERS["nfq-qbatch-gated"] = dataclasses.replace(LEARNERS["nfq-qbatch-large-av
 # correct its greedy policy where the next half second shows a better way (the left edge's failure,
 # the goal). Scratch runs around Experiment (mountain car, seeds 0-9, at most 4 episodes, stopped
 # once solved, X+ from all 1000 CLS2 starts): solved at episodes 1, 1, never, 2, never, never, 2,
-# never, never, never; the six that did not peaked at 97.5-99.9% (seed 4 after the random episode:
-# 15 starts lost, 10 of them stuck at the bottom for the 300 steps, 5 off the left edge). So it is
+# never, never, never; the six that did not solve peaked at 97.5-99.9% (seed 4 after the random
+# episode: 15 starts lost, 10 of them still short of X+ after 300 steps, 5 off the left edge). So it is
 # bimodal: the one preset measured to solve from the random episode alone (seeds 0 and 1; on seed
 # 0 the fitted Q's own greedy policy reaches X+ from none of the first 100 starts), but no surer to
 # solve soon (without the plans, at 10 iterations: 2, 14, 3, 9, 4, 8, 4, 3, 6, 2). Its later
-# episodes are short (36-100 steps: the plans reach the goal) and add little. The plans cost test
-# cost too (solved: 36.4-42.4, against 26.97 at the limit) and time: an episode, its update and the
-# evaluation of the 1000 starts took a median 204 s on one core (153-792 s; a 40 x 2 search, 494 s
-# and 39.45 on seed 1's first). Exploring plans optimistic
+# episodes are mostly short (17 of 20 took 32-100 steps: the plans reach the goal) and add little.
+# The plans cost test cost too (solved: 36.4-42.4, against 26.97 at the limit) and time: an
+# episode, its update and the evaluation of the 1000 starts took a median 204 s on one core
+# (153-792 s; a 40 x 2 search, 494 s and 39.45 on seed 1's first). Exploring plans optimistic
 # where the ensemble disagrees (optimism 0.01, as model-based-cartpole's) made the episodes longer
 # but solved none of seeds 2, 4, 7 within 4 episodes either (best 99.7, 99.7, 99.2%); plans over 20
 # decisions lost fewer starts (seeds 4, 7 at episodes 1-3: 99.0, 99.6, 99.9% and 97.4, 99.0, 98.5%,
