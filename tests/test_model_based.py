@@ -96,6 +96,46 @@ def test_lookahead_q_plans_from_each_first_action() -> None:
     np.testing.assert_allclose(q[0], [0.01 * (1 + gamma) + gamma**2 * 1.0, 0.01 * (1 + gamma) + gamma**2 * 0.8])
 
 
+class SplitModel:
+    """Two 1-D "members" that disagree about action 1 (+0.6 or -0.6); both take action 0 to s - 0.05."""
+
+    n_members = 2
+
+    def predict_member(self, obs, actions, member):
+        right = np.where(member == 0, 0.6, -0.6)
+        return obs + np.where(actions == 1, right, -0.05)[:, None]
+
+    def predict(self, obs, actions):
+        both = [self.predict_member(obs, actions, np.full(len(obs), k)) for k in range(2)]
+        return np.mean(both, axis=0), np.std(both, axis=0)
+
+    def normalized_std(self, std):
+        return std.max(axis=1)
+
+
+def goal_or_fall(states):
+    """Goal s >= 1 (cost 0), failure s <= 0 (cost 2), both terminal; 0.01 a step between."""
+    goal, fall = states[:, 0] >= 1.0, states[:, 0] <= 0.0
+    return np.where(goal, 0.0, np.where(fall, 2.0, 0.01)), goal | fall
+
+
+def test_particles_score_a_plan_in_every_member_not_in_their_mean() -> None:
+    """From s = 0.5, action 1 reaches the goal in one member and falls in the other; its mean goes nowhere."""
+    kwargs = {"horizon": 1, "n_candidates": 1, "n_elites": 1, "gamma": 0.9, "value": lambda s: 1 - s[:, 0],
+              "tau": np.inf}  # fmt: skip
+    obs = np.array([[0.5]])
+    mean = lookahead_q(SplitModel(), obs, 2, goal_or_fall, np.random.default_rng(0), **kwargs)
+    # In the mean model action 1 stays at 0.5 (0.01 + 0.9 V(0.5)), action 0 goes to 0.45: 1 looks better.
+    np.testing.assert_allclose(mean[0], [0.01 + 0.9 * 0.55, 0.01 + 0.9 * 0.5])
+    particles = lookahead_q(SplitModel(), obs, 2, goal_or_fall, np.random.default_rng(0), particles=True, **kwargs)
+    # Per member, action 1 ends in the goal (0) or the fall (2): a mean of 1, so action 0 is the plan.
+    np.testing.assert_allclose(particles[0], [0.01 + 0.9 * 0.55, 1.0])
+    with pytest.raises(ValueError, match="tau=inf and optimism=0"):
+        simulate(SplitModel(), obs, np.array([[1]]), goal_or_fall, members=np.array([0]))
+    with pytest.raises(TypeError, match="predict_member"):
+        simulate(LineModel(), obs, np.array([[1]]), goal_at_one, tau=np.inf, members=np.array([0]))
+
+
 def _wrapped_trees(**kwargs) -> tuple[ModelBasedFQI, Batch]:
     from sklearn.ensemble import ExtraTreesRegressor
 

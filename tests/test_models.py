@@ -118,3 +118,19 @@ def test_invalid_inputs() -> None:
         model.fit(np.zeros((3, 2)), np.zeros(3), np.zeros((3, 2)))
     with pytest.raises(ValueError, match="shape"):
         model.fit(np.zeros((3, 2)), np.zeros(3, np.int64), np.zeros((3, 3)))
+
+
+def test_ensemble_members_predict_alone_and_average_to_the_mean() -> None:
+    test = _data("brl/MountainCar-v0")[3]
+    model = _fitted("brl/MountainCar-v0", "ensemble")
+    obs, actions = test.obs[:50].astype(float), test.action[:50]
+    mean, std = model.predict(obs, actions)
+    each = np.stack([model.predict_member(obs, actions, np.full(50, k)) for k in range(model.n_members)])
+    np.testing.assert_allclose(each.mean(axis=0), mean, atol=1e-9)
+    np.testing.assert_allclose(each.std(axis=0, ddof=1), std, atol=1e-9)
+    # Rows in any order and any mix of members: row i is member[i]'s own prediction.
+    member = np.random.default_rng(0).integers(0, model.n_members, 50)
+    np.testing.assert_allclose(model.predict_member(obs, actions, member), each[member, np.arange(50)], atol=1e-12)
+    for bad in (np.full(50, model.n_members), np.zeros(49, np.int64), np.zeros(50)):
+        with pytest.raises(ValueError, match="member"):
+            model.predict_member(obs, actions, bad)

@@ -111,6 +111,34 @@ class EnsembleTransitionModel(DeltaModel):
             out = self._forward(torch.tensor(x, dtype=torch.float32)).numpy().astype(np.float64)
         return out.mean(axis=0), out.std(axis=0, ddof=1)
 
+    def predict_member(self, obs: Any, actions: Any, member: Any) -> np.ndarray:
+        """Next states (m, d), row i predicted by member ``member[i]`` alone (not the ensemble mean).
+
+        What trajectory sampling needs (`brl_mujoco.learn.planners.simulate`'s ``members``): a
+        path that follows one member throughout is one plausible model of the dynamics. Each row
+        runs through its own member only, so m rows cost about what m / n_members mean predictions do.
+        """
+        obs, actions = self._check(obs, actions)
+        member = np.asarray(member)
+        if member.shape != actions.shape or member.dtype.kind not in "iu":
+            raise ValueError(f"member must be integers, one per row ({len(obs)}), got {member.dtype} {member.shape}")
+        if member.size and (member.min() < 0 or member.max() >= self.n_members):
+            raise ValueError(f"member indices must lie in 0..{self.n_members - 1}")
+        if len(obs) == 0:
+            return np.zeros_like(obs)
+        x = self.encode(obs, actions)
+        # Group rows by member into a (members, rows, inputs) block padded to the largest group.
+        order = np.argsort(member, kind="stable")
+        counts = np.bincount(member, minlength=self.n_members)
+        slot = np.arange(len(order)) - np.repeat(np.cumsum(counts) - counts, counts)
+        block = np.zeros((self.n_members, counts.max(), x.shape[1]), dtype=np.float32)
+        block[member[order], slot] = x[order]
+        with _threads(self.n_threads), torch.no_grad():
+            out = self._forward(torch.from_numpy(block)).numpy().astype(np.float64)
+        z = np.empty((len(obs), out.shape[2]))
+        z[order] = out[member[order], slot]
+        return self._next(obs, z, np.zeros_like(z))[0]
+
 
 class _threads:
     """Temporarily set torch's intra-op thread count (process-wide), then restore it."""

@@ -28,7 +28,7 @@ from brl_mujoco.validation import check_integer, check_number
 __all__ = ["MODELS", "ModelBasedFQI", "make_transition_model"]
 
 MODELS = ("gp", "ensemble")
-SEARCH_KEYS = {"horizon", "n_candidates", "n_elites", "n_iterations", "smoothing", "tau"}
+SEARCH_KEYS = {"horizon", "n_candidates", "n_elites", "n_iterations", "smoothing", "tau", "particles"}
 LOOKAHEAD_KEYS = SEARCH_KEYS | {"optimism", "greedy"}
 
 
@@ -65,8 +65,9 @@ class ModelBasedFQI:
         lookahead: None: policies act on the fitted Q. A dict: they act on Q-values planned at
             decision time in the fitted model (`planners.lookahead_q`, the fitted Q as terminal
             value), with these keyword arguments (``horizon``, ``n_candidates``, ``n_elites``,
-            ``n_iterations``, ``smoothing``, ``tau``, ``optimism``); rollouts stop only at the
-            observation box unless ``tau`` is given. ``optimism`` (default 0) applies to the
+            ``n_iterations``, ``smoothing``, ``tau``, ``optimism``, ``particles``); rollouts stop
+            only at the observation box unless ``tau`` is given. ``particles`` (an ensemble
+            model) scores each plan by its mean over the members' own rollouts, not in their mean. ``optimism`` (default 0) applies to the
             exploring plans only (`exploring_q_values`; `planners` module docstring): they are
             drawn to where the model is unsure, while the greedy, evaluated plans are not.
             ``greedy``, a dict of the search keys above, overrides them for the greedy plans only

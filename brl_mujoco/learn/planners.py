@@ -31,6 +31,9 @@ Planners:
 
 `lookahead_q` plans at decision time instead: the same search, once per first action, gives
 Q-values a policy can act on (model-predictive control with the fitted value as terminal cost).
+Its ``particles`` option scores a sequence in each ensemble member alone and averages
+(trajectory sampling, Chua et al. 2018, PETS): in the members' mean, a path that one member
+sends off a cliff and another to the goal looks like a safe middle way.
 """
 
 from __future__ import annotations
@@ -97,11 +100,14 @@ class Rollouts:
 
 
 def simulate(model: Any, starts: np.ndarray, actions: np.ndarray, outcome: Outcome, *, tau: float = 0.5,
-             low: np.ndarray | None = None, high: np.ndarray | None = None, optimism: float = 0.0) -> Rollouts:  # fmt: skip
+             low: np.ndarray | None = None, high: np.ndarray | None = None, optimism: float = 0.0,
+             members: np.ndarray | None = None) -> Rollouts:  # fmt: skip
     """Roll `model` forward from `starts` (m, d) under the action sequences `actions` (m, H).
 
     Stopping rules and `optimism` are in the module docstring; all m paths advance together
-    (one batched model call per step).
+    (one batched model call per step). With `members` (m,) ints, path i follows ensemble member
+    ``members[i]`` alone (the model's ``predict_member``: trajectory sampling, as PETS does);
+    the ensemble's spread is then not computed, so `tau` must be infinite and `optimism` 0.
     """
     starts = np.asarray(starts, dtype=float)
     actions = np.asarray(actions, dtype=np.int64)
@@ -111,6 +117,12 @@ def simulate(model: Any, starts: np.ndarray, actions: np.ndarray, outcome: Outco
     if not (isinstance(tau, int | float) and tau > 0):
         raise ValueError(f"tau must be a positive number, got {tau!r}")
     check_number(optimism, "optimism")
+    if members is not None:
+        if not hasattr(model, "predict_member"):
+            raise TypeError(f"members needs an ensemble model with predict_member, got {type(model).__name__}")
+        if np.isfinite(tau) or optimism:
+            raise ValueError("members (trajectory sampling) has no ensemble spread: use tau=inf and optimism=0")
+        members = np.asarray(members)
     states = np.zeros((m, h + 1, starts.shape[1]))
     states[:, 0] = starts
     cost = np.zeros((m, h))
@@ -121,8 +133,11 @@ def simulate(model: Any, starts: np.ndarray, actions: np.ndarray, outcome: Outco
         rows = np.flatnonzero(alive)
         if len(rows) == 0:
             break
-        mean, std = model.predict(states[rows, t], actions[rows, t])
-        novelty = model.normalized_std(std)
+        if members is None:
+            mean, std = model.predict(states[rows, t], actions[rows, t])
+            novelty = model.normalized_std(std)
+        else:
+            mean, novelty = model.predict_member(states[rows, t], actions[rows, t], members[rows]), np.zeros(len(rows))
         ok = (novelty <= tau) & np.all(np.isfinite(mean), axis=1)
         c, term = outcome(mean)
         c, term = np.asarray(c, dtype=float), np.asarray(term, dtype=bool)
@@ -166,10 +181,12 @@ def random_shooting(model: Any, starts: np.ndarray, n_actions: int, outcome: Out
 def _cem_search(model: Any, starts: np.ndarray, n_actions: int, outcome: Outcome, rng: np.random.Generator, *,
                 first: np.ndarray | None = None, horizon: int = 10, n_candidates: int = 16, n_elites: int = 4,
                 n_iterations: int = 3, smoothing: float = 0.2, gamma: float = 0.95, value: ValueFunction | None = None,
-                **stop: Any) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
+                particles: bool = False, **stop: Any) -> tuple[np.ndarray, np.ndarray]:  # fmt: skip
     """The cross-entropy method's best sequence per start and its score: ``(actions (m, H), score (m,))``.
 
-    `first` (m,) pins each start's first action (its distribution stays one-hot).
+    `first` (m,) pins each start's first action (its distribution stays one-hot). With
+    `particles`, a sequence's score is its mean over the model's ensemble members, each
+    rolled out alone (`simulate`'s ``members``), instead of its score in the members' mean.
     """
     for name, n in (("horizon", horizon), ("n_candidates", n_candidates), ("n_iterations", n_iterations)):
         check_integer(n, name)
@@ -187,8 +204,14 @@ def _cem_search(model: Any, starts: np.ndarray, n_actions: int, outcome: Outcome
         u = rng.random((m, n_candidates, horizon, 1))
         actions = (u > np.cumsum(probs, axis=2)[:, None]).sum(axis=3).clip(max=n_actions - 1)
         flat = actions.reshape(m * n_candidates, horizon)
-        paths = simulate(model, np.repeat(starts, n_candidates, axis=0), flat, outcome, **stop)
-        score = paths.returns(gamma, value).reshape(m, n_candidates)
+        if particles:
+            k = model.n_members
+            paths = simulate(model, np.repeat(starts, n_candidates * k, axis=0), np.repeat(flat, k, axis=0), outcome,
+                             members=np.tile(np.arange(k), m * n_candidates), **stop)  # fmt: skip
+            score = paths.returns(gamma, value).reshape(m, n_candidates, k).mean(axis=2)
+        else:
+            paths = simulate(model, np.repeat(starts, n_candidates, axis=0), flat, outcome, **stop)
+            score = paths.returns(gamma, value).reshape(m, n_candidates)
         order = np.argsort(score, axis=1)
         better = score[np.arange(m), order[:, 0]] < best_score
         best_score[better] = score[np.arange(m), order[:, 0]][better]
@@ -212,21 +235,23 @@ def cem(model: Any, starts: np.ndarray, n_actions: int, outcome: Outcome, rng: n
 def lookahead_q(model: Any, obs: np.ndarray, n_actions: int, outcome: Outcome, rng: np.random.Generator, *,
                 horizon: int = 15, n_candidates: int = 40, n_elites: int = 5, n_iterations: int = 2,
                 smoothing: float = 0.2, gamma: float = 0.95, value: ValueFunction | None = None,
-                **stop: Any) -> np.ndarray:  # fmt: skip
+                particles: bool = False, **stop: Any) -> np.ndarray:  # fmt: skip
     """Q-values by planning at decision time: ``(m, n_actions)`` for observations ``(m, d)``.
 
     Q(s, a) is the lowest score (discounted cost plus ``gamma^k V(s_k)`` where a path stopped,
     `Rollouts.returns`) that the cross-entropy method finds over `horizon`-step sequences
     starting with a, from s, in `model`. A greedy policy over it is model-predictive control
     with the fitted value as its terminal cost (Lowrey et al. 2019, POLO; Hansen et al. 2022,
-    TD-MPC); any policy of `brl_mujoco.agents` can explore over it.
+    TD-MPC); any policy of `brl_mujoco.agents` can explore over it. With `particles` (an
+    ensemble model), a sequence scores its mean over the members' own rollouts (PETS's
+    trajectory sampling, Chua et al. 2018), so a plan that fails in one member pays for it.
     """
     obs = np.asarray(obs, dtype=float)
     starts = np.repeat(obs, n_actions, axis=0)
     first = np.tile(np.arange(n_actions), len(obs))
     _, score = _cem_search(model, starts, n_actions, outcome, rng, first=first, horizon=horizon,
                            n_candidates=n_candidates, n_elites=n_elites, n_iterations=n_iterations,
-                           smoothing=smoothing, gamma=gamma, value=value, **stop)  # fmt: skip
+                           smoothing=smoothing, gamma=gamma, value=value, particles=particles, **stop)  # fmt: skip
     return score.reshape(len(obs), n_actions)
 
 
