@@ -207,28 +207,30 @@ LEARNERS["nfq-qbatch-gated"] = dataclasses.replace(LEARNERS["nfq-qbatch-large-av
 # nfq-qbatch-large-averaged at 10 iterations whose policies, exploring and greedy, plan at decision
 # time: a cross-entropy search over the next 10 decisions (0.5 s; 16 candidates x 2 rounds) in an
 # ensemble model of the batch's transitions, the fitted Q as terminal value (ModelBasedFQI's
-# lookahead). No synthetic transitions: the FQI is NFQ + Q-Batch on the real batch alone; the plans
-# correct its greedy policy where the next half second shows a better way (the left edge's failure,
-# the goal). Scratch runs around Experiment (mountain car, seeds 0-9, at most 4 episodes, stopped
-# once solved, X+ from all 1000 CLS2 starts): solved at episodes 1, 1, never, 2, never, never, 2,
-# never, never, never; the six that did not solve peaked at 97.5-99.9% (seed 4 after the random
-# episode: 15 starts lost, 10 of them still short of X+ after 300 steps, 5 off the left edge). So it is
-# bimodal: the one preset measured to solve from the random episode alone (seeds 0 and 1; on seed
-# 0 the fitted Q's own greedy policy reaches X+ from none of the first 100 starts), but no surer to
-# solve soon (without the plans, at 10 iterations: 2, 14, 3, 9, 4, 8, 4, 3, 6, 2). Its later
-# episodes are mostly short (17 of 20 took 32-100 steps: the plans reach the goal) and add little.
-# The plans cost test cost too (solved: 36.4-42.4, against 26.97 at the limit) and time: an
-# episode, its update and the evaluation of the 1000 starts took a median 204 s on one core
-# (153-792 s; a 40 x 2 search, 494 s and 39.45 on seed 1's first). Exploring plans optimistic
-# where the ensemble disagrees (optimism 0.01, as model-based-cartpole's) made the episodes longer
-# but solved none of seeds 2, 4, 7 within 4 episodes either (best 99.7, 99.7, 99.2%); plans over 20
-# decisions lost fewer starts (seeds 4, 7 at episodes 1-3: 99.0, 99.6, 99.9% and 97.4, 99.0, 98.5%,
-# against 98.5, 98.9, 94.0% and 97.1, 95.6, 97.9%) but solved neither (seed 4: 927 s for the 3
-# episodes, against 852 s).
+# lookahead), each candidate scored by its mean over the 5 members' own rollouts (particles: PETS's
+# trajectory sampling). No synthetic transitions: the FQI is NFQ + Q-Batch on the real batch alone;
+# the plans correct its greedy policy where the next half second shows a better way (the left
+# edge's failure, the goal). Scratch runs around Experiment (mountain car, seeds 0-9, at most 3
+# episodes, stopped once solved, X+ from all 1000 CLS2 starts): solved at episodes 1, 1, 1, 1,
+# 2, never, (seed 6 not yet measured), 1, 1, 1: median 1 (the same FQI without plans, at 10
+# iterations: 2, 14, 3, 9, 4, 8, 4, 3, 6, 2); seed 5 reached 99.4% at its first episode, then 61.3%
+# and 75.7%. Why particles: scored in the members' mean (a session before, at most 4
+# episodes) it solved at 1, 1, never, 2, never, never, 2, never, never, never, its lost starts off
+# the left edge: to climb to X+ the car must swing up the left hill and turn before its edge, and
+# where the members disagree about that turn their mean is a safe-looking middle way. With the true
+# equations as the model, seed 7's fitted Q after the random episode and the same search reached
+# X+ from all 1000 starts (in the mean model 97.1%, 29 off the edge; with particles 100%), so the
+# model, not the search or the Q, lost them; a GP model with lower held-out error lost 53. The plans
+# cost test cost (solved: 34.98-63.58, against 26.97 at the limit) and time: an episode, its update
+# and the evaluation of the 1000 starts took a median 429 s on one core (296-1410 s over the 12
+# measured, the longest seed 5's 61%; some shared the 2 cores with a third process; in the mean
+# model a median 204 s), seed 7's first evaluation by itself 359 s (in the mean model 146 s). In the
+# mean model, optimistic exploring plans (optimism 0.01, as model-based-cartpole's) and 20-decision
+# plans did not solve seeds 2, 4, 7 within 3-4 episodes.
 LEARNERS["nfq-qbatch-lookahead"] = dataclasses.replace(
     LEARNERS["nfq-qbatch-large-averaged"], iterations_per_episode=10,
     model={"type": "ensemble", "synthetic_ratio": 0,
-           "lookahead": {"horizon": 10, "n_candidates": 16, "n_elites": 4, "n_iterations": 2}},
+           "lookahead": {"horizon": 10, "n_candidates": 16, "n_elites": 4, "n_iterations": 2, "particles": True}},
 )  # fmt: skip
 # Model learning and planning (thesis Alg. 10): Extra-Trees FQI on real transitions plus synthetic
 # ones planned in a per-output GP model (benchmarks/model_based.py compares with model={}).
