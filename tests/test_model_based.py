@@ -200,6 +200,11 @@ def test_a_lookahead_learner_acts_on_plans_in_its_model() -> None:
     np.testing.assert_array_equal(mb.q_values(obs), mb.q_values(obs))
     with pytest.raises(ValueError, match="lookahead must be None or a dict with keys from"):
         _wrapped_trees(lookahead={"depth": 3})
+    # Particles need an ensemble's members; the GP model has none.
+    with pytest.raises(ValueError, match="particles needs an ensemble model"):
+        _wrapped_trees(lookahead={"greedy": {"particles": True}})
+    with pytest.raises(TypeError, match="particles must be True or False, got 'yes'"):
+        _wrapped_trees(lookahead={"particles": "yes"})
     mb.lookahead = {"horizon": 0}
     with pytest.raises(ValueError, match="horizon must be an integer >= 1, got 0"):
         mb.q_values(obs)

@@ -66,9 +66,9 @@ class ModelBasedFQI:
             decision time in the fitted model (`planners.lookahead_q`, the fitted Q as terminal
             value), with these keyword arguments (``horizon``, ``n_candidates``, ``n_elites``,
             ``n_iterations``, ``smoothing``, ``tau``, ``optimism``, ``particles``); rollouts stop
-            only at the observation box unless ``tau`` is given. ``particles`` (an ensemble
-            model) scores each plan by its mean over the members' own rollouts, not in their mean. ``optimism`` (default 0) applies to the
-            exploring plans only (`exploring_q_values`; `planners` module docstring): they are
+            only at the observation box unless ``tau`` is given. ``particles`` (True or False;
+            an ensemble model) scores each plan by its mean over the members' own rollouts, not
+            in the members' mean. ``optimism`` (default 0) applies to the exploring plans only (`exploring_q_values`; `planners` module docstring): they are
             drawn to where the model is unsure, while the greedy, evaluated plans are not.
             ``greedy``, a dict of the search keys above, overrides them for the greedy plans only
             (`q_values`: evaluation and the saved policy), so a larger search where it pays
@@ -102,6 +102,12 @@ class ModelBasedFQI:
         greedy = (lookahead or {}).get("greedy", {})
         if not isinstance(greedy, dict) or set(greedy) - SEARCH_KEYS:
             raise ValueError(f"lookahead greedy must be a dict with keys from {sorted(SEARCH_KEYS)}, got {greedy!r}")
+        for search in (lookahead or {}, greedy):
+            if not isinstance(search.get("particles", False), bool):
+                raise TypeError(f"lookahead particles must be True or False, got {search['particles']!r}")
+            if search.get("particles") and not hasattr(model, "predict_member"):
+                raise ValueError(f"lookahead particles needs an ensemble model (predict_member), got "
+                                 f"{type(model).__name__}")  # fmt: skip
         if lookahead is not None and not fqi.minimize:
             raise ValueError("lookahead plans on the task's costs: it needs an FQI with objective='cost'")
         self.fqi = fqi

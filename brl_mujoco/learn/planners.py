@@ -205,7 +205,9 @@ def _cem_search(model: Any, starts: np.ndarray, n_actions: int, outcome: Outcome
         actions = (u > np.cumsum(probs, axis=2)[:, None]).sum(axis=3).clip(max=n_actions - 1)
         flat = actions.reshape(m * n_candidates, horizon)
         if particles:
-            k = model.n_members
+            k = getattr(model, "n_members", None)
+            if k is None:
+                raise TypeError(f"particles needs an ensemble model (n_members, predict_member), got {type(model).__name__}")
             paths = simulate(model, np.repeat(starts, n_candidates * k, axis=0), np.repeat(flat, k, axis=0), outcome,
                              members=np.tile(np.arange(k), m * n_candidates), **stop)  # fmt: skip
             score = paths.returns(gamma, value).reshape(m, n_candidates, k).mean(axis=2)
