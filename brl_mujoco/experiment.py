@@ -217,11 +217,10 @@ LEARNERS["nfq-qbatch-gated"] = dataclasses.replace(LEARNERS["nfq-qbatch-large-av
 # scored in the members' mean (a session before, at most 4 episodes) it solved at 1, 1, never, 2,
 # never, never, 2, never, never, never (seed 7's lost starts all off the left edge): to climb to
 # X+ the car must swing up the left hill and turn before its edge, and where the members disagree
-# about that turn their mean is a safe-looking middle way. With the true
-# equations as the model, seed 7's fitted Q after the random episode and the same search reached
-# X+ from all 1000 starts (in the mean model 97.1%, 29 off the edge; with particles 100%), so the
-# model, not the search or the Q, lost them; a GP model, its one-step error there lower, lost 53. The plans
-# cost test cost (solved: 34.98-63.58, against 26.97 at the limit) and time: an episode, its update
+# about that turn their mean is a safe-looking middle way. With the true equations as the model,
+# seed 7's fitted Q after the random episode and the same search reached X+ from all 1000 starts
+# (in the mean model 97.1%, 29 off the edge; with particles 100%), so the model, not the search or
+# the Q, lost them; a GP model, its one-step error there lower, lost 53. The plans cost test cost (solved: 34.98-63.58, against 26.97 at the limit) and time: an episode, its update
 # and the evaluation of the 1000 starts took a median 429 s on one core (296-1410 s over the 14
 # measured, the longest seed 5's 61%; some shared the 2 cores with a third process; in the mean
 # model a median 204 s), seed 7's first evaluation by itself 359 s (in the mean model 146 s). In the

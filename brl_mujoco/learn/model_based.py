@@ -68,11 +68,12 @@ class ModelBasedFQI:
             ``n_iterations``, ``smoothing``, ``tau``, ``optimism``, ``particles``); rollouts stop
             only at the observation box unless ``tau`` is given. ``particles`` (True or False;
             an ensemble model) scores each plan by its mean over the members' own rollouts, not
-            in the members' mean. ``optimism`` (default 0) applies to the exploring plans only (`exploring_q_values`; `planners` module docstring): they are
-            drawn to where the model is unsure, while the greedy, evaluated plans are not.
-            ``greedy``, a dict of the search keys above, overrides them for the greedy plans only
-            (`q_values`: evaluation and the saved policy), so a larger search where it pays
-            leaves the exploring plans, and so the batch, as they were. FQI's targets and the
+            in the members' mean. ``optimism`` (default 0) applies to the exploring plans only
+            (`exploring_q_values`; `planners` module docstring): they are drawn to where the
+            model is unsure, while the greedy, evaluated plans are not. ``greedy``, a dict of
+            the search keys above, overrides them for the greedy plans only (`q_values`:
+            evaluation and the saved policy), so a larger search where it pays leaves the
+            exploring plans, and so the batch, as they were. FQI's targets and the
             synthetic planning still use the fitted Q.
         random_state: seed of the planner's generator (start states, action sequences); with
             `lookahead`, the decision-time plans are reseeded from it and the update count, so

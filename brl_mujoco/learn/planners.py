@@ -178,6 +178,13 @@ def random_shooting(model: Any, starts: np.ndarray, n_actions: int, outcome: Out
     return paths.to_batch(best)
 
 
+def _ensemble_size(model: Any) -> int:
+    """The ensemble size of a model that can roll out one member alone (`simulate`'s ``members``)."""
+    if not (hasattr(model, "predict_member") and hasattr(model, "n_members")):
+        raise TypeError(f"particles needs an ensemble model (n_members, predict_member), got {type(model).__name__}")
+    return int(model.n_members)
+
+
 def _cem_search(model: Any, starts: np.ndarray, n_actions: int, outcome: Outcome, rng: np.random.Generator, *,
                 first: np.ndarray | None = None, horizon: int = 10, n_candidates: int = 16, n_elites: int = 4,
                 n_iterations: int = 3, smoothing: float = 0.2, gamma: float = 0.95, value: ValueFunction | None = None,
@@ -204,16 +211,11 @@ def _cem_search(model: Any, starts: np.ndarray, n_actions: int, outcome: Outcome
         u = rng.random((m, n_candidates, horizon, 1))
         actions = (u > np.cumsum(probs, axis=2)[:, None]).sum(axis=3).clip(max=n_actions - 1)
         flat = actions.reshape(m * n_candidates, horizon)
-        if particles:
-            k = getattr(model, "n_members", None)
-            if k is None:
-                raise TypeError(f"particles needs an ensemble model (n_members, predict_member), got {type(model).__name__}")
-            paths = simulate(model, np.repeat(starts, n_candidates * k, axis=0), np.repeat(flat, k, axis=0), outcome,
-                             members=np.tile(np.arange(k), m * n_candidates), **stop)  # fmt: skip
-            score = paths.returns(gamma, value).reshape(m, n_candidates, k).mean(axis=2)
-        else:
-            paths = simulate(model, np.repeat(starts, n_candidates, axis=0), flat, outcome, **stop)
-            score = paths.returns(gamma, value).reshape(m, n_candidates)
+        # With particles each candidate runs once per member (k paths), else once in the members' mean.
+        k = _ensemble_size(model) if particles else 1
+        paths = simulate(model, np.repeat(starts, n_candidates * k, axis=0), np.repeat(flat, k, axis=0), outcome,
+                         members=np.tile(np.arange(k), m * n_candidates) if particles else None, **stop)  # fmt: skip
+        score = paths.returns(gamma, value).reshape(m, n_candidates, k).mean(axis=2)
         order = np.argsort(score, axis=1)
         better = score[np.arange(m), order[:, 0]] < best_score
         best_score[better] = score[np.arange(m), order[:, 0]][better]
