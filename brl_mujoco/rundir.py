@@ -135,11 +135,12 @@ def best_q_function(exp: Experiment) -> FittedQIteration | None:
     """The best policy's Q-function from `exp`'s in-memory snapshot, or None where there is none.
 
     A shallow copy of the (inner, for a model-based learner) `FittedQIteration` with the snapshot's
-    regressors: the live learner is not touched. None too for a learner whose policy plans in its
-    model (``lookahead``): the regressors alone are not that policy (replay the saved best one).
+    regressors: the live learner is not touched. None too for a learner whose greedy policy plans in
+    its model (`ModelBasedFQI.greedy_plans`): the regressors alone are not that policy (replay the
+    saved best one).
     """
     base = exp.fqi if isinstance(exp.fqi, FittedQIteration) else getattr(exp.fqi, "fqi", None)
-    if exp.best_state is None or not isinstance(base, FittedQIteration) or getattr(exp.fqi, "lookahead", None):
+    if exp.best_state is None or not isinstance(base, FittedQIteration) or getattr(exp.fqi, "greedy_plans", False):
         return None
     q = copy.copy(base)
     q.regressors_ = exp.best_state

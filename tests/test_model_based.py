@@ -195,6 +195,25 @@ def test_a_lookahead_learner_acts_on_plans_in_its_model() -> None:
     assert not np.allclose(six_step, explore)  # so the line above tells the searches apart
     with pytest.raises(ValueError, match="lookahead greedy must be a dict with keys from"):
         _wrapped_trees(lookahead={"greedy": {"optimism": 0.1}})
+    # `policies` names the policies that plan; the other acts on the fitted Q.
+    mb.lookahead = six
+    six_greedy = mb.q_values(obs)
+    fitted = mb.fqi.q_values(obs)
+    mb.lookahead = {**six, "policies": "greedy"}
+    np.testing.assert_array_equal(mb.q_values(obs), six_greedy)
+    np.testing.assert_array_equal(mb.exploring_q_values(obs), fitted)
+    assert mb.greedy_plans  # so a saved policy is replayed with its model, not read off the regressors
+    mb.lookahead = {**six, "policies": "exploring"}
+    assert not mb.greedy_plans
+    np.testing.assert_array_equal(mb.q_values(obs), fitted)
+    np.testing.assert_array_equal(mb.exploring_q_values(obs), six_step)
+    assert not np.allclose(six_greedy, fitted)  # so the lines above tell plans from the fitted Q
+    with pytest.raises(ValueError, match=r"policies must be one of \['both', 'greedy', 'exploring'\], got 'all'"):
+        _wrapped_trees(lookahead={"policies": "all"})
+    with pytest.raises(ValueError, match="optimism shapes the exploring plans; with policies 'greedy' there are none"):
+        _wrapped_trees(lookahead={"policies": "greedy", "optimism": 0.01})
+    with pytest.raises(ValueError, match="greedy sets the greedy plans' search; with policies 'exploring' there are"):
+        _wrapped_trees(lookahead={"policies": "exploring", "greedy": {"horizon": 3}})
     # Longer plans are stochastic searches, but reseeded per update: the same observations, the same Q.
     mb.lookahead = {"horizon": 6, "n_candidates": 8}
     np.testing.assert_array_equal(mb.q_values(obs), mb.q_values(obs))

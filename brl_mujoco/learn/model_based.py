@@ -29,7 +29,8 @@ __all__ = ["MODELS", "ModelBasedFQI", "make_transition_model"]
 
 MODELS = ("gp", "ensemble")
 SEARCH_KEYS = {"horizon", "n_candidates", "n_elites", "n_iterations", "smoothing", "tau", "particles"}
-LOOKAHEAD_KEYS = SEARCH_KEYS | {"optimism", "greedy"}
+LOOKAHEAD_KEYS = SEARCH_KEYS | {"optimism", "greedy", "policies"}
+PLANNING_POLICIES = ("both", "greedy", "exploring")
 
 
 def make_transition_model(kind: str, params: dict[str, Any] | None = None, **encoding: Any) -> Any:
@@ -73,8 +74,10 @@ class ModelBasedFQI:
             model is unsure, while the greedy, evaluated plans are not. ``greedy``, a dict of
             the search keys above, overrides them for the greedy plans only (`q_values`:
             evaluation and the saved policy), so a larger search where it pays leaves the
-            exploring plans, and so the batch, as they were. FQI's targets and the
-            synthetic planning still use the fitted Q.
+            exploring plans, and so the batch, as they were. ``policies`` says which policies
+            plan: ``"both"`` (default), ``"greedy"`` (the exploring policy acts on the fitted Q,
+            so the batch grows as without plans) or ``"exploring"`` (the greedy policy is the
+            fitted Q's own). FQI's targets and the synthetic planning still use the fitted Q.
         random_state: seed of the planner's generator (start states, action sequences); with
             `lookahead`, the decision-time plans are reseeded from it and the update count, so
             they are a deterministic function of the observations between updates.
@@ -100,6 +103,13 @@ class ModelBasedFQI:
             raise ValueError(f"lookahead must be None or a dict with keys from {sorted(LOOKAHEAD_KEYS)}, "
                              f"got {lookahead!r}")  # fmt: skip
         check_number((lookahead or {}).get("optimism", 0.0), "optimism", context="lookahead ")
+        policies = (lookahead or {}).get("policies", "both")
+        if policies not in PLANNING_POLICIES:
+            raise ValueError(f"lookahead policies must be one of {list(PLANNING_POLICIES)}, got {policies!r}")
+        if policies == "greedy" and lookahead.get("optimism", 0):
+            raise ValueError("lookahead optimism shapes the exploring plans; with policies 'greedy' there are none")
+        if policies == "exploring" and lookahead.get("greedy"):
+            raise ValueError("lookahead greedy sets the greedy plans' search; with policies 'exploring' there are none")
         greedy = (lookahead or {}).get("greedy", {})
         if not isinstance(greedy, dict) or set(greedy) - SEARCH_KEYS:
             raise ValueError(f"lookahead greedy must be a dict with keys from {sorted(SEARCH_KEYS)}, got {greedy!r}")
@@ -175,8 +185,18 @@ class ModelBasedFQI:
         """What the exploring policies act on: `q_values`, planned with the lookahead's ``optimism``."""
         return self._q(obs, exploring=True)
 
-    def _q(self, obs: np.ndarray, exploring: bool) -> np.ndarray:
+    @property
+    def greedy_plans(self) -> bool:
+        """Whether the greedy policy (evaluation, the saved policy) plans, so is more than the fitted Q."""
+        return self.lookahead is not None and self.lookahead.get("policies", "both") != "exploring"
+
+    def _plans(self, exploring: bool) -> bool:
         if self.lookahead is None or self.model_ is None:
+            return False
+        return self.lookahead.get("policies", "both") in ("both", "exploring" if exploring else "greedy")
+
+    def _q(self, obs: np.ndarray, exploring: bool) -> np.ndarray:
+        if not self._plans(exploring):
             return self.fqi.q_values(obs)
         obs = np.asarray(obs, dtype=float)
         if obs.ndim != 2:
@@ -184,6 +204,7 @@ class ModelBasedFQI:
         seed = None if self.random_state is None else [self.random_state, self.fqi.n_updates_]
         params = {"tau": np.inf, "low": self.observation_low, "high": self.observation_high, **self.lookahead}
         greedy = params.pop("greedy", {})
+        params.pop("policies", None)
         if not exploring:
             params.pop("optimism", None)
             params.update(greedy)
