@@ -5,6 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from sklearn.dummy import DummyRegressor
+from sklearn.ensemble import ExtraTreesRegressor, RandomForestRegressor
 from sklearn.tree import DecisionTreeRegressor
 
 from brl_mujoco.data import Batch
@@ -109,24 +110,48 @@ def test_q_batch_propagates_an_episode_in_one_iteration_q_learning_does_not(init
     np.testing.assert_allclose(results["q_batch"], [5, 4, 3, 2, 1, 0] if initial else one_step)
 
 
+def random_steps() -> Batch:
+    """200 one-step episodes on the chain, both actions (1: right, 0: left), from random states."""
+    rng = np.random.default_rng(0)
+    obs = rng.integers(0, 6, 200).astype(np.float32)
+    act = rng.integers(0, 2, 200)
+    nxt = np.clip(obs + np.where(act == 1, 1, -1), 0, 6)
+    return Batch.from_arrays(obs=obs[:, None], action=act, cost=np.where(nxt == 6, 0.0, 1.0), next_obs=nxt[:, None],
+                             terminal=nxt == 6, truncated=nxt != 6, episode_id=np.arange(200),
+                             step=np.zeros(200, np.int64))  # fmt: skip
+
+
 def test_fqi_converges_to_cost_to_go_with_both_encodings():
-    batch = chain_batch()
+    batch = chain_batch().append(random_steps())
     for encoding in ("input", "per_action"):
-        rng = np.random.default_rng(0)
-        obs = rng.integers(0, 6, 200).astype(np.float32)
-        act = rng.integers(0, 2, 200)
-        nxt = np.clip(obs + np.where(act == 1, 1, -1), 0, 6)
-        cost = np.where(nxt == 6, 0.0, 1.0)
-        random_walks = Batch.from_arrays(obs=obs[:, None], action=act, cost=cost, next_obs=nxt[:, None],
-                                         terminal=nxt == 6, truncated=np.ones(200, bool) & (nxt != 6),
-                                         episode_id=np.arange(200), step=np.zeros(200, np.int64))  # fmt: skip
         fqi = FittedQIteration(DecisionTreeRegressor(), 2, objective="cost", gamma=1.0, n_iterations=8,
                                action_encoding=encoding)  # fmt: skip
-        fqi.fit(batch.append(random_walks))
+        fqi.fit(batch)
         q = fqi.q_values(np.arange(6, dtype=float)[:, None])
         np.testing.assert_allclose(q[:, 1], [5, 4, 3, 2, 1, 0])
         assert np.all(fqi.greedy_actions(np.arange(6, dtype=float)[:, None]) == 1)
         assert fqi.n_updates_ == 8 and len(fqi.losses_) == 8
+
+
+@pytest.mark.parametrize("encoding", ["input", "per_action"])
+@pytest.mark.parametrize("forest", [ExtraTreesRegressor, RandomForestRegressor])
+def test_forest_q_values_are_the_forests_own_predictions_bit_for_bit(forest, encoding):
+    """FQI sums a forest's trees itself (joblib's per-tree set-up is most of a forest's predict
+    time); the values must be exactly scikit-learn's."""
+    fqi = FittedQIteration(forest(n_estimators=7, random_state=0), 2, objective="cost", gamma=0.9,
+                           n_iterations=3, action_encoding=encoding)  # fmt: skip
+    fqi.fit(chain_batch().append(random_steps()))
+    obs = np.random.default_rng(1).uniform(-1, 7, (50, 1))
+    if encoding == "input":
+        own = fqi.regressors_[0].predict(fqi.encode(np.repeat(obs, 2, axis=0), np.tile([0, 1], 50))).reshape(50, 2)
+    else:
+        own = np.stack([reg.predict(obs) for reg in fqi.regressors_], axis=1)
+    assert np.array_equal(fqi.q_values(obs), own)
+    assert len(np.unique(own)) > 2, "a forest that predicts a constant would prove nothing"
+    with pytest.raises(ValueError, match="features"):  # still scikit-learn's check of the inputs
+        fqi.regressors_[0].predict(np.zeros((1, 5)))
+    with pytest.raises(ValueError, match="features"):
+        fqi.q_values(np.zeros((1, 5 if encoding == "per_action" else 4)))
 
 
 def test_fqi_refits_a_fresh_clone_and_validates():

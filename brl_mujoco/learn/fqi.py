@@ -35,6 +35,7 @@ from typing import Any, Literal
 
 import numpy as np
 from sklearn.base import clone
+from sklearn.ensemble import ExtraTreesRegressor, RandomForestRegressor
 
 from brl_mujoco.data import Batch
 from brl_mujoco.learn.update_rules import UpdateRule, q_learning
@@ -167,7 +168,7 @@ class FittedQIteration:
         if self.action_encoding == "input":
             actions = np.repeat(np.arange(self.n_actions)[None], m, axis=0).ravel()
             x = self.encode(np.repeat(obs, self.n_actions, axis=0), actions)
-            out = regressors[0].predict(x, return_std=True) if return_std else (regressors[0].predict(x), None)
+            out = regressors[0].predict(x, return_std=True) if return_std else (_predict_mean(regressors[0], x), None)
             q = np.asarray(out[0]).reshape(m, self.n_actions)
             std = None if out[1] is None else np.asarray(out[1]).reshape(m, self.n_actions)
             return q, std
@@ -176,7 +177,7 @@ class FittedQIteration:
             if return_std:
                 q[:, a], std[:, a] = reg.predict(obs, return_std=True)
             else:
-                q[:, a] = reg.predict(obs)
+                q[:, a] = _predict_mean(reg, obs)
         return q, (std if return_std else None)
 
     # -- fitting ------------------------------------------------------------------------------
@@ -253,3 +254,26 @@ def _supports_std(regressor: Any) -> bool:
         return "return_std" in inspect.signature(regressor.predict).parameters
     except (TypeError, ValueError):
         return False
+
+
+def _predict_mean(regressor: Any, x: np.ndarray) -> np.ndarray:
+    """``regressor.predict(x)``, with a scikit-learn forest's trees (Extra-Trees, random forest) summed
+    in a plain loop.
+
+    A forest's `predict` hands each tree to joblib even with ``n_jobs=1``, and in
+    scikit-learn 1.9 that set-up (config context, warning filters) costs several times the tree
+    itself on 1000 rows: a 1000-start mountain-car evaluation of Extra-Trees FQI (3 forests of 50)
+    spent about 50 of its 53 s of Q predictions there. The loop adds the same trees in the same
+    order into the same float64 sum, so the values are bit-identical (tested). Forests that run in
+    parallel, have several outputs or get non-finite inputs take scikit-learn's own path.
+    """
+    if (not isinstance(regressor, (ExtraTreesRegressor, RandomForestRegressor)) or regressor.n_jobs not in (None, 1)
+            or getattr(regressor, "n_outputs_", None) != 1):
+        return regressor.predict(x)
+    x32 = np.ascontiguousarray(x, dtype=np.float32)  # the trees' dtype, as the forest converts
+    if not np.isfinite(x32).all():
+        return regressor.predict(x)
+    total = np.zeros(len(x32))
+    for tree in regressor.estimators_:
+        total += tree.predict(x32, check_input=False)
+    return total / len(regressor.estimators_)
