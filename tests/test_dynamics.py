@@ -43,14 +43,32 @@ def cartpole_ode(_t, y, force, mc=1.0, mp=0.1, half=0.5):
     return [om, thacc, xd, xacc]
 
 
-def integrate(ode, y0, controls, period):
-    """Exact-enough reference: DOP853, one solve per control period (piecewise-constant input)."""
-    ys, y = [], np.asarray(y0, dtype=float)
-    for u in controls:
-        sol = solve_ivp(ode, (0, period), y, args=(u,), method="DOP853", rtol=1e-10, atol=1e-12, max_step=period / 50)
+def integrate(ode, starts, controls, period):
+    """Exact-enough reference: DOP853, one solve per control period (piecewise-constant input).
+
+    All k starts (k, d) are integrated as one stacked system (the ODEs are elementwise), one
+    solve per period for all: the reference's Python ODE calls, not the MuJoCo runs, were most
+    of these tests' time. `controls` (steps, k) -> states (steps, k, d).
+    """
+    starts = np.asarray(starts, dtype=float)
+    k, d = starts.shape
+
+    def stacked(t, y, u):
+        return np.concatenate(ode(t, y.reshape(d, k), u))
+
+    ys, y = [], starts.T.ravel()
+    for u in np.asarray(controls, dtype=float):
+        sol = solve_ivp(stacked, (0, period), y, args=(u,), method="DOP853", rtol=1e-10, atol=1e-12,
+                        max_step=period / 50)  # fmt: skip
         y = sol.y[:, -1]
-        ys.append(y)
+        ys.append(y.reshape(d, k).T)
     return np.array(ys)
+
+
+def random_runs(rng, n_runs, start_low, start_high, n_actions, n_steps):
+    """`n_runs` (start, actions) pairs, drawn in turn from `rng`."""
+    runs = [(rng.uniform(start_low, start_high), rng.integers(0, n_actions, n_steps)) for _ in range(n_runs)]
+    return np.array([r[0] for r in runs]), np.array([r[1] for r in runs])
 
 
 def simulate(task, start, actions):
@@ -80,18 +98,15 @@ def test_hill_derivatives_match_finite_differences():
 def test_mountain_car_matches_cls2_equation():
     """20 random starts, 60 steps of random +-4 N. The issue's bounds are position 1e-2 and
     velocity 5e-2 (CLS2's own 10-substep RK4 is off by about 5e-3 and 2e-2 there); we hold
-    1e-3 and 1e-2 (measured: about 1.2e-4 and 2.7e-3)."""
-    rng = np.random.default_rng(2015)
+    1e-3 and 1e-2 (measured: about 1.3e-4 and 2.7e-3)."""
+    starts, actions = random_runs(np.random.default_rng(2015), 20, [-1.0, -1.5], [0.4, 1.5], 2, 60)
+    refs = integrate(mountain_car_ode, starts, np.array([-4.0, 4.0])[actions.T], 0.05)
     worst_pos = worst_vel = 0.0
-    for _ in range(20):
-        start = [rng.uniform(-1.0, 0.4), rng.uniform(-1.5, 1.5)]
-        actions = rng.integers(0, 2, 60)
-        forces = np.array([-4.0, 4.0])[actions]
-        states, _ = simulate("brl/MountainCar-v0", start, actions)
-        n = len(states)
-        ref = integrate(mountain_car_ode, start, forces[:n], 0.05)
-        worst_pos = max(worst_pos, np.abs(states[:, 0] - ref[:n, 0]).max())
-        worst_vel = max(worst_vel, np.abs(states[:, 2] - ref[:n, 1]).max())
+    for i, (start, acts) in enumerate(zip(starts, actions)):
+        states, _ = simulate("brl/MountainCar-v0", start, acts)
+        ref = refs[: len(states), i]
+        worst_pos = max(worst_pos, np.abs(states[:, 0] - ref[:, 0]).max())
+        worst_vel = max(worst_vel, np.abs(states[:, 2] - ref[:, 1]).max())
         # The car stays on the hill: the (stabilised, not exact) constraint holds z near H(s).
         assert np.abs(states[:, 1] - hill(states[:, 0])).max() < 5e-4
     assert worst_pos <= 1e-3, worst_pos
@@ -119,27 +134,23 @@ def test_mountain_car_energy_is_conserved_without_push():
 def test_pendulum_matches_simple_pole_equation():
     """RK4 at 10 ms against DOP853: the fourth-order scheme's error over 5 s stays below 1e-5
     rad and 1e-5 rad/s (its local error is O(h^5) ~ 1e-10 a step on this smooth system)."""
-    rng = np.random.default_rng(7)
-    for _ in range(10):
-        start = [rng.uniform(-np.pi, np.pi), rng.uniform(-1, 1)]
-        actions = rng.integers(0, 3, 50)
-        states, _ = simulate("brl/PendulumSwingup-v0", start, actions)
-        ref = integrate(pendulum_ode, start, np.array([-4.0, 0.0, 4.0])[actions[: len(states)]], 0.1)
+    starts, actions = random_runs(np.random.default_rng(7), 10, [-np.pi, -1], [np.pi, 1], 3, 50)
+    refs = integrate(pendulum_ode, starts, np.array([-4.0, 0.0, 4.0])[actions.T], 0.1)
+    for i, (start, acts) in enumerate(zip(starts, actions)):
+        states, _ = simulate("brl/PendulumSwingup-v0", start, acts)
+        ref = refs[: len(states), i]
         np.testing.assert_allclose(states[:, 0], ref[:, 0], atol=1e-5)
         np.testing.assert_allclose(states[:, 1], ref[:, 1], atol=1e-5)
 
 
 def test_cartpole_matches_sutton_barto_equations():
     """RK4 at 2 ms against DOP853 over 2 s of +-10 N: errors below 1e-6 (smooth system, h^4 ~ 2e-11)."""
-    rng = np.random.default_rng(11)
-    for _ in range(10):
-        start = [rng.uniform(-0.5, 0.5), rng.uniform(-1, 1), rng.uniform(-0.5, 0.5), rng.uniform(-1, 1)]
-        actions = rng.integers(0, 2, 100)
-        env_states, _ = simulate("brl/CartPoleBalance-v0", start, actions)
-        n = len(env_states)  # qpos = (slider, hinge), qvel = (slider, hinge)
-        ref = integrate(cartpole_ode, start, np.array([-10.0, 10.0])[actions[:n]], 0.02)
-        got = env_states[:, [1, 3, 0, 2]]
-        np.testing.assert_allclose(got, ref, atol=1e-6)
+    starts, actions = random_runs(np.random.default_rng(11), 10, [-0.5, -1, -0.5, -1], [0.5, 1, 0.5, 1], 2, 100)
+    refs = integrate(cartpole_ode, starts, np.array([-10.0, 10.0])[actions.T], 0.02)
+    for i, (start, acts) in enumerate(zip(starts, actions)):
+        env_states, _ = simulate("brl/CartPoleBalance-v0", start, acts)
+        got = env_states[:, [1, 3, 0, 2]]  # qpos = (slider, hinge), qvel = (slider, hinge)
+        np.testing.assert_allclose(got, refs[: len(env_states), i], atol=1e-6)
 
 
 @pytest.mark.parametrize("task", ["brl/MountainCar-v0", "brl/PendulumSwingup-v0", "brl/CartPoleSwingup-v0"])
