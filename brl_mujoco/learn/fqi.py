@@ -260,14 +260,16 @@ def _predict_mean(regressor: Any, x: np.ndarray) -> np.ndarray:
     """``regressor.predict(x)``, with a scikit-learn forest's trees (Extra-Trees, random forest) summed
     in a plain loop.
 
-    A forest's `predict` hands each tree to joblib even with ``n_jobs=1``, and in
-    scikit-learn 1.9 that set-up (config context, warning filters) costs several times the tree
-    itself on 1000 rows: a 1000-start mountain-car evaluation of Extra-Trees FQI (3 forests of 50)
-    spent about 50 of its 53 s of Q predictions there. The loop adds the same trees in the same
-    order into the same float64 sum, so the values are bit-identical (tested). Forests that run in
-    parallel, have several outputs or get non-finite inputs take scikit-learn's own path.
+    A forest's `predict` hands each tree to joblib even with ``n_jobs=1``, and in scikit-learn 1.9
+    that set-up (config context, warning filters) is about a third of its time on 1000 rows: a
+    50-tree forest took 11.2 ms, the loop 7.1 ms, and Extra-Trees FQI's first 4 mountain-car
+    episodes with their 1000-start evaluations (seed 0) 36.5 s against 53.4 s. The loop adds the
+    same trees in the same order into the same float64 sum, so the values are bit-identical
+    (tested). Forests that run in parallel, have several outputs or get non-finite inputs take
+    scikit-learn's own path.
     """
-    if (not isinstance(regressor, (ExtraTreesRegressor, RandomForestRegressor)) or regressor.n_jobs not in (None, 1)
+    # The exact classes: a subclass may predict otherwise.
+    if (type(regressor) not in (ExtraTreesRegressor, RandomForestRegressor) or regressor.n_jobs not in (None, 1)
             or getattr(regressor, "n_outputs_", None) != 1):
         return regressor.predict(x)
     x32 = np.ascontiguousarray(x, dtype=np.float32)  # the trees' dtype, as the forest converts
