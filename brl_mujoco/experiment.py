@@ -220,19 +220,21 @@ LEARNERS["nfq-qbatch-gated"] = dataclasses.replace(LEARNERS["nfq-qbatch-large-av
 # about that turn their mean is a safe-looking middle way. With the true equations as the model,
 # seed 7's fitted Q after the random episode and the same search reached X+ from all 1000 starts
 # (in the mean model 97.1%, 29 off the edge; with particles 100%), so the model, not the search or
-# the Q, lost them; a GP model, its one-step error there lower, lost 53. The plans cost test cost (solved: 34.98-63.58, against 26.97 at the limit) and time: an episode, its update
-# and the evaluation of the 1000 starts took a median 429 s on one core (296-1410 s over the 14
-# measured, the longest seed 5's 61%; some shared the 2 cores with a third process; in the mean
-# model a median 204 s), seed 7's first evaluation by itself 359 s (in the mean model 146 s). In the
-# mean model, optimistic exploring plans (optimism 0.01, as model-based-cartpole's) and 20-decision
-# plans did not solve seeds 2, 4, 7 within 3-4 episodes. Why both policies plan (lookahead policies;
-# scratch runs, 8 episodes, every one evaluated): with plans for exploring only, the fitted Q's own policy
-# solved at 7, never, never, 7, 5, never, 6, 4, never, 5 (seeds 0-9): later than without plans on 8 seeds
-# (sooner on seed 3), as the plans reach the goal in tens of steps and the batch grows slowly (496-1179
-# transitions after 8 episodes); with plans for the greedy policy only (the batch as without plans), seed
-# 1's plans kept X+ from >= 99.9% of the starts at every episode (test cost 33.03-41.16) while its fitted
-# Q fell to 64%, but seed 0's reached fewer starts than its fitted Q at 6 of episodes 2-8 (91.4-99.7%
-# against 99.0-100%; the fitted Q's test cost reached 27.84, the plans' 35.86 at best).
+# the Q, lost them; a GP model, its one-step error there lower, lost 53. The plans cost test cost
+# (solved: 34.98-63.58, against 26.97 at the limit) and time: an episode, its update and the
+# evaluation of the 1000 starts took a median 429 s on one core (296-1410 s over the 14 measured,
+# the longest seed 5's 61%; some shared the 2 cores with a third process; in the mean model a
+# median 204 s), seed 7's first evaluation by itself 359 s (in the mean model 146 s). In the mean
+# model, optimistic exploring plans (optimism 0.01, as model-based-cartpole's) and 20-decision plans
+# did not solve seeds 2, 4, 7 within 3-4 episodes. Why both policies plan (lookahead policies;
+# scratch runs, 8 episodes, every one evaluated): with plans for exploring only, the fitted Q's own
+# policy solved at 7, never, never, 7, 5, never, 6, 4, never, 5 (seeds 0-9): later than without
+# plans on 8 seeds (sooner on seed 3), as the plans reach the goal in tens of steps and the batch
+# grows slowly (496-1179 transitions after 8 episodes); with plans for the greedy policy only (the
+# batch as without plans), seed 1's plans kept X+ from >= 99.9% of the starts at every episode
+# (test cost 33.03-41.16) while its fitted Q fell to 64%, but seed 0's reached fewer starts than its
+# fitted Q at 6 of episodes 2-8 (91.4-99.7% against 99.0-100%; the fitted Q's test cost reached
+# 27.84, the plans' 35.86 at best).
 LEARNERS["nfq-qbatch-lookahead"] = dataclasses.replace(
     LEARNERS["nfq-qbatch-large-averaged"], iterations_per_episode=10,
     model={"type": "ensemble", "synthetic_ratio": 0,
