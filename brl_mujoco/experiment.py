@@ -233,7 +233,7 @@ LEARNERS["nfq-qbatch-gated"] = dataclasses.replace(LEARNERS["nfq-qbatch-large-av
 # grows slowly (496-1179 transitions after 8 episodes); with plans for the greedy policy only (the
 # batch as without plans), seed 1's plans kept X+ from >= 99.9% of the starts at every episode
 # (test cost 33.03-41.16) while its fitted Q fell to 64%, but seed 0's reached fewer starts than its
-# fitted Q at 6 of episodes 2-8 (91.4-99.7% against 99.0-100%; the fitted Q's test cost reached
+# fitted Q at 6 of episodes 2-8 (91.4-99.7% against 99.8-100%; the fitted Q's test cost reached
 # 27.84, the plans' 35.86 at best).
 LEARNERS["nfq-qbatch-lookahead"] = dataclasses.replace(
     LEARNERS["nfq-qbatch-large-averaged"], iterations_per_episode=10,
