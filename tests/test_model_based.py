@@ -136,6 +136,33 @@ def test_particles_score_a_plan_in_every_member_not_in_their_mean() -> None:
         simulate(LineModel(), obs, np.array([[1]]), goal_at_one, tau=np.inf, members=np.array([0]))
 
 
+def test_a_guide_scores_each_first_action_followed_by_its_policy_closed_loop() -> None:
+    gamma, value = 0.9, lambda s: 1 - s[:, 0]
+    one_random = {"n_candidates": 1, "n_elites": 1, "n_iterations": 1, "gamma": gamma, "value": value}
+    obs = np.array([[0.65], [0.0]])
+
+    def right(s):
+        return np.ones(len(s), np.int64)
+
+    guided = lookahead_q(LineModel(), obs, 2, goal_at_one, np.random.default_rng(0), horizon=4, tau=10, guide=right,
+                         **one_random)  # fmt: skip
+    # From 0.65, right then right: 0.75, 0.85, 0.95, then 1.05 is the goal (cost 0, terminal);
+    # left first: 0.55, then 0.65, 0.75, 0.85 at the horizon, valued 1 - 0.85.
+    steps = 0.01 * (1 + gamma + gamma**2)
+    np.testing.assert_allclose(guided[0], [steps + 0.01 * gamma**3 + gamma**4 * 0.15, steps])
+    # From 0 the goal is out of reach: four steps and V at 0.2 (left first) or 0.4 (right first).
+    np.testing.assert_allclose(guided[1], [steps + 0.01 * gamma**3 + gamma**4 * (1 - s) for s in (0.2, 0.4)])
+    # One random candidate alone rates no first action better, and some worse (the guide is optimal here).
+    unguided = lookahead_q(LineModel(), obs, 2, goal_at_one, np.random.default_rng(0), horizon=4, tau=10, **one_random)
+    assert np.all(guided <= unguided + 1e-15) and np.any(guided < unguided - 1e-6)
+    # With particles the guide acts in each member on that member's own states: from 0.3, action 1
+    # takes member 0 to 0.9 (then the guide pushes on, +0.6: the goal) and member 1 to -0.3 (a fall).
+    split = lookahead_q(SplitModel(), np.array([[0.3]]), 2, goal_or_fall, np.random.default_rng(0), horizon=2,
+                        tau=np.inf, particles=True, guide=lambda s: (s[:, 0] > 0.8).astype(np.int64),
+                        **one_random)  # fmt: skip
+    assert split[0, 1] == pytest.approx(np.mean([0.01 + gamma * 0.0, 2.0]))
+
+
 def _wrapped_trees(**kwargs) -> tuple[ModelBasedFQI, Batch]:
     from sklearn.ensemble import ExtraTreesRegressor
 
@@ -224,6 +251,15 @@ def test_a_lookahead_learner_acts_on_plans_in_its_model() -> None:
         _wrapped_trees(lookahead={"greedy": {"particles": True}})
     with pytest.raises(TypeError, match="particles must be True or False, got 'yes'"):
         _wrapped_trees(lookahead={"particles": "yes"})
+    # `guided`: the plans also score the fitted Q's greedy policy after each first action.
+    mb.lookahead = {"horizon": 4, "n_candidates": 1, "n_elites": 1, "n_iterations": 1, "guided": True}
+    seed = [mb.random_state, mb.fqi.n_updates_]
+    np.testing.assert_array_equal(mb.q_values(obs), lookahead_q(
+        mb.model_, obs, 2, goal_at_one, np.random.default_rng(seed), horizon=4, n_candidates=1, n_elites=1,
+        n_iterations=1, gamma=mb.fqi.gamma, value=lambda s: mb.fqi.q_values(s).min(axis=1), tau=np.inf,
+        guide=mb.fqi.greedy_actions))  # fmt: skip
+    with pytest.raises(TypeError, match="guided must be True or False, got 1"):
+        _wrapped_trees(lookahead={"greedy": {"guided": 1}})
     mb.lookahead = {"horizon": 0}
     with pytest.raises(ValueError, match="horizon must be an integer >= 1, got 0"):
         mb.q_values(obs)

@@ -28,7 +28,7 @@ from brl_mujoco.validation import check_integer, check_number
 __all__ = ["MODELS", "ModelBasedFQI", "make_transition_model"]
 
 MODELS = ("gp", "ensemble")
-SEARCH_KEYS = {"horizon", "n_candidates", "n_elites", "n_iterations", "smoothing", "tau", "particles"}
+SEARCH_KEYS = {"horizon", "n_candidates", "n_elites", "n_iterations", "smoothing", "tau", "particles", "guided"}
 LOOKAHEAD_KEYS = SEARCH_KEYS | {"optimism", "greedy", "policies"}
 PLANNING_POLICIES = ("both", "greedy", "exploring")
 
@@ -66,10 +66,12 @@ class ModelBasedFQI:
         lookahead: None: policies act on the fitted Q. A dict: they act on Q-values planned at
             decision time in the fitted model (`planners.lookahead_q`, the fitted Q as terminal
             value), with these keyword arguments (``horizon``, ``n_candidates``, ``n_elites``,
-            ``n_iterations``, ``smoothing``, ``tau``, ``optimism``, ``particles``); rollouts stop
-            only at the observation box unless ``tau`` is given. ``particles`` (True or False;
-            an ensemble model) scores each plan by its mean over the members' own rollouts, not
-            in the members' mean. ``optimism`` (default 0) applies to the exploring plans only
+            ``n_iterations``, ``smoothing``, ``tau``, ``optimism``, ``particles``, ``guided``);
+            rollouts stop only at the observation box unless ``tau`` is given. ``particles``
+            (True or False; an ensemble model) scores each plan by its mean over the members' own
+            rollouts, not in the members' mean. ``guided`` (True or False) scores each first
+            action followed by the fitted Q's greedy policy too (`lookahead_q`'s ``guide``), so a
+            plan is never rated worse than that policy's own path in the model. ``optimism`` (default 0) applies to the exploring plans only
             (`exploring_q_values`; `planners` module docstring): they are drawn to where the
             model is unsure, while the greedy, evaluated plans are not. ``greedy``, a dict of
             the search keys above, overrides them for the greedy plans only (`q_values`:
@@ -114,8 +116,9 @@ class ModelBasedFQI:
         if not isinstance(greedy, dict) or set(greedy) - SEARCH_KEYS:
             raise ValueError(f"lookahead greedy must be a dict with keys from {sorted(SEARCH_KEYS)}, got {greedy!r}")
         for search in (lookahead or {}, greedy):
-            if not isinstance(search.get("particles", False), bool):
-                raise TypeError(f"lookahead particles must be True or False, got {search['particles']!r}")
+            for flag in ("particles", "guided"):
+                if not isinstance(search.get(flag, False), bool):
+                    raise TypeError(f"lookahead {flag} must be True or False, got {search[flag]!r}")
             if search.get("particles") and not hasattr(model, "predict_member"):
                 raise ValueError(f"lookahead particles needs an ensemble model (predict_member), got "
                                  f"{type(model).__name__}")  # fmt: skip
@@ -208,8 +211,10 @@ class ModelBasedFQI:
         if not exploring:
             params.pop("optimism", None)
             params.update(greedy)
+        fitted = self.fqi.regressors_ is not None
+        guide = self.fqi.greedy_actions if params.pop("guided", False) and fitted else None
         return lookahead_q(self.model_, obs, self.fqi.n_actions, self.outcome, np.random.default_rng(seed),
-                           gamma=self.fqi.gamma, value=self._fitted_value(), **params)  # fmt: skip
+                           gamma=self.fqi.gamma, value=self._fitted_value(), guide=guide, **params)  # fmt: skip
 
     def _fitted_value(self) -> Callable[[np.ndarray], np.ndarray] | None:
         """V(s) = best_a of the fitted Q (None before the first fit): the planners' terminal value."""

@@ -54,6 +54,8 @@ Outcome = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 """``outcome(next_states (m, d)) -> (cost (m,), terminal (m,) bool)`` from the task spec."""
 ValueFunction = Callable[[np.ndarray], np.ndarray]
 """``value(states (m, d)) -> (m,)`` cost-to-go estimates (e.g. ``min_a Q(s, a)``)."""
+Policy = Callable[[np.ndarray], np.ndarray]
+"""``policy(states (m, d)) -> (m,)`` action indices (e.g. ``argmin_a Q(s, a)``)."""
 
 
 @dataclass(frozen=True)
@@ -101,16 +103,18 @@ class Rollouts:
 
 def simulate(model: Any, starts: np.ndarray, actions: np.ndarray, outcome: Outcome, *, tau: float = 0.5,
              low: np.ndarray | None = None, high: np.ndarray | None = None, optimism: float = 0.0,
-             members: np.ndarray | None = None) -> Rollouts:  # fmt: skip
+             members: np.ndarray | None = None, policy: Policy | None = None) -> Rollouts:  # fmt: skip
     """Roll `model` forward from `starts` (m, d) under the action sequences `actions` (m, H).
 
     Stopping rules and `optimism` are in the module docstring; all m paths advance together
     (one batched model call per step). With `members` (m,) ints, path i follows ensemble member
     ``members[i]`` alone (the model's ``predict_member``: trajectory sampling, as PETS does);
     the ensemble's spread is then not computed, so `tau` must be infinite and `optimism` 0.
+    With `policy`, the actions after the first are the policy's at the states reached (closed
+    loop; `actions` gives the first and the horizon), and the rollouts hold those taken.
     """
     starts = np.asarray(starts, dtype=float)
-    actions = np.asarray(actions, dtype=np.int64)
+    actions = np.array(actions, dtype=np.int64)  # a copy: a policy fills it in
     m, h = actions.shape
     if starts.shape[0] != m:
         raise ValueError(f"starts ({starts.shape[0]}) and action sequences ({m}) differ in number")
@@ -133,6 +137,8 @@ def simulate(model: Any, starts: np.ndarray, actions: np.ndarray, outcome: Outco
         rows = np.flatnonzero(alive)
         if len(rows) == 0:
             break
+        if policy is not None and t > 0:
+            actions[rows, t] = policy(states[rows, t])
         if members is None:
             mean, std = model.predict(states[rows, t], actions[rows, t])
             novelty = model.normalized_std(std)
@@ -239,7 +245,7 @@ def cem(model: Any, starts: np.ndarray, n_actions: int, outcome: Outcome, rng: n
 def lookahead_q(model: Any, obs: np.ndarray, n_actions: int, outcome: Outcome, rng: np.random.Generator, *,
                 horizon: int = 15, n_candidates: int = 40, n_elites: int = 5, n_iterations: int = 2,
                 smoothing: float = 0.2, gamma: float = 0.95, value: ValueFunction | None = None,
-                particles: bool = False, **stop: Any) -> np.ndarray:  # fmt: skip
+                particles: bool = False, guide: Policy | None = None, **stop: Any) -> np.ndarray:  # fmt: skip
     """Q-values by planning at decision time: ``(m, n_actions)`` for observations ``(m, d)``.
 
     Q(s, a) is the lowest score (discounted cost plus ``gamma^k V(s_k)`` where a path stopped,
@@ -249,6 +255,11 @@ def lookahead_q(model: Any, obs: np.ndarray, n_actions: int, outcome: Outcome, r
     TD-MPC); any policy of `brl_mujoco.agents` can explore over it. With `particles` (an
     ensemble model), a sequence scores its mean over the members' own rollouts (PETS's
     trajectory sampling, Chua et al. 2018), so a plan that fails in one member pays for it.
+    With `guide` (a policy, e.g. the fitted Q's greedy one), a first action is also scored
+    followed by the guide's actions, closed loop (in each member, with particles), and Q(s, a)
+    is the lower score: the search's candidates then include the guide's own path, as TD-MPC
+    mixes its policy's trajectories into its MPPI samples, so a plan is never rated worse in
+    the model than following the guide after its first action.
     """
     obs = np.asarray(obs, dtype=float)
     starts = np.repeat(obs, n_actions, axis=0)
@@ -256,6 +267,13 @@ def lookahead_q(model: Any, obs: np.ndarray, n_actions: int, outcome: Outcome, r
     _, score = _cem_search(model, starts, n_actions, outcome, rng, first=first, horizon=horizon,
                            n_candidates=n_candidates, n_elites=n_elites, n_iterations=n_iterations,
                            smoothing=smoothing, gamma=gamma, value=value, particles=particles, **stop)  # fmt: skip
+    if guide is not None:
+        k = _ensemble_size(model) if particles else 1
+        actions = np.zeros((len(starts) * k, horizon), np.int64)
+        actions[:, 0] = np.repeat(first, k)
+        paths = simulate(model, np.repeat(starts, k, axis=0), actions, outcome, policy=guide,
+                         members=np.tile(np.arange(k), len(starts)) if particles else None, **stop)  # fmt: skip
+        score = np.minimum(score, paths.returns(gamma, value).reshape(len(starts), k).mean(axis=1))
     return score.reshape(len(obs), n_actions)
 
 
