@@ -33,7 +33,10 @@ Planners:
 Q-values a policy can act on (model-predictive control with the fitted value as terminal cost).
 Its ``particles`` option scores a sequence in each ensemble member alone and averages
 (trajectory sampling, Chua et al. 2018, PETS): in the members' mean, a path that one member
-sends off a cliff and another to the goal looks like a safe middle way.
+sends off a cliff and another to the goal looks like a safe middle way. Its ``guide`` (a policy)
+adds, per first action, the path that follows the guide after it (closed loop): a few random
+candidates rarely find the path a fitted Q already knows, and with it among them a plan is, in
+the model, at least as good as that Q's own policy (rollout policy improvement, Bertsekas 1997).
 """
 
 from __future__ import annotations
