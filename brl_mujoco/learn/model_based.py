@@ -71,9 +71,10 @@ class ModelBasedFQI:
             (True or False; an ensemble model) scores each plan by its mean over the members' own
             rollouts, not in the members' mean. ``guided`` (True or False) scores each first
             action followed by the fitted Q's greedy policy too (`lookahead_q`'s ``guide``), so a
-            plan is never rated worse than that policy's own path in the model. ``optimism`` (default 0) applies to the exploring plans only
-            (`exploring_q_values`; `planners` module docstring): they are drawn to where the
-            model is unsure, while the greedy, evaluated plans are not. ``greedy``, a dict of
+            plan is never rated worse than that policy's own path in the model. ``optimism``
+            (default 0) applies to the exploring plans only (`exploring_q_values`; `planners`
+            module docstring): they are drawn to where the model is unsure, while the greedy,
+            evaluated plans are not. ``greedy``, a dict of
             the search keys above, overrides them for the greedy plans only (`q_values`:
             evaluation and the saved policy), so a larger search where it pays leaves the
             exploring plans, and so the batch, as they were. ``policies`` says which policies
