@@ -236,7 +236,8 @@ LEARNERS["nfq-qbatch-gated"] = dataclasses.replace(LEARNERS["nfq-qbatch-large-av
 # fitted Q at 6 of episodes 2-8 (91.4-99.7% against 99.8-100%; the fitted Q's test cost reached
 # 27.84, the plans' 35.86 at best). Guided plans (lookahead guided; README, seeds 0-9, 3 episodes):
 # solved at 1, 1, 1, 3, 2, never, 2, 1, 1, 1, cheaper at 7 of 8 same-episode solves (lowest 27.43),
-# but they held X+ worse (seeds 7, 8: 95.7, 87.8% at episode 3; unguided 100%), so they stay off.
+# but they held X+ worse (seeds 7, 8: 95.7, 87.8% at episode 3; unguided 100%), so they stay off;
+# guiding the greedy plans alone, on the unguided batch, seed 7's episode 3 reached 84.6%.
 LEARNERS["nfq-qbatch-lookahead"] = dataclasses.replace(
     LEARNERS["nfq-qbatch-large-averaged"], iterations_per_episode=10,
     model={"type": "ensemble", "synthetic_ratio": 0,
