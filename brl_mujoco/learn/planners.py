@@ -194,6 +194,17 @@ def _ensemble_size(model: Any) -> int:
     return int(model.n_members)
 
 
+def _mean_returns(model: Any, starts: np.ndarray, actions: np.ndarray, outcome: Outcome, *, gamma: float,
+                  value: ValueFunction | None, particles: bool, policy: Policy | None = None,
+                  **stop: Any) -> np.ndarray:  # fmt: skip
+    """Each (start, sequence) pair's discounted return ``(n,)``: in the members' mean, or with
+    `particles` the mean over the ensemble's members, each rolled out alone (k paths a pair)."""
+    k = _ensemble_size(model) if particles else 1
+    paths = simulate(model, np.repeat(starts, k, axis=0), np.repeat(actions, k, axis=0), outcome, policy=policy,
+                     members=np.tile(np.arange(k), len(starts)) if particles else None, **stop)  # fmt: skip
+    return paths.returns(gamma, value).reshape(len(starts), k).mean(axis=1)
+
+
 def _cem_search(model: Any, starts: np.ndarray, n_actions: int, outcome: Outcome, rng: np.random.Generator, *,
                 first: np.ndarray | None = None, horizon: int = 10, n_candidates: int = 16, n_elites: int = 4,
                 n_iterations: int = 3, smoothing: float = 0.2, gamma: float = 0.95, value: ValueFunction | None = None,
@@ -220,11 +231,8 @@ def _cem_search(model: Any, starts: np.ndarray, n_actions: int, outcome: Outcome
         u = rng.random((m, n_candidates, horizon, 1))
         actions = (u > np.cumsum(probs, axis=2)[:, None]).sum(axis=3).clip(max=n_actions - 1)
         flat = actions.reshape(m * n_candidates, horizon)
-        # With particles each candidate runs once per member (k paths), else once in the members' mean.
-        k = _ensemble_size(model) if particles else 1
-        paths = simulate(model, np.repeat(starts, n_candidates * k, axis=0), np.repeat(flat, k, axis=0), outcome,
-                         members=np.tile(np.arange(k), m * n_candidates) if particles else None, **stop)  # fmt: skip
-        score = paths.returns(gamma, value).reshape(m, n_candidates, k).mean(axis=2)
+        score = _mean_returns(model, np.repeat(starts, n_candidates, axis=0), flat, outcome, gamma=gamma,
+                              value=value, particles=particles, **stop).reshape(m, n_candidates)  # fmt: skip
         order = np.argsort(score, axis=1)
         better = score[np.arange(m), order[:, 0]] < best_score
         best_score[better] = score[np.arange(m), order[:, 0]][better]
@@ -271,12 +279,10 @@ def lookahead_q(model: Any, obs: np.ndarray, n_actions: int, outcome: Outcome, r
                            n_candidates=n_candidates, n_elites=n_elites, n_iterations=n_iterations,
                            smoothing=smoothing, gamma=gamma, value=value, particles=particles, **stop)  # fmt: skip
     if guide is not None:
-        k = _ensemble_size(model) if particles else 1
-        actions = np.zeros((len(starts) * k, horizon), np.int64)
-        actions[:, 0] = np.repeat(first, k)
-        paths = simulate(model, np.repeat(starts, k, axis=0), actions, outcome, policy=guide,
-                         members=np.tile(np.arange(k), len(starts)) if particles else None, **stop)  # fmt: skip
-        score = np.minimum(score, paths.returns(gamma, value).reshape(len(starts), k).mean(axis=1))
+        actions = np.zeros((len(starts), horizon), np.int64)
+        actions[:, 0] = first
+        score = np.minimum(score, _mean_returns(model, starts, actions, outcome, gamma=gamma, value=value,
+                                                particles=particles, policy=guide, **stop))  # fmt: skip
     return score.reshape(len(obs), n_actions)
 
 
