@@ -136,7 +136,8 @@ def run_ours(task: str, learner: str, seed: int, episodes: int, save_to: str | N
     exp.evaluator = timed
     # An acceptance-gated learner explores and learns as without its gate, so the learner's own
     # greedy policy after each episode is the ungated run's: evaluated beside the gated one (untimed).
-    own = getattr(exp.fqi, "exploring_q_values", None)
+    # (With a lookahead, the learner's own plans: the exploring ones, which read its own Q.)
+    own = exp.fqi.exploring_q_values if hasattr(exp.fqi, "accepted_") else None
     own_costs, own_solved, own_seconds = [], None, 0.0
 
     def evaluate_own(m: Any) -> None:

@@ -78,7 +78,10 @@ class LearnerConfig:
             the batch's visited states, and scored by the task's evaluation costs. Keys: ``model``
             (``"gp"`` or ``"ensemble"``, default ``"gp"``), ``params`` (the model's keyword
             arguments), ``n_starts`` (from each source, default 500). The exploring policy acts on
-            the learner's own, latest Q. Not with `model` or an `action_repeat` above 1.
+            the learner's own, latest Q. With a `model`, the gate sits inside it: it scores the
+            fitted Q-functions' own greedy policies (not plans), the greedy plans take the accepted
+            Q as terminal value and guide, and the exploring plans and synthetic planning the
+            learner's own. Not with an `action_repeat` above 1.
         start_curriculum: a reverse curriculum (Florensa et al. 2017) over the first N training
             episodes, for goals that random exploration never reaches: episode k < N starts at
             ``c + (k + 1) / N * (x - c)``, x uniform in the task's start box and c the middle of the
@@ -516,9 +519,10 @@ def _periodic(spec: Any) -> np.ndarray:
     return TaskFeatures(spec, get_domain(spec.domain)).periodic
 
 
-def _model_based(fqi: FittedQIteration, model: dict[str, Any], spec: Any, seed: int, *, action_repeat: int = 1,
+def _model_based(fqi: Any, model: dict[str, Any], spec: Any, seed: int, *, action_repeat: int = 1,
                  gamma: float = 1.0) -> Any:  # fmt: skip
-    """`fqi` wrapped in model learning and planning, with the task's (not learned) cost and terminal sets.
+    """`fqi` (or the acceptance gate around it) wrapped in model learning and planning, with the task's
+    (not learned) cost and terminal sets.
 
     With a decision period k > 1 the model learns one decision per transition (it is fitted on
     `Batch.decisions`) and only sees where a hold ends; such a transition is costed as if the
@@ -550,8 +554,8 @@ def _acceptance_gated(fqi: FittedQIteration, learner: LearnerConfig, spec: Any, 
     if not isinstance(learner.acceptance, dict) or set(learner.acceptance) - set(ACCEPTANCE_KEYS):
         raise ValueError(f"acceptance must be a dict with keys from {sorted(ACCEPTANCE_KEYS)}, "
                          f"got {learner.acceptance!r}")  # fmt: skip
-    if learner.model or learner.action_repeat != 1:
-        raise ValueError("acceptance is not implemented with a model-based learner (model) or action_repeat > 1")
+    if learner.action_repeat != 1:
+        raise ValueError("acceptance is not implemented with action_repeat > 1")
     config = {**ACCEPTANCE_KEYS, **learner.acceptance}
     n_starts = check_integer(config["n_starts"], "n_starts", context="acceptance: ")
     if not isinstance(config["params"], dict):
@@ -617,11 +621,11 @@ class Experiment:
             hint_targets=hint_costs if len(failure) else None,
             value_bounds=cost_to_go_bounds(spec, learner.gamma) if learner.bounded_values else None,
         )  # fmt: skip
+        if learner.acceptance:
+            self.fqi = _acceptance_gated(self.fqi, learner, spec, config.seed)
         if learner.model:  # plans in a learned model; self.batch stays real-only
             self.fqi = _model_based(self.fqi, learner.model, spec, config.seed, action_repeat=learner.action_repeat,
                                     gamma=learner.gamma)  # fmt: skip
-        if learner.acceptance:
-            self.fqi = _acceptance_gated(self.fqi, learner, spec, config.seed)
         self.exploration, self.counts = make_exploration(learner, self.fqi, spec)
         self.batch = Batch.empty(spec.n_features)
         self.metrics: list[EpisodeMetrics] = []

@@ -139,7 +139,9 @@ def best_q_function(exp: Experiment) -> FittedQIteration | None:
     its model (`ModelBasedFQI.greedy_plans`): the regressors alone are not that policy (replay the
     saved best one).
     """
-    base = exp.fqi if isinstance(exp.fqi, FittedQIteration) else getattr(exp.fqi, "fqi", None)
+    base = exp.fqi
+    while not isinstance(base, FittedQIteration) and hasattr(base, "fqi"):  # model-based, gated: the inner FQI
+        base = base.fqi
     if exp.best_state is None or not isinstance(base, FittedQIteration) or getattr(exp.fqi, "greedy_plans", False):
         return None
     q = copy.copy(base)

@@ -16,6 +16,8 @@ from brl_mujoco.evaluate import Evaluator
 from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig
 from brl_mujoco.learn.acceptance import AcceptanceGatedFQI, rollout_cost
 from brl_mujoco.learn.fqi import FittedQIteration
+from brl_mujoco.learn.model_based import ModelBasedFQI
+from brl_mujoco.learn.planners import lookahead_q
 
 MOUNTAIN_CAR = "brl/MountainCar-v0"
 
@@ -28,6 +30,9 @@ class ChainModel(BaseEstimator):
 
     def predict(self, obs, actions):
         return obs + np.where(actions == 1, 1.0, -1.0)[:, None], np.zeros_like(obs)
+
+    def normalized_std(self, std):  # for the planners: sure everywhere
+        return std.max(axis=1)
 
 
 def chain_outcome(states):
@@ -162,9 +167,48 @@ def test_bad_acceptance_config_names_what_is_allowed(acceptance, error, match) -
         Experiment(ExperimentConfig(task=MOUNTAIN_CAR, learner=learner))
 
 
-def test_acceptance_with_a_model_based_learner_is_refused() -> None:
-    learner = dataclasses.replace(LEARNERS["model-based"], acceptance={"model": "gp"})
-    with pytest.raises(ValueError, match="not implemented with a model-based learner"):
+def chain_plan_outcome(states):
+    """`chain_batch`'s costs for the planners: 0 into s >= 3, 1 into s <= -3 (both terminal), 0.1 elsewhere."""
+    s = states[:, 0]
+    return np.where(s >= 3, 0.0, np.where(s <= -3, 1.0, 0.1)), np.abs(s) >= 3
+
+
+def test_a_gated_lookahead_plans_greedily_on_the_accepted_q_and_explores_on_the_learners_own() -> None:
+    fqi = FittedQIteration(ExtraTreesRegressor(n_estimators=10, random_state=0), 2, objective="cost",
+                           n_iterations=8, action_encoding="per_action")  # fmt: skip
+    gate = AcceptanceGatedFQI(fqi, ChainModel(), chain_outcome, lambda batch, rng: rng.integers(-2, 3, (20, 1)),
+                              horizon=10, failure_cost=100.0, random_state=0)  # fmt: skip
+    search = {"horizon": 3, "n_candidates": 2, "n_elites": 1, "n_iterations": 1}
+    mb = ModelBasedFQI(gate, ChainModel(), chain_plan_outcome, synthetic_ratio=0, lookahead=search, random_state=0)
+    mb.update(chain_batch(goal_right=True))
+    mb.update(chain_batch(goal_right=False))  # the misleading batch: the learner turns left, the gate keeps right
+    assert gate.accepted_ == [True, False]
+    states = np.arange(-2.0, 3.0)[:, None]
+    seed = [0, fqi.n_updates_]
+
+    def plans(q, guide=None):
+        return lookahead_q(ChainModel(), states, 2, chain_plan_outcome, np.random.default_rng(seed), gamma=fqi.gamma,
+                           value=lambda s: q(s).min(axis=1), tau=np.inf, guide=guide, **search)  # fmt: skip
+
+    np.testing.assert_array_equal(mb.q_values(states), plans(gate.q_values))
+    np.testing.assert_array_equal(mb.exploring_q_values(states), plans(gate.exploring_q_values))
+    assert not np.allclose(mb.q_values(states), mb.exploring_q_values(states))  # so the lines above tell them apart
+    # Guided, each plan follows the greedy policy of the Q it reads.
+    mb.lookahead = {**search, "guided": True}
+    np.testing.assert_array_equal(mb.q_values(states), plans(gate.q_values, gate.greedy_actions))
+    np.testing.assert_array_equal(mb.exploring_q_values(states), plans(gate.exploring_q_values, fqi.greedy_actions))
+    assert not np.array_equal(gate.greedy_actions(states), fqi.greedy_actions(states))
+    mb.fit(chain_batch(goal_right=False))  # from scratch: the gate's history too
+    assert gate.accepted_ == [True] and gate.n_updates_ == 8
+
+
+def test_an_acceptance_gated_experiment_gates_inside_its_model_but_not_with_a_decision_period() -> None:
+    learner = dataclasses.replace(LEARNERS["nfq-qbatch-lookahead"], acceptance={"n_starts": 10})
+    exp = Experiment(ExperimentConfig(task=MOUNTAIN_CAR, learner=learner))
+    assert isinstance(exp.fqi, ModelBasedFQI) and isinstance(exp.fqi.fqi, AcceptanceGatedFQI)
+    assert exp.fqi.greedy_plans
+    learner = dataclasses.replace(LEARNERS["trees"], acceptance={"model": "gp"}, action_repeat=2)
+    with pytest.raises(ValueError, match="acceptance is not implemented with action_repeat > 1"):
         Experiment(ExperimentConfig(task=MOUNTAIN_CAR, learner=learner))
 
 

@@ -142,11 +142,15 @@ class AcceptanceGatedFQI:
     def __call__(self, obs: np.ndarray) -> np.ndarray:
         return self.q_values(obs)
 
+    def reset(self) -> AcceptanceGatedFQI:
+        """Forget both Q-functions and the gate's history: Q = 0, nothing accepted."""
+        self.fqi.reset()
+        self._accepted.regressors_, self.scores_, self.accepted_ = None, [], []
+        return self
+
     def fit(self, batch: Batch) -> AcceptanceGatedFQI:
         """Start from Q = 0, with nothing accepted and no history, and update on `batch`."""
-        self.fqi.regressors_, self.fqi.losses_, self.fqi.n_updates_ = None, [], 0
-        self._accepted.regressors_, self.scores_, self.accepted_ = None, [], []
-        return self.update(batch)
+        return self.reset().update(batch)
 
     def update(self, batch: Batch, n_iterations: int | None = None,
                on_iteration: Callable[[int, float], None] | None = None) -> AcceptanceGatedFQI:  # fmt: skip

@@ -181,12 +181,16 @@ class FittedQIteration:
         return q, (std if return_std else None)
 
     # -- fitting ------------------------------------------------------------------------------
-    def fit(self, batch: Batch) -> FittedQIteration:
-        """Start from Q = 0 and run `n_iterations` fitted-Q iterations on `batch`."""
+    def reset(self) -> FittedQIteration:
+        """Forget the fitted Q-function and its history: Q = 0, as before the first update."""
         self.regressors_ = None
         self.losses_ = []
         self.n_updates_ = 0
-        return self.update(batch)
+        return self
+
+    def fit(self, batch: Batch) -> FittedQIteration:
+        """Start from Q = 0 and run `n_iterations` fitted-Q iterations on `batch`."""
+        return self.reset().update(batch)
 
     def update(self, batch: Batch, n_iterations: int | None = None,
                on_iteration: Callable[[int, float], None] | None = None) -> FittedQIteration:  # fmt: skip

@@ -15,7 +15,7 @@ attributes are read from the wrapped FQI.
 from __future__ import annotations
 
 from collections.abc import Callable
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from sklearn.base import clone
@@ -24,6 +24,9 @@ from brl_mujoco.data import Batch
 from brl_mujoco.learn.fqi import FittedQIteration
 from brl_mujoco.learn.planners import PLANNERS, Outcome, lookahead_q
 from brl_mujoco.validation import check_integer, check_number
+
+if TYPE_CHECKING:
+    from brl_mujoco.learn.acceptance import AcceptanceGatedFQI
 
 __all__ = ["MODELS", "ModelBasedFQI", "make_transition_model"]
 
@@ -51,7 +54,8 @@ class ModelBasedFQI:
     """FQI on real transitions plus synthetic ones planned in a model learned from them.
 
     Args:
-        fqi: the model-free learner to run on real + synthetic transitions.
+        fqi: the model-free learner to run on real + synthetic transitions, or one behind the
+            acceptance gate (`AcceptanceGatedFQI`: see `_fitted_q` for which Q each plan reads).
         model: an unfitted transition model (`brl_mujoco.learn.models`), cloned for every fit.
         outcome: ``next_states (m, d) -> (cost (m,), terminal (m,))`` from the task (not learned).
         planner: ``"naive"`` (Alg. 11), ``"shooting"`` or ``"cem"`` (`brl_mujoco.learn.planners`).
@@ -90,7 +94,7 @@ class ModelBasedFQI:
         synthetic_: the synthetic transitions of the last update.
     """
 
-    def __init__(self, fqi: FittedQIteration, model: Any, outcome: Outcome, *, planner: str = "naive",
+    def __init__(self, fqi: FittedQIteration | AcceptanceGatedFQI, model: Any, outcome: Outcome, *, planner: str = "naive",
                  synthetic_ratio: float = 1.0, horizon: int = 10, tau: float = 0.5,
                  observation_low: np.ndarray | None = None, observation_high: np.ndarray | None = None,
                  planner_params: dict[str, Any] | None = None, max_rounds: int = 4,
@@ -143,7 +147,7 @@ class ModelBasedFQI:
         self.synthetic_: Batch | None = None
 
     @classmethod
-    def from_config(cls, fqi: FittedQIteration, config: dict[str, Any], outcome: Outcome, *,
+    def from_config(cls, fqi: FittedQIteration | AcceptanceGatedFQI, config: dict[str, Any], outcome: Outcome, *,
                     periodic: np.ndarray | None = None, observation_low: np.ndarray | None = None,
                     observation_high: np.ndarray | None = None, seed: int | None = None) -> ModelBasedFQI:  # fmt: skip
         """Build from a JSON-style config, as `LearnerConfig.model` holds it.
@@ -200,8 +204,9 @@ class ModelBasedFQI:
         return self.lookahead.get("policies", "both") in ("both", "exploring" if exploring else "greedy")
 
     def _q(self, obs: np.ndarray, exploring: bool) -> np.ndarray:
+        q = self._fitted_q(exploring)
         if not self._plans(exploring):
-            return self.fqi.q_values(obs)
+            return q(obs)
         obs = np.asarray(obs, dtype=float)
         if obs.ndim != 2:
             raise ValueError(f"obs must be a 2-D array (m, n_features), got shape {obs.shape}")
@@ -213,16 +218,27 @@ class ModelBasedFQI:
             params.pop("optimism", None)
             params.update(greedy)
         fitted = self.fqi.regressors_ is not None
-        guide = self.fqi.greedy_actions if params.pop("guided", False) and fitted else None
+        guide = (lambda s: q(s).argmin(axis=1)) if params.pop("guided", False) and fitted else None
         return lookahead_q(self.model_, obs, self.fqi.n_actions, self.outcome, np.random.default_rng(seed),
-                           gamma=self.fqi.gamma, value=self._fitted_value(), guide=guide, **params)  # fmt: skip
+                           gamma=self.fqi.gamma, value=self._fitted_value(exploring), guide=guide, **params)  # fmt: skip
 
-    def _fitted_value(self) -> Callable[[np.ndarray], np.ndarray] | None:
-        """V(s) = best_a of the fitted Q (None before the first fit): the planners' terminal value."""
+    def _fitted_q(self, exploring: bool) -> Callable[[np.ndarray], np.ndarray]:
+        """The fitted Q-values a policy and its plans read (the fitted Q as terminal value and guide).
+
+        A gated learner (`brl_mujoco.learn.acceptance.AcceptanceGatedFQI`) has two: its own
+        latest, which the exploring side reads (the exploring policy and plans, the synthetic
+        planning: so the batch and the fits are as without the gate), and the accepted one,
+        which the greedy policy and plans read. A plain `FittedQIteration` has one.
+        """
+        return getattr(self.fqi, "exploring_q_values", self.fqi.q_values) if exploring else self.fqi.q_values
+
+    def _fitted_value(self, exploring: bool) -> Callable[[np.ndarray], np.ndarray] | None:
+        """V(s) = best_a of the fitted Q (`_fitted_q`; None before the first fit): the planners' terminal value."""
         if self.fqi.regressors_ is None:
             return None
+        q = self._fitted_q(exploring)
         best = np.min if self.fqi.minimize else np.max
-        return lambda s: best(self.fqi.q_values(s), axis=1)
+        return lambda s: best(q(s), axis=1)
 
     def q_std(self, obs: np.ndarray) -> np.ndarray | None:
         return self.fqi.q_std(obs)
@@ -237,9 +253,7 @@ class ModelBasedFQI:
     # -- learning -------------------------------------------------------------------------------
     def fit(self, batch: Batch) -> ModelBasedFQI:
         """Start FQI from Q = 0 on `batch` plus planned transitions."""
-        self.fqi.regressors_ = None
-        self.fqi.losses_ = []
-        self.fqi.n_updates_ = 0
+        self.fqi.reset()
         return self.update(batch)
 
     def update(self, batch: Batch, n_iterations: int | None = None,
@@ -263,7 +277,7 @@ class ModelBasedFQI:
                                   "high": self.observation_high, **self.planner_params}  # fmt: skip
         if self.planner != "naive":
             kwargs.setdefault("gamma", self.fqi.gamma)
-            kwargs.setdefault("value", self._fitted_value())
+            kwargs.setdefault("value", self._fitted_value(exploring=True))
         per_start = self.horizon * (self.fqi.n_actions if self.planner == "naive" else 1)
         planner = PLANNERS[self.planner]
         for _ in range(self.max_rounds):
