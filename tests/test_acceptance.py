@@ -186,9 +186,9 @@ def test_a_gated_lookahead_plans_greedily_on_the_accepted_q_and_explores_on_the_
     states = np.arange(-2.0, 3.0)[:, None]
     seed = [0, fqi.n_updates_]
 
-    def plans(q, guide=None):
+    def plans(q, guide=None, **far):
         return lookahead_q(ChainModel(), states, 2, chain_plan_outcome, np.random.default_rng(seed), gamma=fqi.gamma,
-                           value=lambda s: q(s).min(axis=1), tau=np.inf, guide=guide, **search)  # fmt: skip
+                           value=lambda s: q(s).min(axis=1), tau=np.inf, guide=guide, **search, **far)  # fmt: skip
 
     np.testing.assert_array_equal(mb.q_values(states), plans(gate.q_values))
     np.testing.assert_array_equal(mb.exploring_q_values(states), plans(gate.exploring_q_values))
@@ -198,6 +198,10 @@ def test_a_gated_lookahead_plans_greedily_on_the_accepted_q_and_explores_on_the_
     np.testing.assert_array_equal(mb.q_values(states), plans(gate.q_values, gate.greedy_actions))
     np.testing.assert_array_equal(mb.exploring_q_values(states), plans(gate.exploring_q_values, fqi.greedy_actions))
     assert not np.array_equal(gate.greedy_actions(states), fqi.greedy_actions(states))
+    # guide_horizon: the guide followed 6 steps, to the chain's ends, not the search's 3.
+    mb.lookahead = {**search, "guided": True, "guide_horizon": 6}
+    np.testing.assert_array_equal(mb.q_values(states), plans(gate.q_values, gate.greedy_actions, guide_horizon=6))
+    assert not np.array_equal(mb.q_values(states), plans(gate.q_values, gate.greedy_actions))
     mb.fit(chain_batch(goal_right=False))  # from scratch: the gate's history too
     assert gate.accepted_ == [True] and gate.n_updates_ == 8
 

@@ -155,6 +155,11 @@ def test_a_guide_scores_each_first_action_followed_by_its_policy_closed_loop() -
     # One random candidate alone rates no first action better, and some worse (the guide is optimal here).
     unguided = lookahead_q(LineModel(), obs, 2, goal_at_one, np.random.default_rng(0), horizon=4, tau=10, **one_random)
     assert np.all(guided <= unguided + 1e-15) and np.any(guided < unguided - 1e-6)
+    # A guide_horizon past the search's follows the guide until it arrives: from 0.05, right first
+    # takes 10 steps to 1.05 (the 10th free), left first 12.
+    far = lookahead_q(LineModel(), np.array([[0.05]]), 2, goal_at_one, np.random.default_rng(0), horizon=4, tau=10,
+                      guide=right, guide_horizon=12, **one_random)  # fmt: skip
+    np.testing.assert_allclose(far[0], [0.01 * np.sum(gamma ** np.arange(11)), 0.01 * np.sum(gamma ** np.arange(9))])
     # With particles the guide acts in each member on that member's own states: from 0.3, action 1
     # takes member 0 to 0.9 (then the guide pushes on, +0.6: the goal) and member 1 to -0.3 (a fall).
     split = lookahead_q(SplitModel(), np.array([[0.3]]), 2, goal_or_fall, np.random.default_rng(0), horizon=2,
@@ -260,6 +265,11 @@ def test_a_lookahead_learner_acts_on_plans_in_its_model() -> None:
         guide=mb.fqi.greedy_actions))  # fmt: skip
     with pytest.raises(TypeError, match="guided must be True or False, got 1"):
         _wrapped_trees(lookahead={"greedy": {"guided": 1}})
+    _wrapped_trees(lookahead={"guide_horizon": 30, "greedy": {"guided": True}})  # the greedy search is guided
+    with pytest.raises(ValueError, match="guide_horizon sets the guide's rollout, but no planning search is guided"):
+        _wrapped_trees(lookahead={"guide_horizon": 30, "policies": "exploring", "greedy": {}})
+    with pytest.raises(ValueError, match="lookahead: guide_horizon must be an integer >= 1, got 0"):
+        _wrapped_trees(lookahead={"guided": True, "guide_horizon": 0})
     mb.lookahead = {"horizon": 0}
     with pytest.raises(ValueError, match="horizon must be an integer >= 1, got 0"):
         mb.q_values(obs)

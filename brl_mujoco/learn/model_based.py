@@ -31,7 +31,8 @@ if TYPE_CHECKING:
 __all__ = ["MODELS", "ModelBasedFQI", "make_transition_model"]
 
 MODELS = ("gp", "ensemble")
-SEARCH_KEYS = {"horizon", "n_candidates", "n_elites", "n_iterations", "smoothing", "tau", "particles", "guided"}
+SEARCH_KEYS = {"horizon", "n_candidates", "n_elites", "n_iterations", "smoothing", "tau", "particles", "guided",
+               "guide_horizon"}
 LOOKAHEAD_KEYS = SEARCH_KEYS | {"optimism", "greedy", "policies"}
 PLANNING_POLICIES = ("both", "greedy", "exploring")
 
@@ -70,12 +71,14 @@ class ModelBasedFQI:
         lookahead: None: policies act on the fitted Q. A dict: they act on Q-values planned at
             decision time in the fitted model (`planners.lookahead_q`, the fitted Q as terminal
             value), with these keyword arguments (``horizon``, ``n_candidates``, ``n_elites``,
-            ``n_iterations``, ``smoothing``, ``tau``, ``optimism``, ``particles``, ``guided``);
+            ``n_iterations``, ``smoothing``, ``tau``, ``optimism``, ``particles``, ``guided``,
+            ``guide_horizon``);
             rollouts stop only at the observation box unless ``tau`` is given. ``particles``
             (True or False; an ensemble model) scores each plan by its mean over the members' own
             rollouts, not in the members' mean. ``guided`` (True or False) scores each first
             action followed by the fitted Q's greedy policy too (`lookahead_q`'s ``guide``), so a
-            plan is never rated worse than that policy's own path in the model. ``optimism``
+            plan is never rated worse than that policy's own path in the model, followed for
+            ``guide_horizon`` steps (default ``horizon``; `lookahead_q`). ``optimism``
             (default 0) applies to the exploring plans only (`exploring_q_values`; `planners`
             module docstring): they are drawn to where the model is unsure, while the greedy,
             evaluated plans are not. ``greedy``, a dict of
@@ -127,6 +130,13 @@ class ModelBasedFQI:
             if search.get("particles") and not hasattr(model, "predict_member"):
                 raise ValueError(f"lookahead particles needs an ensemble model (predict_member), got "
                                  f"{type(model).__name__}")  # fmt: skip
+            if "guide_horizon" in search:
+                check_integer(search["guide_horizon"], "guide_horizon", context="lookahead: ")
+        if lookahead is not None:  # the searches that plan, as `_q` merges them
+            searches = {"exploring": lookahead, "greedy": {**lookahead, **greedy}}
+            planning = [searches[p] for p in (("exploring", "greedy") if policies == "both" else (policies,))]
+            if any("guide_horizon" in x for x in planning) and not any(x.get("guided") for x in planning):
+                raise ValueError("lookahead guide_horizon sets the guide's rollout, but no planning search is guided")
         if lookahead is not None and not fqi.minimize:
             raise ValueError("lookahead plans on the task's costs: it needs an FQI with objective='cost'")
         self.fqi = fqi

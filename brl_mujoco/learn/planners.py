@@ -256,7 +256,8 @@ def cem(model: Any, starts: np.ndarray, n_actions: int, outcome: Outcome, rng: n
 def lookahead_q(model: Any, obs: np.ndarray, n_actions: int, outcome: Outcome, rng: np.random.Generator, *,
                 horizon: int = 15, n_candidates: int = 40, n_elites: int = 5, n_iterations: int = 2,
                 smoothing: float = 0.2, gamma: float = 0.95, value: ValueFunction | None = None,
-                particles: bool = False, guide: Policy | None = None, **stop: Any) -> np.ndarray:  # fmt: skip
+                particles: bool = False, guide: Policy | None = None, guide_horizon: int | None = None,
+                **stop: Any) -> np.ndarray:  # fmt: skip
     """Q-values by planning at decision time: ``(m, n_actions)`` for observations ``(m, d)``.
 
     Q(s, a) is the lowest score (discounted cost plus ``gamma^k V(s_k)`` where a path stopped,
@@ -270,7 +271,10 @@ def lookahead_q(model: Any, obs: np.ndarray, n_actions: int, outcome: Outcome, r
     followed by the guide's actions, closed loop (in each member, with particles), and Q(s, a)
     is the lower score: the search's candidates then include the guide's own path, as TD-MPC
     mixes its policy's trajectories into its MPPI samples, so a plan is never rated worse in
-    the model than following the guide after its first action.
+    the model than following the guide after its first action. `guide_horizon` (default
+    `horizon`) is the guide's rollout length: followed far enough to arrive, the guide is scored
+    by what it does in the model rather than by the fitted value where a short rollout stops,
+    which is optimistic wherever the guide circles without arriving (ignored without a guide).
     """
     obs = np.asarray(obs, dtype=float)
     starts = np.repeat(obs, n_actions, axis=0)
@@ -279,7 +283,8 @@ def lookahead_q(model: Any, obs: np.ndarray, n_actions: int, outcome: Outcome, r
                            n_candidates=n_candidates, n_elites=n_elites, n_iterations=n_iterations,
                            smoothing=smoothing, gamma=gamma, value=value, particles=particles, **stop)  # fmt: skip
     if guide is not None:
-        actions = np.zeros((len(starts), horizon), np.int64)
+        guide_horizon = horizon if guide_horizon is None else check_integer(guide_horizon, "guide_horizon")
+        actions = np.zeros((len(starts), guide_horizon), np.int64)
         actions[:, 0] = first
         score = np.minimum(score, _mean_returns(model, starts, actions, outcome, gamma=gamma, value=value,
                                                 particles=particles, policy=guide, **stop))  # fmt: skip
