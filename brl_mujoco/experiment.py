@@ -240,7 +240,9 @@ LEARNERS["nfq-qbatch-gated"] = dataclasses.replace(LEARNERS["nfq-qbatch-large-av
 # 27.84, the plans' 35.86 at best). Guided plans (lookahead guided; README, seeds 0-9, 3 episodes):
 # solved at 1, 1, 1, 3, 2, never, 2, 1, 1, 1, cheaper at 7 of 8 same-episode solves (lowest 27.43),
 # but they held X+ worse (seeds 7, 8: 95.7, 87.8% at episode 3; unguided 100%), so they stay off;
-# guiding the greedy plans alone, on the unguided batch, seed 7's episode 3 reached 84.6%.
+# guiding the greedy plans alone, on the unguided batch, seed 7's episode 3 reached 84.6% (its lost
+# starts park where the fitted value is optimistic; a 60-step guide, guide_horizon, solved there).
+# The acceptance gate inside the model and the long guide are measured in the README.
 LEARNERS["nfq-qbatch-lookahead"] = dataclasses.replace(
     LEARNERS["nfq-qbatch-large-averaged"], iterations_per_episode=10,
     model={"type": "ensemble", "synthetic_ratio": 0,

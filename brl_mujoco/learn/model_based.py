@@ -72,17 +72,16 @@ class ModelBasedFQI:
             decision time in the fitted model (`planners.lookahead_q`, the fitted Q as terminal
             value), with these keyword arguments (``horizon``, ``n_candidates``, ``n_elites``,
             ``n_iterations``, ``smoothing``, ``tau``, ``optimism``, ``particles``, ``guided``,
-            ``guide_horizon``);
-            rollouts stop only at the observation box unless ``tau`` is given. ``particles``
-            (True or False; an ensemble model) scores each plan by its mean over the members' own
-            rollouts, not in the members' mean. ``guided`` (True or False) scores each first
-            action followed by the fitted Q's greedy policy too (`lookahead_q`'s ``guide``), so a
-            plan is never rated worse than that policy's own path in the model, followed for
-            ``guide_horizon`` steps (default ``horizon``; `lookahead_q`). ``optimism``
-            (default 0) applies to the exploring plans only (`exploring_q_values`; `planners`
-            module docstring): they are drawn to where the model is unsure, while the greedy,
-            evaluated plans are not. ``greedy``, a dict of
-            the search keys above, overrides them for the greedy plans only (`q_values`:
+            ``guide_horizon``); rollouts stop only at the observation box unless ``tau`` is given.
+            ``particles`` (True or False; an ensemble model) scores each plan by its mean over the
+            members' own rollouts, not in the members' mean. ``guided`` (True or False) scores
+            each first action followed by the fitted Q's greedy policy too (`lookahead_q`'s
+            ``guide``), so a plan is never rated worse than that policy's own path in the model,
+            followed for ``guide_horizon`` steps (default ``horizon``). ``optimism`` (default 0)
+            applies to the exploring plans only (`exploring_q_values`; `planners` module
+            docstring): they are drawn to where the model is unsure, while the greedy, evaluated
+            plans are not. ``greedy``, a dict of the search keys above, overrides them for the
+            greedy plans only (`q_values`:
             evaluation and the saved policy), so a larger search where it pays leaves the
             exploring plans, and so the batch, as they were. ``policies`` says which policies
             plan: ``"both"`` (default), ``"greedy"`` (the exploring policy acts on the fitted Q,
