@@ -81,12 +81,12 @@ class ModelBasedFQI:
             applies to the exploring plans only (`exploring_q_values`; `planners` module
             docstring): they are drawn to where the model is unsure, while the greedy, evaluated
             plans are not. ``greedy``, a dict of the search keys above, overrides them for the
-            greedy plans only (`q_values`:
-            evaluation and the saved policy), so a larger search where it pays leaves the
-            exploring plans, and so the batch, as they were. ``policies`` says which policies
-            plan: ``"both"`` (default), ``"greedy"`` (the exploring policy acts on the fitted Q,
-            so the batch grows as without plans) or ``"exploring"`` (the greedy policy is the
-            fitted Q's own). FQI's targets and the synthetic planning still use the fitted Q.
+            greedy plans only (`q_values`: evaluation and the saved policy), so a larger search
+            where it pays leaves the exploring plans, and so the batch, as they were. ``policies``
+            says which policies plan: ``"both"`` (default), ``"greedy"`` (the exploring policy acts
+            on the fitted Q, so the batch grows as without plans) or ``"exploring"`` (the greedy
+            policy is the fitted Q's own). FQI's targets and the synthetic planning still use the
+            fitted Q.
         random_state: seed of the planner's generator (start states, action sequences); with
             `lookahead`, the decision-time plans are reseeded from it and the update count, so
             they are a deterministic function of the observations between updates.
@@ -96,8 +96,8 @@ class ModelBasedFQI:
         synthetic_: the synthetic transitions of the last update.
     """
 
-    def __init__(self, fqi: FittedQIteration | AcceptanceGatedFQI, model: Any, outcome: Outcome, *, planner: str = "naive",
-                 synthetic_ratio: float = 1.0, horizon: int = 10, tau: float = 0.5,
+    def __init__(self, fqi: FittedQIteration | AcceptanceGatedFQI, model: Any, outcome: Outcome, *,
+                 planner: str = "naive", synthetic_ratio: float = 1.0, horizon: int = 10, tau: float = 0.5,
                  observation_low: np.ndarray | None = None, observation_high: np.ndarray | None = None,
                  planner_params: dict[str, Any] | None = None, max_rounds: int = 4,
                  lookahead: dict[str, Any] | None = None, random_state: int | None = None):  # fmt: skip
@@ -229,7 +229,8 @@ class ModelBasedFQI:
         fitted = self.fqi.regressors_ is not None
         guide = (lambda s: q(s).argmin(axis=1)) if params.pop("guided", False) and fitted else None
         return lookahead_q(self.model_, obs, self.fqi.n_actions, self.outcome, np.random.default_rng(seed),
-                           gamma=self.fqi.gamma, value=self._fitted_value(exploring), guide=guide, **params)  # fmt: skip
+                           gamma=self.fqi.gamma, value=self._fitted_value(exploring), guide=guide,
+                           **params)  # fmt: skip
 
     def _fitted_q(self, exploring: bool) -> Callable[[np.ndarray], np.ndarray]:
         """The fitted Q-values a policy and its plans read (the fitted Q as terminal value and guide).
