@@ -492,8 +492,9 @@ def _train_loop(run: Any, exp: Any, record_every: int, quiet: bool) -> dict[str,
                 dynamic_ncols=True,
             ) as bar:
                 while not finished():
-                    with tqdm(total=config.learner.iterations_per_episode, desc="  fitted-Q", unit="iter",
-                              leave=False, disable=quiet, dynamic_ncols=True) as fqi_bar:  # fmt: skip
+                    iterations = config.learner.iterations_per_episode * getattr(exp.fqi, "fits_per_update", 1)
+                    with tqdm(total=iterations, desc="  fitted-Q", unit="iter", leave=False, disable=quiet,
+                              dynamic_ncols=True) as fqi_bar:  # fmt: skip
 
                         def iteration_done(i: int, loss: float, bar=fqi_bar) -> None:
                             bar.update(1)

@@ -248,6 +248,20 @@ LEARNERS["nfq-qbatch-lookahead"] = dataclasses.replace(
     model={"type": "ensemble", "synthetic_ratio": 0,
            "lookahead": {"horizon": 10, "n_candidates": 16, "n_elites": 4, "n_iterations": 2, "particles": True}},
 )  # fmt: skip
+# nfq-qbatch-large-averaged at 10 iterations, trained on the real batch plus episodes imagined in an
+# ensemble model (ModelBasedFQI's imagination): after each episode FQI runs on the real batch, then
+# 100 episodes (half from the start box, half from visited states; at most 150 steps) are rolled out
+# in the model, each in one member, by that Q's decision-time plans (nfq-qbatch-lookahead's search)
+# acting greedily, with the other action's one-step branch from every imagined state; then FQI runs
+# on real + imagined. Its own greedy policy, the fitted Q's, is evaluated and saved: no model at run
+# time. MEASURED: see the README.
+LEARNERS["nfq-qbatch-imagined"] = dataclasses.replace(
+    LEARNERS["nfq-qbatch-large-averaged"], iterations_per_episode=10,
+    model={"type": "ensemble", "synthetic_ratio": 0,
+           "imagination": {"n_episodes": 100, "horizon": 150, "branch": True,
+                           "search": {"horizon": 10, "n_candidates": 16, "n_elites": 4, "n_iterations": 2,
+                                      "particles": True}}},
+)  # fmt: skip
 # Model learning and planning (thesis Alg. 10): Extra-Trees FQI on real transitions plus synthetic
 # ones planned in a per-output GP model (benchmarks/model_based.py compares with model={}).
 _PLAN = {"type": "gp", "planner": "shooting", "synthetic_ratio": 3, "horizon": 40, "tau": 0.5,
@@ -541,7 +555,8 @@ def _model_based(fqi: Any, model: dict[str, Any], spec: Any, seed: int, *, actio
         return np.where(o.terminal, o.cost, hold * o.cost), o.terminal  # hold == 1 without a decision period
 
     return ModelBasedFQI.from_config(fqi, model, outcome, periodic=_periodic(spec), observation_low=spec.observation_low,
-                                     observation_high=spec.observation_high, seed=seed)  # fmt: skip
+                                     observation_high=spec.observation_high, start_low=spec.start.low,
+                                     start_high=spec.start.high, seed=seed)  # fmt: skip
 
 
 ACCEPTANCE_KEYS = {"model": "gp", "params": {}, "n_starts": 500}

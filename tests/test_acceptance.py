@@ -206,6 +206,26 @@ def test_a_gated_lookahead_plans_greedily_on_the_accepted_q_and_explores_on_the_
     assert gate.accepted_ == [True] and gate.n_updates_ == 8
 
 
+def test_an_imagining_learner_behind_the_gate_is_vetted_once_an_update_on_its_final_fit() -> None:
+    fqi = FittedQIteration(ExtraTreesRegressor(n_estimators=10, random_state=0), 2, objective="cost",
+                           n_iterations=8, action_encoding="per_action")  # fmt: skip
+    gate = AcceptanceGatedFQI(fqi, ChainModel(), chain_outcome, lambda batch, rng: rng.integers(-2, 3, (20, 1)),
+                              horizon=10, failure_cost=100.0, random_state=0)  # fmt: skip
+    imagination = {"n_episodes": 4, "horizon": 6, "search": {"horizon": 3, "n_candidates": 2, "n_elites": 1,
+                                                             "n_iterations": 1}}  # fmt: skip
+    mb = ModelBasedFQI(gate, ChainModel(), chain_plan_outcome, synthetic_ratio=0, imagination=imagination,
+                       random_state=0)  # fmt: skip
+    for goal_right in (True, False):
+        mb.update(chain_batch(goal_right))
+    assert len(gate.accepted_) == 2 and fqi.n_updates_ == 32  # two fits of 8 iterations an update, one vetted
+    # The misleading batch alone turns the learner left (the test above); the imagined episodes,
+    # costed by the task (the goal at +3), keep its final fit heading right, and the gate takes it.
+    states = np.arange(-2.0, 3.0)[:, None]
+    np.testing.assert_array_equal(fqi.greedy_actions(states), 1)
+    assert gate.accepted_ == [True, True]
+    np.testing.assert_array_equal(gate.q_values(states), fqi.q_values(states))
+
+
 def test_an_acceptance_gated_experiment_gates_inside_its_model_but_not_with_a_decision_period() -> None:
     learner = dataclasses.replace(LEARNERS["nfq-qbatch-lookahead"], acceptance={"n_starts": 10})
     exp = Experiment(ExperimentConfig(task=MOUNTAIN_CAR, learner=learner))

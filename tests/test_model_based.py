@@ -12,7 +12,7 @@ from brl_mujoco.data import Batch
 from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig, make_exploration
 from brl_mujoco.learn.fqi import FittedQIteration
 from brl_mujoco.learn.model_based import ModelBasedFQI
-from brl_mujoco.learn.planners import cem, lookahead_q, naive_exploration, random_shooting, simulate
+from brl_mujoco.learn.planners import cem, imagine, lookahead_q, naive_exploration, random_shooting, simulate
 
 
 class LineModel:
@@ -168,6 +168,46 @@ def test_a_guide_scores_each_first_action_followed_by_its_policy_closed_loop() -
     assert split[0, 1] == pytest.approx(np.mean([0.01 + gamma * 0.0, 2.0]))
 
 
+def test_imagined_episodes_follow_the_policy_closed_loop_and_branch_every_other_action() -> None:
+    def right(s):
+        return np.ones(len(s), np.int64)
+
+    rng = np.random.default_rng(0)
+    starts = np.array([[0.75], [0.35], [-0.5]])
+    batch = imagine(LineModel(), starts, right, 2, goal_at_one, rng, horizon=4)
+    paths = [batch.select_episodes([k]) for k in range(3)]
+    # 0.75 -> 0.85 -> 0.95 -> 1.05, the goal: 3 steps, the last free and terminal.
+    np.testing.assert_allclose(paths[0].next_obs[:, 0], [0.85, 0.95, 1.05], atol=1e-6)  # float32 rows
+    assert paths[0].cost.tolist() == [0.01, 0.01, 0.0] and paths[0].terminal.tolist() == [False, False, True]
+    # The other two are cut by the horizon (4 steps): truncated, so their last targets bootstrap.
+    for path, start in zip(paths[1:], (0.35, -0.5), strict=True):
+        np.testing.assert_allclose(path.obs[:, 0], start + 0.1 * np.arange(4), atol=1e-6)
+        assert path.truncated.tolist() == [False] * 3 + [True] and not path.terminal.any()
+    # Then action 0 from each of the 11 visited states: one-step episodes, bootstrapping.
+    branches = batch.select_episodes(np.arange(3, batch.n_episodes))
+    assert batch.n_episodes == 3 + 11 and len(batch) == 22 and batch.n_synthetic == 22
+    np.testing.assert_allclose(branches.obs, np.concatenate([p.obs for p in paths]))
+    np.testing.assert_allclose(branches.next_obs, branches.obs - 0.1, atol=1e-6)
+    assert np.all(branches.action == 0) and np.all(branches.truncated) and np.all(branches.step == 0)
+    assert len(imagine(LineModel(), starts, right, 2, goal_at_one, rng, horizon=4, branch=False)) == 11
+    # The box: from -0.5 leftwards, -0.7 lies outside [-0.65, 1]; so does no branch (-0.4).
+    boxed = imagine(LineModel(), starts[2:], lambda s: np.zeros(len(s), np.int64), 2, goal_at_one, rng, horizon=4,
+                    low=np.array([-0.65]), high=np.array([1.0]))  # fmt: skip
+    np.testing.assert_allclose(boxed.next_obs[:, 0], [-0.6, -0.4], atol=1e-6)
+    assert boxed.truncated.all() and boxed.n_episodes == 2
+    # In an ensemble each path follows one member, drawn per path: from 0.5 action 1 takes member 0
+    # to the goal (1.1) and member 1 to a fall (-0.1), never their mean (0.5); action 0 goes to 0.45 in both.
+    split = imagine(SplitModel(), np.full((20, 1), 0.5), right, 2, goal_or_fall, np.random.default_rng(3), horizon=3)
+    members = np.random.default_rng(3).integers(0, 2, 20)
+    first = split.select_episodes(np.arange(20))
+    np.testing.assert_allclose(first.next_obs[:, 0], np.where(members == 0, 1.1, -0.1), atol=1e-6)
+    assert set(members) == {0, 1} and first.terminal.all() and first.cost.tolist() == [0.0 if m == 0 else 2.0
+                                                                                         for m in members]
+    np.testing.assert_allclose(split.next_obs[20:, 0], 0.45, atol=1e-6)
+    with pytest.raises(TypeError, match="branch must be True or False"):
+        imagine(LineModel(), starts, right, 2, goal_at_one, rng, branch=1)
+
+
 def _wrapped_trees(**kwargs) -> tuple[ModelBasedFQI, Batch]:
     from sklearn.ensemble import ExtraTreesRegressor
 
@@ -179,8 +219,9 @@ def _wrapped_trees(**kwargs) -> tuple[ModelBasedFQI, Batch]:
     real = Batch.from_episode(obs, act, np.full(60, 0.01), truncated=True)
     fqi = FittedQIteration(ExtraTreesRegressor(n_estimators=5, random_state=0), 2, objective="cost",
                            action_encoding="per_action", n_iterations=2)  # fmt: skip
-    mb = ModelBasedFQI(fqi, GPTransitionModel(n_actions=2, random_state=0), goal_at_one, synthetic_ratio=2.0,
-                       horizon=5, tau=0.8, random_state=0, **kwargs)  # fmt: skip
+    kwargs = {"synthetic_ratio": 2.0, **kwargs}
+    mb = ModelBasedFQI(fqi, GPTransitionModel(n_actions=2, random_state=0), goal_at_one, horizon=5, tau=0.8,
+                       random_state=0, **kwargs)  # fmt: skip
     return mb, real
 
 
@@ -276,6 +317,86 @@ def test_a_lookahead_learner_acts_on_plans_in_its_model() -> None:
     fqi = FittedQIteration(mb.fqi.regressor, 2, objective="reward", action_encoding="per_action")
     with pytest.raises(ValueError, match="objective='cost'"):
         ModelBasedFQI(fqi, mb.model, goal_at_one, lookahead={})
+
+
+IMAGINATION = {"n_episodes": 6, "horizon": 8, "search": {"horizon": 2, "n_candidates": 4, "n_elites": 2,
+                                                         "n_iterations": 1}}
+
+
+def test_an_imagining_learner_fits_on_the_real_batch_then_plans_on_that_q_and_fits_again() -> None:
+    box = {"start_low": np.array([0.8]), "start_high": np.array([0.9])}  # the goal (1) two steps away
+    mb, _ = _wrapped_trees(imagination=IMAGINATION, synthetic_ratio=0, **box)
+    rng = np.random.default_rng(1)  # a walk on LineModel's line, through the box: the GP learns it there
+    act = (rng.random(60) < 0.6).astype(np.int64)
+    obs = np.concatenate([[0.2], 0.2 + np.cumsum(np.where(act == 1, 0.1, -0.1))])[:, None]
+    real = Batch.from_episode(obs, act, np.full(60, 0.01), truncated=True)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        mb.update(real)
+    assert mb.fits_per_update == 2 and mb.n_updates_ == len(mb.losses_) == 4  # two passes of 2 iterations
+    # The same steps one by one: FQI on the real batch, imagine with its Q's plans, FQI on both.
+    twin, _ = _wrapped_trees(imagination=IMAGINATION, synthetic_ratio=0, **box)
+    twin.model_ = mb.model_
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        twin.fqi.update(real)
+        imagined = twin.imagine(real)
+        twin.fqi.update(real.append(imagined))
+    for name in ("obs", "action", "cost", "next_obs", "terminal", "truncated", "episode_id"):
+        np.testing.assert_array_equal(getattr(mb.synthetic_, name), getattr(imagined, name))
+    np.testing.assert_array_equal(mb.q_values(real.obs), twin.q_values(real.obs))
+    assert mb.synthetic_.n_synthetic == len(mb.synthetic_) > 6
+    # Six paths: three from the start box, three from real states; each first action is the greedy
+    # one of the plans on the Q fitted on the real batch (the plans' seed: [random_state, iterations so far]).
+    starts = mb.synthetic_.obs[mb.synthetic_.step == 0][:6]
+    assert np.all((starts[:3] >= 0.8) & (starts[:3] <= 0.9)) and np.isin(starts[3:], real.obs).all()
+    first_fit, _ = _wrapped_trees()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        first_fit.fqi.update(real)
+    plans = lookahead_q(mb.model_, starts, 2, goal_at_one, np.random.default_rng([0, 2]), gamma=mb.fqi.gamma,
+                        value=lambda s: first_fit.fqi.q_values(s).min(axis=1), tau=np.inf,
+                        **IMAGINATION["search"])  # fmt: skip
+    np.testing.assert_array_equal(mb.synthetic_.action[mb.synthetic_.step == 0][:6], plans.argmin(axis=1))
+    assert np.all(plans[:3, 1] < plans[:3, 0])  # from the box, right is the plan
+    # The evaluated policy is the fitted Q's own: no plans at decision time.
+    np.testing.assert_array_equal(mb.q_values(real.obs[:5]), mb.fqi.q_values(real.obs[:5]))
+
+
+@pytest.mark.parametrize(
+    ("imagination", "extra", "error", "match"),
+    [({"n_episode": 3}, {}, ValueError, "imagination must be None or a dict with keys from"),
+     ({"n_episodes": 0}, {}, ValueError, "n_episodes"), ({"horizon": 2.5}, {}, ValueError, "horizon"),
+     ({"branch": 1}, {}, TypeError, "imagination branch must be True or False"),
+     ({"search": {"horizn": 3}}, {}, ValueError, "imagination search must be a dict with keys from"),
+     ({"search": {"guide_horizon": 3}}, {}, ValueError, "imagination search: guide_horizon"),
+     ({"search": {"particles": True}}, {}, ValueError, "particles needs an ensemble model"),
+     ({}, {"synthetic_ratio": 1}, ValueError, "synthetic_ratio must be 0")],
+)  # fmt: skip
+def test_bad_imagination_names_what_is_allowed(imagination, extra, error, match) -> None:
+    with pytest.raises(error, match=match):
+        _wrapped_trees(imagination=imagination, **{"synthetic_ratio": 0, **extra})
+
+
+def test_the_imagined_preset_imagines_from_the_tasks_start_box_and_acts_on_its_fitted_q() -> None:
+    base = LEARNERS["nfq-qbatch-imagined"]
+    model = {**base.model, "imagination": {**base.model["imagination"], "n_episodes": 4, "horizon": 20}}
+    learner = dataclasses.replace(base, model=model, iterations_per_episode=1,
+                                  regressor_params={**base.regressor_params, "n_epochs": 20})  # fmt: skip
+    exp = Experiment(ExperimentConfig("brl/MountainCar-v0", learner, episodes=1, seed=0))
+    try:
+        m = exp.run_episode(evaluate=False)
+    finally:
+        exp.close()
+    mb, spec = exp.fqi, exp.spec
+    assert isinstance(mb, ModelBasedFQI) and mb.fits_per_update == 2 and not mb.greedy_plans
+    imagined = mb.synthetic_
+    starts = imagined.obs[imagined.step == 0][:4]  # the paths come first, then the one-step branches
+    assert np.all((starts[:2] >= spec.start.low) & (starts[:2] <= spec.start.high))
+    assert np.isin(starts[2:], exp.batch.obs).all(axis=1).all()
+    assert imagined.n_synthetic == len(imagined) > 4 and exp.batch.n_synthetic == 0 and m.transitions == len(exp.batch)
+    obs = exp.batch.obs[:10]
+    np.testing.assert_array_equal(mb.q_values(obs), mb.fqi.q_values(obs))  # the fitted Q acts: no model at run time
 
 
 def test_wrapper_plans_on_real_transitions_only() -> None:

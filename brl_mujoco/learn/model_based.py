@@ -22,7 +22,7 @@ from sklearn.base import clone
 
 from brl_mujoco.data import Batch
 from brl_mujoco.learn.fqi import FittedQIteration
-from brl_mujoco.learn.planners import PLANNERS, Outcome, lookahead_q
+from brl_mujoco.learn.planners import PLANNERS, Outcome, imagine, lookahead_q
 from brl_mujoco.validation import check_integer, check_number
 
 if TYPE_CHECKING:
@@ -34,6 +34,8 @@ MODELS = ("gp", "ensemble")
 SEARCH_KEYS = {"horizon", "n_candidates", "n_elites", "n_iterations", "smoothing", "tau", "particles", "guided",
                "guide_horizon"}
 LOOKAHEAD_KEYS = SEARCH_KEYS | {"optimism", "greedy", "policies"}
+IMAGINATION_DEFAULTS: dict[str, Any] = {"n_episodes": 100, "horizon": 150, "branch": True, "search": {}}
+_IMAGINATION_STREAM = 7  # the imagination's generator: seeded apart from the plans' ([random_state, update])
 PLANNING_POLICIES = ("both", "greedy", "exploring")
 
 
@@ -87,6 +89,18 @@ class ModelBasedFQI:
             on the fitted Q, so the batch grows as without plans) or ``"exploring"`` (the greedy
             policy is the fitted Q's own). FQI's targets and the synthetic planning still use the
             fitted Q.
+        imagination: None, or a dict: instead of the planner's synthetic transitions, each update
+            runs FQI on the real batch, then imagines episodes in the model with that fitted Q's
+            decision-time plans acting greedily, closed loop (`planners.imagine`), and runs FQI
+            again on real + imagined. Keys (defaults in `IMAGINATION_DEFAULTS`): ``n_episodes``
+            per update, their ``horizon`` (steps at most), ``branch`` (the other actions' one-step
+            transitions from every imagined state) and ``search`` (`lookahead_q`'s keyword
+            arguments, the lookahead's search keys). Half the episodes start in the task's start
+            box (`start_low`, `start_high`, where given), the rest at states of the real batch.
+            Why: a plan that reaches the goal in the model shows Q-Batch a whole path's costs at
+            once, from starts the real batch has never been near. With a gate, only the second
+            fit is vetted. Needs ``synthetic_ratio`` 0 (it replaces the planner).
+        start_low, start_high: the task's start box, where imagined episodes begin.
         random_state: seed of the planner's generator (start states, action sequences); with
             `lookahead`, the decision-time plans are reseeded from it and the update count, so
             they are a deterministic function of the observations between updates.
@@ -100,7 +114,9 @@ class ModelBasedFQI:
                  planner: str = "naive", synthetic_ratio: float = 1.0, horizon: int = 10, tau: float = 0.5,
                  observation_low: np.ndarray | None = None, observation_high: np.ndarray | None = None,
                  planner_params: dict[str, Any] | None = None, max_rounds: int = 4,
-                 lookahead: dict[str, Any] | None = None, random_state: int | None = None):  # fmt: skip
+                 lookahead: dict[str, Any] | None = None, imagination: dict[str, Any] | None = None,
+                 start_low: np.ndarray | None = None, start_high: np.ndarray | None = None,
+                 random_state: int | None = None):  # fmt: skip
         if planner not in PLANNERS:
             raise ValueError(f"unknown planner {planner!r}; allowed: {sorted(PLANNERS)}")
         if not (isinstance(synthetic_ratio, int | float) and synthetic_ratio >= 0):
@@ -122,7 +138,8 @@ class ModelBasedFQI:
         greedy = (lookahead or {}).get("greedy", {})
         if not isinstance(greedy, dict) or set(greedy) - SEARCH_KEYS:
             raise ValueError(f"lookahead greedy must be a dict with keys from {sorted(SEARCH_KEYS)}, got {greedy!r}")
-        for search in (lookahead or {}, greedy):
+        imagination = self._check_imagination(imagination, synthetic_ratio, fqi)
+        for search in (lookahead or {}, greedy, (imagination or {}).get("search", {})):
             for flag in ("particles", "guided"):
                 if not isinstance(search.get(flag, False), bool):
                     raise TypeError(f"lookahead {flag} must be True or False, got {search[flag]!r}")
@@ -136,6 +153,8 @@ class ModelBasedFQI:
             planning = [searches[p] for p in (("exploring", "greedy") if policies == "both" else (policies,))]
             if any("guide_horizon" in x for x in planning) and not any(x.get("guided") for x in planning):
                 raise ValueError("lookahead guide_horizon sets the guide's rollout, but no planning search is guided")
+        if imagination is not None and "guide_horizon" in imagination["search"] and not imagination["search"].get("guided"):
+            raise ValueError("imagination search: guide_horizon sets the guide's rollout, but the search is not guided")
         if lookahead is not None and not fqi.minimize:
             raise ValueError("lookahead plans on the task's costs: it needs an FQI with objective='cost'")
         self.fqi = fqi
@@ -150,6 +169,9 @@ class ModelBasedFQI:
         self.planner_params = dict(planner_params or {})
         self.max_rounds = max_rounds
         self.lookahead = None if lookahead is None else dict(lookahead)
+        self.imagination = imagination
+        self.start_low = None if start_low is None else np.asarray(start_low, dtype=float)
+        self.start_high = None if start_high is None else np.asarray(start_high, dtype=float)
         self.random_state = random_state
         self.rng = np.random.default_rng(random_state)
         self.model_: Any = None
@@ -158,12 +180,13 @@ class ModelBasedFQI:
     @classmethod
     def from_config(cls, fqi: FittedQIteration | AcceptanceGatedFQI, config: dict[str, Any], outcome: Outcome, *,
                     periodic: np.ndarray | None = None, observation_low: np.ndarray | None = None,
-                    observation_high: np.ndarray | None = None, seed: int | None = None) -> ModelBasedFQI:  # fmt: skip
+                    observation_high: np.ndarray | None = None, start_low: np.ndarray | None = None,
+                    start_high: np.ndarray | None = None, seed: int | None = None) -> ModelBasedFQI:  # fmt: skip
         """Build from a JSON-style config, as `LearnerConfig.model` holds it.
 
         Keys: ``type`` (``"gp"`` or ``"ensemble"``, default ``"gp"``), ``params`` (the model's
         keyword arguments), and this class's keyword arguments (``planner``, ``synthetic_ratio``,
-        ``horizon``, ``tau``, ``planner_params``, ``max_rounds``).
+        ``horizon``, ``tau``, ``planner_params``, ``max_rounds``, ``lookahead``, ``imagination``).
         """
         config = dict(config)
         kind = config.pop("type", "gp")
@@ -172,9 +195,32 @@ class ModelBasedFQI:
                                       action_features=fqi.action_features)  # fmt: skip
         try:
             return cls(fqi, model, outcome, observation_low=observation_low, observation_high=observation_high,
-                       random_state=seed, **config)  # fmt: skip
+                       start_low=start_low, start_high=start_high, random_state=seed, **config)  # fmt: skip
         except TypeError as e:
             raise ValueError(f"model config: {e}") from None
+
+    @staticmethod
+    def _check_imagination(imagination: Any, synthetic_ratio: Any, fqi: Any) -> dict[str, Any] | None:
+        """`imagination` with its defaults filled in (None stays None); a named error where it is malformed."""
+        if imagination is None:
+            return None
+        if not isinstance(imagination, dict) or set(imagination) - set(IMAGINATION_DEFAULTS):
+            raise ValueError(f"imagination must be None or a dict with keys from {sorted(IMAGINATION_DEFAULTS)}, "
+                             f"got {imagination!r}")  # fmt: skip
+        config = {**IMAGINATION_DEFAULTS, **imagination}
+        for key in ("n_episodes", "horizon"):
+            check_integer(config[key], key, context="imagination: ")
+        if not isinstance(config["branch"], bool):
+            raise TypeError(f"imagination branch must be True or False, got {config['branch']!r}")
+        search = config["search"]
+        if not isinstance(search, dict) or set(search) - SEARCH_KEYS:
+            raise ValueError(f"imagination search must be a dict with keys from {sorted(SEARCH_KEYS)}, got {search!r}")
+        if synthetic_ratio:
+            raise ValueError(f"imagination replaces the planner's synthetic transitions: synthetic_ratio must be 0, "
+                             f"got {synthetic_ratio!r}")  # fmt: skip
+        if not fqi.minimize:
+            raise ValueError("imagination plans on the task's costs: it needs an FQI with objective='cost'")
+        return config
 
     # -- the interface the experiment uses ------------------------------------------------------
     def __getattr__(self, name: str) -> Any:
@@ -193,6 +239,11 @@ class ModelBasedFQI:
     @property
     def regressors_(self) -> list[Any] | None:
         return self.fqi.regressors_
+
+    @property
+    def fits_per_update(self) -> int:
+        """FQI runs per `update`: two with `imagination` (on the real batch, then on real + imagined), else one."""
+        return 1 if self.imagination is None else 2
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         """The fitted Q, or with `lookahead` (once a model is fitted) the Q-values planned in the model."""
@@ -213,19 +264,28 @@ class ModelBasedFQI:
         return self.lookahead.get("policies", "both") in ("both", "exploring" if exploring else "greedy")
 
     def _q(self, obs: np.ndarray, exploring: bool) -> np.ndarray:
-        q = self._fitted_q(exploring)
         if not self._plans(exploring):
-            return q(obs)
-        obs = np.asarray(obs, dtype=float)
-        if obs.ndim != 2:
-            raise ValueError(f"obs must be a 2-D array (m, n_features), got shape {obs.shape}")
-        seed = None if self.random_state is None else [self.random_state, self.fqi.n_updates_]
-        params = {"tau": np.inf, "low": self.observation_low, "high": self.observation_high, **self.lookahead}
+            return self._fitted_q(exploring)(obs)
+        params = dict(self.lookahead)
         greedy = params.pop("greedy", {})
         params.pop("policies", None)
         if not exploring:
             params.pop("optimism", None)
             params.update(greedy)
+        return self._planned_q(obs, params, exploring)
+
+    def _planned_q(self, obs: np.ndarray, search: dict[str, Any], exploring: bool) -> np.ndarray:
+        """`lookahead_q` in the fitted model with the `search` keys, on the `_fitted_q` side `exploring` picks.
+
+        The plans are reseeded from `random_state` and the update count, so between updates they
+        are a deterministic function of the observations.
+        """
+        obs = np.asarray(obs, dtype=float)
+        if obs.ndim != 2:
+            raise ValueError(f"obs must be a 2-D array (m, n_features), got shape {obs.shape}")
+        seed = None if self.random_state is None else [self.random_state, self.fqi.n_updates_]
+        params = {"tau": np.inf, "low": self.observation_low, "high": self.observation_high, **search}
+        q = self._fitted_q(exploring)
         fitted = self.fqi.regressors_ is not None
         guide = (lambda s: q(s).argmin(axis=1)) if params.pop("guided", False) and fitted else None
         return lookahead_q(self.model_, obs, self.fqi.n_actions, self.outcome, np.random.default_rng(seed),
@@ -273,9 +333,30 @@ class ModelBasedFQI:
         if len(real) < 2:
             raise ValueError(f"need at least 2 real transitions to learn a model, got {len(real)}")
         self.model_ = clone(self.model).fit(real.obs, real.action, real.next_obs)
-        self.synthetic_ = self.plan(real)
+        if self.imagination is None:
+            self.synthetic_ = self.plan(real)
+        else:  # the learner's own FQI first (a gate holds it as .fqi and vets the second fit only)
+            getattr(self.fqi, "fqi", self.fqi).update(real, n_iterations, on_iteration)
+            self.synthetic_ = self.imagine(real)
         self.fqi.update(real.append(self.synthetic_), n_iterations, on_iteration)
         return self
+
+    def imagine(self, real: Batch) -> Batch:
+        """`imagination`'s episodes in the fitted model, the fitted Q's greedy plans acting (`planners.imagine`)."""
+        config = self.imagination
+        n = config["n_episodes"]
+        seed = None if self.random_state is None else [self.random_state, self.fqi.n_updates_, _IMAGINATION_STREAM]
+        rng = np.random.default_rng(seed)
+        in_box = n // 2 if self.start_low is not None else 0
+        box = rng.uniform(self.start_low, self.start_high, size=(in_box, real.obs_dim)) if in_box else None
+        visited = real.obs[rng.integers(0, len(real), n - in_box)]
+        starts = visited if box is None else np.concatenate([box, visited])
+
+        def policy(states: np.ndarray) -> np.ndarray:
+            return self._planned_q(states, config["search"], exploring=True).argmin(axis=1)
+
+        return imagine(self.model_, starts, policy, self.fqi.n_actions, self.outcome, rng, horizon=config["horizon"],
+                       low=self.observation_low, high=self.observation_high, branch=config["branch"])  # fmt: skip
 
     def plan(self, real: Batch) -> Batch:
         """Synthetic episodes from the fitted model, about ``synthetic_ratio * len(real)`` transitions."""

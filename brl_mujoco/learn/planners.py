@@ -29,6 +29,10 @@ Planners:
   categorical distribution refitted to the ``n_elites`` best of ``n_candidates`` sequences for
   ``n_iterations`` rounds (smoothed); keep the best sequence seen.
 
+`imagine` rolls a policy forward instead, closed loop (e.g. greedy over `lookahead_q`: the
+decision-time plans), as Dyna's imagined experience (Sutton 1990; MBPO's short branches, Janner et
+al. 2019, start from visited states as here), with the other actions' one-step branches.
+
 `lookahead_q` plans at decision time instead: the same search, once per first action, gives
 Q-values a policy can act on (model-predictive control with the fitted value as terminal cost).
 Its ``particles`` option scores a sequence in each ensemble member alone and averages
@@ -50,8 +54,8 @@ import numpy as np
 from brl_mujoco.data import Batch
 from brl_mujoco.validation import check_integer, check_number
 
-__all__ = ["PLANNERS", "Outcome", "Rollouts", "cem", "lookahead_q", "naive_exploration", "random_shooting",
-           "simulate"]
+__all__ = ["PLANNERS", "Outcome", "Rollouts", "cem", "imagine", "lookahead_q", "naive_exploration",
+           "random_shooting", "simulate"]
 
 Outcome = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray]]
 """``outcome(next_states (m, d)) -> (cost (m,), terminal (m,) bool)`` from the task spec."""
@@ -289,6 +293,54 @@ def lookahead_q(model: Any, obs: np.ndarray, n_actions: int, outcome: Outcome, r
         score = np.minimum(score, _mean_returns(model, starts, actions, outcome, gamma=gamma, value=value,
                                                 particles=particles, policy=guide, **stop))  # fmt: skip
     return score.reshape(len(obs), n_actions)
+
+
+def imagine(model: Any, starts: np.ndarray, policy: Policy, n_actions: int, outcome: Outcome,
+            rng: np.random.Generator, *, horizon: int = 150, low: np.ndarray | None = None,
+            high: np.ndarray | None = None, branch: bool = True) -> Batch:  # fmt: skip
+    """Imagined episodes: `policy` acting closed loop in `model` from `starts` (m, d), as a synthetic `Batch`.
+
+    With an ensemble model (``predict_member``) each path follows one member, drawn from `rng`
+    (trajectory sampling, as PETS does), so a path meets that member's mistakes, not the
+    members' mean; otherwise the model's mean. A path stops where it enters a terminal set,
+    before leaving ``[low, high]``, or after `horizon` steps (truncated: its last target
+    bootstraps). With `branch`, every other action from every state a path visits adds a
+    one-step episode (in the path's member; truncated unless it enters a terminal set): a path
+    shows FQI one action per state, and a greedy policy over the fitted Q compares that
+    action's value with the others', which without their transitions are guesses.
+    """
+    horizon = check_integer(horizon, "horizon")
+    if not isinstance(branch, bool):
+        raise TypeError(f"branch must be True or False, got {branch!r}")
+    starts = np.asarray(starts, dtype=float)
+    m = len(starts)
+    members = rng.integers(0, _ensemble_size(model), m) if hasattr(model, "predict_member") else None
+    actions = np.zeros((m, horizon), np.int64)
+    actions[:, 0] = policy(starts)
+    paths = simulate(model, starts, actions, outcome, tau=np.inf, low=low, high=high, members=members, policy=policy)
+    batch = paths.to_batch()
+    if not branch:
+        return batch
+    rows, steps = np.nonzero(np.arange(horizon)[None] < paths.length[:, None])
+    visited, taken = paths.states[rows, steps], paths.actions[rows, steps]
+    for a in range(n_actions):
+        other = taken != a
+        obs, act = visited[other], np.full(int(other.sum()), a)
+        if members is None:
+            nxt = model.predict(obs, act)[0]
+        else:
+            nxt = model.predict_member(obs, act, members[rows[other]])
+        cost, terminal = outcome(nxt)
+        cost, terminal = np.asarray(cost, dtype=float), np.asarray(terminal, dtype=bool)
+        keep = np.all(np.isfinite(nxt), axis=1)  # as `simulate` keeps a step
+        if low is not None:
+            keep &= terminal | np.all((nxt >= low) & (nxt <= high), axis=1)
+        n = int(keep.sum())
+        batch = batch.append(Batch.from_arrays(obs=obs[keep], action=act[keep], cost=cost[keep], next_obs=nxt[keep],
+                                               terminal=terminal[keep], truncated=~terminal[keep],
+                                               episode_id=np.arange(n), step=np.zeros(n, np.int64),
+                                               synthetic=True))  # fmt: skip
+    return batch
 
 
 PLANNERS: dict[str, Callable[..., Batch]] = {"naive": naive_exploration, "shooting": random_shooting, "cem": cem}
