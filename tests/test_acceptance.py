@@ -208,7 +208,7 @@ def test_a_gated_lookahead_plans_greedily_on_the_accepted_q_and_explores_on_the_
 
 def test_an_imagining_learner_behind_the_gate_is_vetted_once_an_update_on_its_final_fit() -> None:
     fqi = FittedQIteration(ExtraTreesRegressor(n_estimators=10, random_state=0), 2, objective="cost",
-                           n_iterations=8, action_encoding="per_action")  # fmt: skip
+                           n_iterations=8, action_encoding="per_action", value_bounds=(0.0, 2.0))  # fmt: skip
     gate = AcceptanceGatedFQI(fqi, ChainModel(), chain_outcome, lambda batch, rng: rng.integers(-2, 3, (20, 1)),
                               horizon=10, failure_cost=100.0, random_state=0)  # fmt: skip
     imagination = {"n_episodes": 4, "horizon": 6, "search": {"horizon": 3, "n_candidates": 2, "n_elites": 1,

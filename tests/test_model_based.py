@@ -218,7 +218,7 @@ def _wrapped_trees(**kwargs) -> tuple[ModelBasedFQI, Batch]:
     act = rng.integers(0, 2, 60)
     real = Batch.from_episode(obs, act, np.full(60, 0.01), truncated=True)
     fqi = FittedQIteration(ExtraTreesRegressor(n_estimators=5, random_state=0), 2, objective="cost",
-                           action_encoding="per_action", n_iterations=2)  # fmt: skip
+                           action_encoding="per_action", n_iterations=2, value_bounds=(0.0, 0.2))  # fmt: skip
     kwargs = {"synthetic_ratio": 2.0, **kwargs}
     mb = ModelBasedFQI(fqi, GPTransitionModel(n_actions=2, random_state=0), goal_at_one, horizon=5, tau=0.8,
                        random_state=0, **kwargs)  # fmt: skip
@@ -341,6 +341,7 @@ def test_an_imagining_learner_fits_on_the_real_batch_then_plans_on_that_q_and_fi
         warnings.simplefilter("ignore")
         twin.fqi.update(real)
         imagined = twin.imagine(real)
+        twin.fqi.restart(0.2)  # the second fit afresh from the upper bound (value_bounds)
         twin.fqi.update(real.append(imagined))
     for name in ("obs", "action", "cost", "next_obs", "terminal", "truncated", "episode_id"):
         np.testing.assert_array_equal(getattr(mb.synthetic_, name), getattr(imagined, name))
@@ -361,6 +362,13 @@ def test_an_imagining_learner_fits_on_the_real_batch_then_plans_on_that_q_and_fi
     assert np.all(plans[:3, 1] < plans[:3, 0])  # from the box, right is the plan
     # The evaluated policy is the fitted Q's own: no plans at decision time.
     np.testing.assert_array_equal(mb.q_values(real.obs[:5]), mb.fqi.q_values(real.obs[:5]))
+    from sklearn.ensemble import ExtraTreesRegressor
+
+    for fqi, match in ((FittedQIteration(ExtraTreesRegressor(), 2, objective="cost"), "needs an FQI with value_bounds"),
+                       (FittedQIteration(ExtraTreesRegressor(), 2, objective="reward", value_bounds=(0, 1)),
+                        "needs an FQI with objective='cost'")):  # fmt: skip
+        with pytest.raises(ValueError, match=match):
+            ModelBasedFQI(fqi, mb.model, goal_at_one, synthetic_ratio=0, imagination=IMAGINATION)
 
 
 @pytest.mark.parametrize(

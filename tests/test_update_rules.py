@@ -110,6 +110,26 @@ def test_q_batch_propagates_an_episode_in_one_iteration_q_learning_does_not(init
     np.testing.assert_allclose(results["q_batch"], [5, 4, 3, 2, 1, 0] if initial else one_step)
 
 
+def test_restart_drops_the_fit_not_its_history_and_q_batch_starts_from_its_value():
+    batch = chain_batch()
+    obs = batch.obs.astype(float)
+    fqi = FittedQIteration(DecisionTreeRegressor(), 2, objective="cost", update_rule=q_batch, gamma=1.0,
+                           n_iterations=1)  # fmt: skip
+    fqi.update(batch)  # from Q = 0: one step of lookahead
+    losses = list(fqi.losses_)
+    fqi.restart(10.0)
+    assert fqi.regressors_ is None and fqi.losses_ == losses and fqi.n_updates_ == 1
+    np.testing.assert_array_equal(fqi.q_values(obs), 10.0)
+    fqi.update(batch)  # from the pessimistic 10, as the test above: the episode's returns at once
+    np.testing.assert_allclose(fqi.q_values(obs)[:, 1], [5, 4, 3, 2, 1, 0])
+    assert fqi.n_updates_ == len(fqi.losses_) == 2
+    fqi.reset()
+    np.testing.assert_array_equal(fqi.q_values(obs), 0.0)
+    for bad in (np.nan, np.inf, True, "1"):
+        with pytest.raises(ValueError, match="restart: value must be a finite number"):
+            fqi.restart(bad)
+
+
 def random_steps() -> Batch:
     """200 one-step episodes on the chain, both actions (1: right, 0: left), from random states."""
     rng = np.random.default_rng(0)

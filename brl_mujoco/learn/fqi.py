@@ -69,6 +69,7 @@ class FittedQIteration:
         regressors_: the fitted regressors of the last `averaged_fits` fits, oldest first, each
             fit one regressor (``"input"``) or one per action (``"per_action"``); a flat list, so
             that it saves and loads as one. None before the first fit.
+        initial_value_: Q(s, a) while there is no fit: 0, or the value of the last `restart`.
     """
 
     def __init__(self, regressor: Any, n_actions: int, *, objective: Literal["cost", "reward"],
@@ -111,6 +112,7 @@ class FittedQIteration:
         self.averaged_fits = averaged_fits
         self.value_bounds = value_bounds
         self.regressors_: list[Any] | None = None
+        self.initial_value_ = 0.0
         self.losses_: list[float] = []  # mean squared Bellman residual after each iteration
         self.n_updates_ = 0
 
@@ -129,12 +131,12 @@ class FittedQIteration:
 
     # -- Q-function ---------------------------------------------------------------------------
     def q_values(self, obs: np.ndarray) -> np.ndarray:
-        """Q(s, a) for every action, shape (m, n_actions); zeros before the first fit."""
+        """Q(s, a) for every action, shape (m, n_actions); `initial_value_` (0) before the first fit."""
         obs = np.asarray(obs, dtype=float)
         if obs.ndim != 2:
             raise ValueError(f"obs must be a 2-D array (m, n_features), got shape {obs.shape}")
         if self.regressors_ is None:
-            return np.zeros((len(obs), self.n_actions))
+            return np.full((len(obs), self.n_actions), self.initial_value_)
         return self._predict(obs, return_std=False)[0]
 
     def q_std(self, obs: np.ndarray) -> np.ndarray | None:
@@ -184,8 +186,20 @@ class FittedQIteration:
     def reset(self) -> FittedQIteration:
         """Forget the fitted Q-function and its history: Q = 0, as before the first update."""
         self.regressors_ = None
+        self.initial_value_ = 0.0
         self.losses_ = []
         self.n_updates_ = 0
+        return self
+
+    def restart(self, value: float) -> FittedQIteration:
+        """Drop the fitted Q-function but keep its history (`losses_`, `n_updates_`): Q = `value`
+        everywhere until the next fit. From a pessimistic `value` (an upper bound of the cost to
+        go), Q-Batch's targets take the episodes' observed returns at once (module docstring of
+        `update_rules`), where a Q below them would keep its own optimism."""
+        if isinstance(value, bool) or not (isinstance(value, int | float) and np.isfinite(value)):
+            raise ValueError(f"restart: value must be a finite number, got {value!r}")
+        self.regressors_ = None
+        self.initial_value_ = float(value)
         return self
 
     def fit(self, batch: Batch) -> FittedQIteration:

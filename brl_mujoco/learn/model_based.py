@@ -92,7 +92,9 @@ class ModelBasedFQI:
         imagination: None, or a dict: instead of the planner's synthetic transitions, each update
             runs FQI on the real batch, then imagines episodes in the model with that fitted Q's
             decision-time plans acting greedily, closed loop (`planners.imagine`), and runs FQI
-            again on real + imagined. Keys (defaults in `IMAGINATION_DEFAULTS`): ``n_episodes``
+            again on real + imagined, afresh from the cost to go's upper bound (the FQI's
+            ``value_bounds``: `FittedQIteration.restart`), so that Q-Batch's targets take the
+            imagined paths' returns at once. Keys (defaults in `IMAGINATION_DEFAULTS`): ``n_episodes``
             per update, their ``horizon`` (steps at most), ``branch`` (the other actions' one-step
             transitions from every imagined state) and ``search`` (`lookahead_q`'s keyword
             arguments, the lookahead's search keys). Half the episodes start in the task's start
@@ -220,6 +222,9 @@ class ModelBasedFQI:
                              f"got {synthetic_ratio!r}")  # fmt: skip
         if not fqi.minimize:
             raise ValueError("imagination plans on the task's costs: it needs an FQI with objective='cost'")
+        if getattr(fqi, "value_bounds", None) is None:
+            raise ValueError("imagination restarts its second fit from the cost to go's upper bound: it needs an "
+                             "FQI with value_bounds (LearnerConfig.bounded_values)")  # fmt: skip
         return config
 
     # -- the interface the experiment uses ------------------------------------------------------
@@ -336,8 +341,10 @@ class ModelBasedFQI:
         if self.imagination is None:
             self.synthetic_ = self.plan(real)
         else:  # the learner's own FQI first (a gate holds it as .fqi and vets the second fit only)
-            getattr(self.fqi, "fqi", self.fqi).update(real, n_iterations, on_iteration)
+            own = getattr(self.fqi, "fqi", self.fqi)
+            own.update(real, n_iterations, on_iteration)
             self.synthetic_ = self.imagine(real)
+            own.restart(own.value_bounds[1])
         self.fqi.update(real.append(self.synthetic_), n_iterations, on_iteration)
         return self
 
