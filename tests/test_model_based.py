@@ -362,6 +362,13 @@ def test_an_imagining_learner_fits_on_the_real_batch_then_plans_on_that_q_and_fi
     assert np.all(plans[:3, 1] < plans[:3, 0])  # from the box, right is the plan
     # The evaluated policy is the fitted Q's own: no plans at decision time.
     np.testing.assert_array_equal(mb.q_values(real.obs[:5]), mb.fqi.q_values(real.obs[:5]))
+    # "visited_box": the other half uniform in the box the real states span, not at those states.
+    spread, _ = _wrapped_trees(imagination={**IMAGINATION, "starts": "visited_box"}, synthetic_ratio=0, **box)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        spread.update(real)
+    starts = spread.synthetic_.obs[spread.synthetic_.step == 0][3:6]
+    assert np.all((starts >= real.obs.min()) & (starts <= real.obs.max())) and not np.isin(starts, real.obs).any()
     from sklearn.ensemble import ExtraTreesRegressor
 
     for fqi, match in ((FittedQIteration(ExtraTreesRegressor(), 2, objective="cost"), "needs an FQI with value_bounds"),
@@ -379,6 +386,7 @@ def test_an_imagining_learner_fits_on_the_real_batch_then_plans_on_that_q_and_fi
      ({"search": {"horizn": 3}}, {}, ValueError, "imagination search must be a dict with keys from"),
      ({"search": {"guide_horizon": 3}}, {}, ValueError, "imagination search: guide_horizon"),
      ({"search": {"particles": True}}, {}, ValueError, "particles needs an ensemble model"),
+     ({"starts": "box"}, {}, ValueError, "imagination starts must be one of"),
      ({}, {"synthetic_ratio": 1}, ValueError, "synthetic_ratio must be 0")],
 )  # fmt: skip
 def test_bad_imagination_names_what_is_allowed(imagination, extra, error, match) -> None:

@@ -34,7 +34,9 @@ MODELS = ("gp", "ensemble")
 SEARCH_KEYS = {"horizon", "n_candidates", "n_elites", "n_iterations", "smoothing", "tau", "particles", "guided",
                "guide_horizon"}
 LOOKAHEAD_KEYS = SEARCH_KEYS | {"optimism", "greedy", "policies"}
-IMAGINATION_DEFAULTS: dict[str, Any] = {"n_episodes": 100, "horizon": 150, "branch": True, "search": {}}
+IMAGINATION_DEFAULTS: dict[str, Any] = {"n_episodes": 100, "horizon": 150, "branch": True, "search": {},
+                                        "starts": "visited"}
+IMAGINATION_STARTS = ("visited", "visited_box")
 _IMAGINATION_STREAM = 7  # the imagination's generator: seeded apart from the plans' ([random_state, update])
 PLANNING_POLICIES = ("both", "greedy", "exploring")
 
@@ -97,8 +99,9 @@ class ModelBasedFQI:
             imagined paths' returns at once. Keys (defaults in `IMAGINATION_DEFAULTS`): ``n_episodes``
             per update, their ``horizon`` (steps at most), ``branch`` (the other actions' one-step
             transitions from every imagined state) and ``search`` (`lookahead_q`'s keyword
-            arguments, the lookahead's search keys). Half the episodes start in the task's start
-            box (`start_low`, `start_high`, where given), the rest at states of the real batch.
+            arguments, the lookahead's search keys) and ``starts``: half the episodes start in the
+            task's start box (`start_low`, `start_high`, where given), the rest at states of the
+            real batch (``"visited"``) or uniformly in the box those states span (``"visited_box"``).
             Why: a plan that reaches the goal in the model shows Q-Batch a whole path's costs at
             once, from starts the real batch has never been near. With a gate, only the second
             fit is vetted. Needs ``synthetic_ratio`` 0 (it replaces the planner).
@@ -214,6 +217,8 @@ class ModelBasedFQI:
             check_integer(config[key], key, context="imagination: ")
         if not isinstance(config["branch"], bool):
             raise TypeError(f"imagination branch must be True or False, got {config['branch']!r}")
+        if config["starts"] not in IMAGINATION_STARTS:
+            raise ValueError(f"imagination starts must be one of {list(IMAGINATION_STARTS)}, got {config['starts']!r}")
         search = config["search"]
         if not isinstance(search, dict) or set(search) - SEARCH_KEYS:
             raise ValueError(f"imagination search must be a dict with keys from {sorted(SEARCH_KEYS)}, got {search!r}")
@@ -356,8 +361,11 @@ class ModelBasedFQI:
         rng = np.random.default_rng(seed)
         in_box = n // 2 if self.start_low is not None else 0
         box = rng.uniform(self.start_low, self.start_high, size=(in_box, real.obs_dim)) if in_box else None
-        visited = real.obs[rng.integers(0, len(real), n - in_box)]
-        starts = visited if box is None else np.concatenate([box, visited])
+        if config["starts"] == "visited":
+            rest = real.obs[rng.integers(0, len(real), n - in_box)]
+        else:
+            rest = rng.uniform(real.obs.min(axis=0), real.obs.max(axis=0), size=(n - in_box, real.obs_dim))
+        starts = rest if box is None else np.concatenate([box, rest])
 
         def policy(states: np.ndarray) -> np.ndarray:
             return self._planned_q(states, config["search"], exploring=True).argmin(axis=1)
