@@ -249,16 +249,29 @@ LEARNERS["nfq-qbatch-lookahead"] = dataclasses.replace(
            "lookahead": {"horizon": 10, "n_candidates": 16, "n_elites": 4, "n_iterations": 2, "particles": True}},
 )  # fmt: skip
 # nfq-qbatch-large-averaged at 10 iterations, trained on the real batch plus episodes imagined in an
-# ensemble model (ModelBasedFQI's imagination): after each episode FQI runs on the real batch, then
-# 100 episodes (half from the start box, half from visited states; at most 150 steps) are rolled out
-# in the model, each in one member, by that Q's decision-time plans (nfq-qbatch-lookahead's search)
-# acting greedily, with the other action's one-step branch from every imagined state; then FQI runs
-# on real + imagined. Its own greedy policy, the fitted Q's, is evaluated and saved: no model at run
-# time. MEASURED: see the README.
+# ensemble model (ModelBasedFQI's imagination, Dyna-style): after each episode FQI runs on the real
+# batch; then 100 episodes of at most 150 steps, half from the start box and half uniformly in the
+# box the real states span, are rolled out in the model, each in one member, by that Q's decision-
+# time plans (nfq-qbatch-lookahead's search) acting greedily, with the other action's one-step branch
+# from every imagined state; then FQI runs on real + imagined, afresh from the cost to go's upper
+# bound. The fitted Q's own greedy policy is evaluated and saved: no model at run time. Scratch runs
+# (mountain car, 1000 CLS2 starts, every episode evaluated; README): X+ from all 1000 starts after
+# episodes 2, never within 3 (99.6% at 3), 1, 1, 1, 1 on seeds 0-5 (the same FQI without the model,
+# at 10 iterations: 2, 14, 3, 9, 4, 8); best test cost 28.43-30.07 where solved (the limit: 26.97).
+# Why each part: continued from the first fit, the second kept that fit's optimism (Q-Batch's target
+# is the lower of the bootstrap and the observed return): on seed 2 after one episode the fitted Q's
+# greedy policy agreed with the imagined plans at 57% of their states and reached X+ from 16.3% of
+# the starts, while the plans reached the goal from all 100 imagined starts; restarted, 100%. Without
+# the branches a path shows FQI one action per state (seed 1, episode 1, imagined from the start box
+# alone, no restart: 88% without them, 95.8% with). Starts at visited states instead of in their box:
+# at episode 3, X+ from 100, 91.1, 70.1% of the starts on seeds 0-2 (in the box: 100, 99.6, 99.8%);
+# the CLS2 starts span x in [-1, 0] and v in [-1, 1], the start box [-0.75, -0.25] x [-0.5, 0.5].
+# The price is time: 130-420 s an episode (2 processes on 2 cores), with up to 22 000 imagined
+# transitions in each fit.
 LEARNERS["nfq-qbatch-imagined"] = dataclasses.replace(
     LEARNERS["nfq-qbatch-large-averaged"], iterations_per_episode=10,
     model={"type": "ensemble", "synthetic_ratio": 0,
-           "imagination": {"n_episodes": 100, "horizon": 150, "branch": True,
+           "imagination": {"n_episodes": 100, "horizon": 150, "branch": True, "starts": "visited_box",
                            "search": {"horizon": 10, "n_candidates": 16, "n_elites": 4, "n_iterations": 2,
                                       "particles": True}}},
 )  # fmt: skip

@@ -409,7 +409,8 @@ def test_the_imagined_preset_imagines_from_the_tasks_start_box_and_acts_on_its_f
     imagined = mb.synthetic_
     starts = imagined.obs[imagined.step == 0][:4]  # the paths come first, then the one-step branches
     assert np.all((starts[:2] >= spec.start.low) & (starts[:2] <= spec.start.high))
-    assert np.isin(starts[2:], exp.batch.obs).all(axis=1).all()
+    assert mb.imagination["starts"] == "visited_box"  # the others in the box the real states span
+    assert np.all((starts[2:] >= exp.batch.obs.min(axis=0)) & (starts[2:] <= exp.batch.obs.max(axis=0)))
     assert imagined.n_synthetic == len(imagined) > 4 and exp.batch.n_synthetic == 0 and m.transitions == len(exp.batch)
     obs = exp.batch.obs[:10]
     np.testing.assert_array_equal(mb.q_values(obs), mb.fqi.q_values(obs))  # the fitted Q acts: no model at run time
