@@ -158,8 +158,6 @@ class ModelBasedFQI:
             planning = [searches[p] for p in (("exploring", "greedy") if policies == "both" else (policies,))]
             if any("guide_horizon" in x for x in planning) and not any(x.get("guided") for x in planning):
                 raise ValueError("lookahead guide_horizon sets the guide's rollout, but no planning search is guided")
-        if imagination is not None and "guide_horizon" in imagination["search"] and not imagination["search"].get("guided"):
-            raise ValueError("imagination search: guide_horizon sets the guide's rollout, but the search is not guided")
         if lookahead is not None and not fqi.minimize:
             raise ValueError("lookahead plans on the task's costs: it needs an FQI with objective='cost'")
         self.fqi = fqi
@@ -222,6 +220,8 @@ class ModelBasedFQI:
         search = config["search"]
         if not isinstance(search, dict) or set(search) - SEARCH_KEYS:
             raise ValueError(f"imagination search must be a dict with keys from {sorted(SEARCH_KEYS)}, got {search!r}")
+        if "guide_horizon" in search and not search.get("guided"):
+            raise ValueError("imagination search: guide_horizon sets the guide's rollout, but the search is not guided")
         if synthetic_ratio:
             raise ValueError(f"imagination replaces the planner's synthetic transitions: synthetic_ratio must be 0, "
                              f"got {synthetic_ratio!r}")  # fmt: skip
