@@ -37,7 +37,7 @@ LOOKAHEAD_KEYS = SEARCH_KEYS | {"optimism", "greedy", "policies"}
 IMAGINATION_DEFAULTS: dict[str, Any] = {"n_episodes": 100, "horizon": 150, "branch": True, "search": {},
                                         "starts": "visited"}
 IMAGINATION_STARTS = ("visited", "visited_box")
-_IMAGINATION_STREAM = 7  # the imagination's generator: seeded apart from the plans' ([random_state, update])
+_IMAGINATION_STREAM = 7  # the imagination's generator, apart from the plans' ([random_state, iterations])
 PLANNING_POLICIES = ("both", "greedy", "exploring")
 
 
@@ -97,11 +97,11 @@ class ModelBasedFQI:
             again on real + imagined, afresh from the cost to go's upper bound (the FQI's
             ``value_bounds``: `FittedQIteration.restart`), so that Q-Batch's targets take the
             imagined paths' returns at once. Keys (defaults in `IMAGINATION_DEFAULTS`): ``n_episodes``
-            per update, their ``horizon`` (steps at most), ``branch`` (the other actions' one-step
-            transitions from every imagined state) and ``search`` (`lookahead_q`'s keyword
-            arguments, the lookahead's search keys) and ``starts``: half the episodes start in the
-            task's start box (`start_low`, `start_high`, where given), the rest at states of the
-            real batch (``"visited"``) or uniformly in the box those states span (``"visited_box"``).
+            per update; their ``horizon`` (steps at most); ``branch`` (the other actions' one-step
+            transitions from every imagined state); ``search`` (`lookahead_q`'s keyword arguments,
+            the lookahead's search keys); ``starts``: half the episodes start in the task's start
+            box (`start_low`, `start_high`, where given), the rest at states of the real batch
+            (``"visited"``) or uniformly in the box those states span (``"visited_box"``).
             Why: a plan that reaches the goal in the model shows Q-Batch a whole path's costs at
             once, from starts the real batch has never been near. With a gate, only the second
             fit is vetted. Needs ``synthetic_ratio`` 0 (it replaces the planner).
