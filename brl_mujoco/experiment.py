@@ -266,7 +266,7 @@ LEARNERS["nfq-qbatch-lookahead"] = dataclasses.replace(
 # alone, no restart: 88% without them, 95.8% with). Starts at visited states instead of in their box:
 # at episode 3, X+ from 100, 91.1, 70.1% of the starts on seeds 0-2 (in the box: 100, 99.6, 99.8%);
 # the CLS2 starts span x in [-1, 0] and v in [-1, 1], the start box [-0.75, -0.25] x [-0.5, 0.5].
-# The price is time: 130-420 s an episode (2 processes on 2 cores), with up to 22 000 imagined
+# The price is time: 130-423 s an episode (2-3 processes on 2 cores), with up to 22 416 imagined
 # transitions in each fit.
 LEARNERS["nfq-qbatch-imagined"] = dataclasses.replace(
     LEARNERS["nfq-qbatch-large-averaged"], iterations_per_episode=10,
