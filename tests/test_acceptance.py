@@ -215,8 +215,16 @@ def test_an_imagining_learner_behind_the_gate_is_vetted_once_an_update_on_its_fi
                                                              "n_iterations": 1}}  # fmt: skip
     mb = ModelBasedFQI(gate, ChainModel(), chain_plan_outcome, synthetic_ratio=0, imagination=imagination,
                        random_state=0)  # fmt: skip
-    for goal_right in (True, False):
-        mb.update(chain_batch(goal_right))
+    plain = ModelBasedFQI(FittedQIteration(ExtraTreesRegressor(n_estimators=10, random_state=0), 2, objective="cost",
+                                           n_iterations=8, action_encoding="per_action", value_bounds=(0.0, 2.0)),
+                          ChainModel(), chain_plan_outcome, synthetic_ratio=0, imagination=imagination, random_state=0)
+    plain.update(chain_batch(goal_right=True))
+    mb.update(chain_batch(goal_right=True))
+    # The first imagination plans on the learner's own first fit, before the gate has accepted any:
+    # the same episodes as without the gate.
+    for name in ("obs", "action", "next_obs", "terminal"):
+        np.testing.assert_array_equal(getattr(mb.synthetic_, name), getattr(plain.synthetic_, name))
+    mb.update(chain_batch(goal_right=False))
     assert len(gate.accepted_) == 2 and fqi.n_updates_ == 32  # two fits of 8 iterations an update, one vetted
     # The misleading batch alone turns the learner left (the test above); the imagined episodes,
     # costed by the task (the goal at +3), keep its final fit heading right, and the gate takes it.

@@ -296,8 +296,7 @@ class ModelBasedFQI:
         seed = None if self.random_state is None else [self.random_state, self.fqi.n_updates_]
         params = {"tau": np.inf, "low": self.observation_low, "high": self.observation_high, **search}
         q = self._fitted_q(exploring)
-        fitted = self.fqi.regressors_ is not None
-        guide = (lambda s: q(s).argmin(axis=1)) if params.pop("guided", False) and fitted else None
+        guide = (lambda s: q(s).argmin(axis=1)) if params.pop("guided", False) and self._is_fitted(exploring) else None
         return lookahead_q(self.model_, obs, self.fqi.n_actions, self.outcome, np.random.default_rng(seed),
                            gamma=self.fqi.gamma, value=self._fitted_value(exploring), guide=guide,
                            **params)  # fmt: skip
@@ -312,9 +311,14 @@ class ModelBasedFQI:
         """
         return getattr(self.fqi, "exploring_q_values", self.fqi.q_values) if exploring else self.fqi.q_values
 
+    def _is_fitted(self, exploring: bool) -> bool:
+        """Whether the Q `_fitted_q(exploring)` reads has a fit: for a gate, the exploring side's is
+        the learner's own (`.fqi`), fitted before the gate has accepted any (imagination plans there)."""
+        return (getattr(self.fqi, "fqi", self.fqi) if exploring else self.fqi).regressors_ is not None
+
     def _fitted_value(self, exploring: bool) -> Callable[[np.ndarray], np.ndarray] | None:
-        """V(s) = best_a of the fitted Q (`_fitted_q`; None before the first fit): the planners' terminal value."""
-        if self.fqi.regressors_ is None:
+        """V(s) = best_a of the fitted Q (`_fitted_q`; None before its first fit): the planners' terminal value."""
+        if not self._is_fitted(exploring):
             return None
         q = self._fitted_q(exploring)
         best = np.min if self.fqi.minimize else np.max
