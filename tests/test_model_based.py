@@ -208,7 +208,7 @@ def test_imagined_episodes_follow_the_policy_closed_loop_and_branch_every_other_
         imagine(LineModel(), starts, right, 2, goal_at_one, rng, branch=1)
 
 
-def _wrapped_trees(**kwargs) -> tuple[ModelBasedFQI, Batch]:
+def _wrapped_trees(value_bounds: tuple[float, float] | None = None, **kwargs) -> tuple[ModelBasedFQI, Batch]:
     from sklearn.ensemble import ExtraTreesRegressor
 
     from brl_mujoco.learn.models import GPTransitionModel
@@ -218,7 +218,7 @@ def _wrapped_trees(**kwargs) -> tuple[ModelBasedFQI, Batch]:
     act = rng.integers(0, 2, 60)
     real = Batch.from_episode(obs, act, np.full(60, 0.01), truncated=True)
     fqi = FittedQIteration(ExtraTreesRegressor(n_estimators=5, random_state=0), 2, objective="cost",
-                           action_encoding="per_action", n_iterations=2, value_bounds=(0.0, 0.2))  # fmt: skip
+                           action_encoding="per_action", n_iterations=2, value_bounds=value_bounds)  # fmt: skip
     kwargs = {"synthetic_ratio": 2.0, **kwargs}
     mb = ModelBasedFQI(fqi, GPTransitionModel(n_actions=2, random_state=0), goal_at_one, horizon=5, tau=0.8,
                        random_state=0, **kwargs)  # fmt: skip
@@ -321,11 +321,12 @@ def test_a_lookahead_learner_acts_on_plans_in_its_model() -> None:
 
 IMAGINATION = {"n_episodes": 6, "horizon": 8, "search": {"horizon": 2, "n_candidates": 4, "n_elites": 2,
                                                          "n_iterations": 1}}
+BOUNDED = {"value_bounds": (0.0, 0.2), "synthetic_ratio": 0}  # imagination restarts from the upper bound
 
 
 def test_an_imagining_learner_fits_on_the_real_batch_then_plans_on_that_q_and_fits_again() -> None:
     box = {"start_low": np.array([0.8]), "start_high": np.array([0.9])}  # the goal (1) two steps away
-    mb, _ = _wrapped_trees(imagination=IMAGINATION, synthetic_ratio=0, **box)
+    mb, _ = _wrapped_trees(imagination=IMAGINATION, **BOUNDED, **box)
     rng = np.random.default_rng(1)  # a walk on LineModel's line, through the box: the GP learns it there
     act = (rng.random(60) < 0.6).astype(np.int64)
     obs = np.concatenate([[0.2], 0.2 + np.cumsum(np.where(act == 1, 0.1, -0.1))])[:, None]
@@ -335,7 +336,7 @@ def test_an_imagining_learner_fits_on_the_real_batch_then_plans_on_that_q_and_fi
         mb.update(real)
     assert mb.fits_per_update == 2 and mb.n_updates_ == len(mb.losses_) == 4  # two passes of 2 iterations
     # The same steps one by one: FQI on the real batch, imagine with its Q's plans, FQI on both.
-    twin, _ = _wrapped_trees(imagination=IMAGINATION, synthetic_ratio=0, **box)
+    twin, _ = _wrapped_trees(imagination=IMAGINATION, **BOUNDED, **box)
     twin.model_ = mb.model_
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
@@ -351,7 +352,7 @@ def test_an_imagining_learner_fits_on_the_real_batch_then_plans_on_that_q_and_fi
     # one of the plans on the Q fitted on the real batch (the plans' seed: [random_state, iterations so far]).
     starts = mb.synthetic_.obs[mb.synthetic_.step == 0][:6]
     assert np.all((starts[:3] >= 0.8) & (starts[:3] <= 0.9)) and np.isin(starts[3:], real.obs).all()
-    first_fit, _ = _wrapped_trees()
+    first_fit, _ = _wrapped_trees(value_bounds=BOUNDED["value_bounds"])
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         first_fit.fqi.update(real)
@@ -363,7 +364,7 @@ def test_an_imagining_learner_fits_on_the_real_batch_then_plans_on_that_q_and_fi
     # The evaluated policy is the fitted Q's own: no plans at decision time.
     np.testing.assert_array_equal(mb.q_values(real.obs[:5]), mb.fqi.q_values(real.obs[:5]))
     # "visited_box": the other half uniform in the box the real states span, not at those states.
-    spread, _ = _wrapped_trees(imagination={**IMAGINATION, "starts": "visited_box"}, synthetic_ratio=0, **box)
+    spread, _ = _wrapped_trees(imagination={**IMAGINATION, "starts": "visited_box"}, **BOUNDED, **box)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         spread.update(real)
@@ -391,7 +392,7 @@ def test_an_imagining_learner_fits_on_the_real_batch_then_plans_on_that_q_and_fi
 )  # fmt: skip
 def test_bad_imagination_names_what_is_allowed(imagination, extra, error, match) -> None:
     with pytest.raises(error, match=match):
-        _wrapped_trees(imagination=imagination, **{"synthetic_ratio": 0, **extra})
+        _wrapped_trees(imagination=imagination, **{**BOUNDED, **extra})
 
 
 def test_the_imagined_preset_imagines_from_the_tasks_start_box_and_acts_on_its_fitted_q() -> None:
