@@ -257,7 +257,7 @@ LEARNERS["nfq-qbatch-lookahead"] = dataclasses.replace(
 # bound. The fitted Q's own greedy policy is evaluated and saved: no model at run time. Scratch runs
 # (mountain car, 1000 CLS2 starts, every episode evaluated; README): X+ from all 1000 starts after
 # episodes 2, never within 3 (99.6% at 3), 1, 1, 1, 1 on seeds 0-5 (the same FQI without the model,
-# at 10 iterations: 2, 14, 3, 9, 4, 8); best test cost 28.43-30.07 where solved (the limit: 26.97).
+# at 10 iterations: 2, 14, 3, 9, 4, 8); best test cost 28.43-32.83 where solved (the limit: 26.97).
 # Why each part: continued from the first fit, the second kept that fit's optimism (Q-Batch's target
 # is the lower of the bootstrap and the observed return): on seed 2 after one episode the fitted Q's
 # greedy policy agreed with the imagined plans at 57% of their states and reached X+ from 16.3% of
