@@ -60,7 +60,7 @@ class ModelBasedFQI:
 
     Args:
         fqi: the model-free learner to run on real + synthetic transitions, or one behind the
-            acceptance gate (`AcceptanceGatedFQI`: see `_fitted_q` for which Q each plan reads).
+            acceptance gate (`AcceptanceGatedFQI`: see `_fitted_fqi` for which Q each plan reads).
         model: an unfitted transition model (`brl_mujoco.learn.models`), cloned for every fit.
         outcome: ``next_states (m, d) -> (cost (m,), terminal (m,))`` from the task (not learned).
         planner: ``"naive"`` (Alg. 11), ``"shooting"`` or ``"cem"`` (`brl_mujoco.learn.planners`).
@@ -296,29 +296,30 @@ class ModelBasedFQI:
         seed = None if self.random_state is None else [self.random_state, self.fqi.n_updates_]
         params = {"tau": np.inf, "low": self.observation_low, "high": self.observation_high, **search}
         q = self._fitted_q(exploring)
-        guide = (lambda s: q(s).argmin(axis=1)) if params.pop("guided", False) and self._is_fitted(exploring) else None
+        fitted = self._fitted_fqi(exploring).regressors_ is not None
+        guide = (lambda s: q(s).argmin(axis=1)) if params.pop("guided", False) and fitted else None
         return lookahead_q(self.model_, obs, self.fqi.n_actions, self.outcome, np.random.default_rng(seed),
                            gamma=self.fqi.gamma, value=self._fitted_value(exploring), guide=guide,
                            **params)  # fmt: skip
 
-    def _fitted_q(self, exploring: bool) -> Callable[[np.ndarray], np.ndarray]:
-        """The fitted Q-values a policy and its plans read (the fitted Q as terminal value and guide).
+    def _fitted_fqi(self, exploring: bool) -> FittedQIteration | AcceptanceGatedFQI:
+        """The FQI whose fitted Q a policy and its plans read (the fitted Q as terminal value and guide).
 
-        A gated learner (`brl_mujoco.learn.acceptance.AcceptanceGatedFQI`) has two: its own
-        latest, which the exploring side reads (the exploring policy and plans, the synthetic
-        planning: so the batch and the fits are as without the gate), and the accepted one,
-        which the greedy policy and plans read. A plain `FittedQIteration` has one.
+        A gated learner (`brl_mujoco.learn.acceptance.AcceptanceGatedFQI`) has two: the learner's
+        own latest (the gate's ``.fqi``), which the exploring side reads (the exploring policy and
+        plans, the synthetic planning, the imagination: so the batch and the fits are as without
+        the gate, and it has a fit before the gate has accepted any), and the accepted one (the
+        gate), which the greedy policy and plans read. A plain `FittedQIteration` has one.
         """
-        return getattr(self.fqi, "exploring_q_values", self.fqi.q_values) if exploring else self.fqi.q_values
+        return getattr(self.fqi, "fqi", self.fqi) if exploring else self.fqi
 
-    def _is_fitted(self, exploring: bool) -> bool:
-        """Whether the Q `_fitted_q(exploring)` reads has a fit: for a gate, the exploring side's is
-        the learner's own (`.fqi`), fitted before the gate has accepted any (imagination plans there)."""
-        return (getattr(self.fqi, "fqi", self.fqi) if exploring else self.fqi).regressors_ is not None
+    def _fitted_q(self, exploring: bool) -> Callable[[np.ndarray], np.ndarray]:
+        """The Q-values of `_fitted_fqi`."""
+        return self._fitted_fqi(exploring).q_values
 
     def _fitted_value(self, exploring: bool) -> Callable[[np.ndarray], np.ndarray] | None:
         """V(s) = best_a of the fitted Q (`_fitted_q`; None before its first fit): the planners' terminal value."""
-        if not self._is_fitted(exploring):
+        if self._fitted_fqi(exploring).regressors_ is None:
             return None
         q = self._fitted_q(exploring)
         best = np.min if self.fqi.minimize else np.max
@@ -349,8 +350,8 @@ class ModelBasedFQI:
         self.model_ = clone(self.model).fit(real.obs, real.action, real.next_obs)
         if self.imagination is None:
             self.synthetic_ = self.plan(real)
-        else:  # the learner's own FQI first (a gate holds it as .fqi and vets the second fit only)
-            own = getattr(self.fqi, "fqi", self.fqi)
+        else:  # the learner's own FQI first (a gate vets the second fit only)
+            own = self._fitted_fqi(exploring=True)
             own.update(real, n_iterations, on_iteration)
             self.synthetic_ = self.imagine(real)
             own.restart(own.value_bounds[1])

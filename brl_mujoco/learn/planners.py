@@ -323,24 +323,11 @@ def imagine(model: Any, starts: np.ndarray, policy: Policy, n_actions: int, outc
         return batch
     rows, steps = np.nonzero(np.arange(horizon)[None] < paths.length[:, None])
     visited, taken = paths.states[rows, steps], paths.actions[rows, steps]
-    for a in range(n_actions):
+    for a in range(n_actions):  # one step of `simulate`, with its stopping rules, from every visited state
         other = taken != a
-        obs, act = visited[other], np.full(int(other.sum()), a)
-        if members is None:
-            nxt = model.predict(obs, act)[0]
-        else:
-            nxt = model.predict_member(obs, act, members[rows[other]])
-        cost, terminal = outcome(nxt)
-        cost, terminal = np.asarray(cost, dtype=float), np.asarray(terminal, dtype=bool)
-        keep = np.all(np.isfinite(nxt), axis=1)  # as `simulate` keeps a step
-        if low is not None:
-            keep &= terminal | np.all((nxt >= low) & (nxt <= high), axis=1)
-        n = int(keep.sum())
-        batch = batch.append(Batch.from_arrays(obs=obs[keep], action=act[keep], cost=cost[keep], next_obs=nxt[keep],
-                                               terminal=terminal[keep], truncated=~terminal[keep],
-                                               episode_id=np.arange(n), step=np.zeros(n, np.int64),
-                                               synthetic=True))  # fmt: skip
+        step = simulate(model, visited[other], np.full((int(other.sum()), 1), a), outcome, tau=np.inf, low=low,
+                        high=high, members=None if members is None else members[rows[other]])  # fmt: skip
+        batch = batch.append(step.to_batch())
     return batch
-
 
 PLANNERS: dict[str, Callable[..., Batch]] = {"naive": naive_exploration, "shooting": random_shooting, "cem": cem}
