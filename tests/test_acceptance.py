@@ -155,6 +155,50 @@ def test_gate_keeps_the_accepted_policy_when_the_model_rates_the_new_one_worse()
     np.testing.assert_array_equal(gate.greedy_actions(states), 0)
 
 
+class SplitChainModel(BaseEstimator):
+    """A two-member chain ensemble that agrees on action 1 (s + 1) and splits on action 0: member 0
+    jumps to s + 4, member 1 steps to s - 1. The mean, s + 1.5, is what neither member believes."""
+
+    n_members = 2
+
+    def fit(self, obs, actions, next_obs):
+        return self
+
+    def predict_member(self, obs, actions, member):
+        left = np.where(member == 0, 4.0, -1.0)
+        return obs + np.where(actions == 1, 1.0, left)[:, None]
+
+    def predict(self, obs, actions):
+        both = [self.predict_member(obs, actions, np.full(len(obs), k)) for k in range(self.n_members)]
+        return np.mean(both, axis=0), np.std(both, axis=0)
+
+
+def test_an_ensemble_gate_rolls_out_each_member_alone_and_rejects_what_only_their_mean_rates_better() -> None:
+    starts = np.arange(-2.0, 3.0)[:, None]
+    kwargs = {"horizon": 10, "failure_cost": 100.0}
+    # Left in member 0 jumps into the goal (one cost from -2, which lands on 2); in member 1 it walks into failure.
+    np.testing.assert_array_equal(rollout_cost(SplitChainModel(), starts, left, chain_outcome, member=0, **kwargs),
+                                  [1.0, 0.0, 0.0, 0.0, 0.0])  # fmt: skip
+    np.testing.assert_array_equal(rollout_cost(SplitChainModel(), starts, left, chain_outcome, member=1, **kwargs), 100.0)
+    # In the mean model (s + 1.5 a step) left beats right (s + 1) from every start but the goal's neighbour.
+    mean_left = rollout_cost(SplitChainModel(), starts, left, chain_outcome, **kwargs)
+    mean_right = rollout_cost(SplitChainModel(), starts, right, chain_outcome, **kwargs)
+    np.testing.assert_array_equal(mean_left, [3.0, 2.0, 1.0, 1.0, 0.0])
+    np.testing.assert_array_equal(mean_right, [4.0, 3.0, 2.0, 1.0, 0.0])
+    with pytest.raises(TypeError, match="predict_member"):
+        rollout_cost(ChainModel(), starts, left, chain_outcome, member=0, **kwargs)
+    # The gate: the learner turns left on the misleading batch; scored member by member, rejected.
+    fqi = FittedQIteration(ExtraTreesRegressor(n_estimators=10, random_state=0), 2, objective="cost",
+                           n_iterations=8, action_encoding="per_action")  # fmt: skip
+    gate = AcceptanceGatedFQI(fqi, SplitChainModel(), chain_outcome, lambda batch, rng: starts, random_state=0, **kwargs)
+    gate.update(chain_batch(goal_right=True))
+    gate.update(chain_batch(goal_right=False))
+    np.testing.assert_array_equal(fqi.greedy_actions(starts), 0)
+    assert gate.scores_[1] == (np.mean([0.2, 100.0]), 2.0)  # (new, accepted): members' mean of the starts' mean
+    assert gate.accepted_ == [True, False]
+    np.testing.assert_array_equal(gate.greedy_actions(starts), 1)
+
+
 @pytest.mark.parametrize(
     ("acceptance", "error", "match"),
     [({"modle": "gp"}, ValueError, "keys from"), ({"model": "tree"}, ValueError, "unknown transition model"),

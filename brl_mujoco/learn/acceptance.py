@@ -12,11 +12,17 @@ start at episode 2 (10 iterations per episode, seed 0) reached it from 88% at ep
 
 After each update it fits a transition model on the batch's real transitions, rolls out both
 greedy policies in it from the same validation start states, and accepts the new Q-function
-only if its mean cost there is no higher than the accepted one's. Costs, terminal and failure
-sets come from the task (`PathOutcome`), never learned. This is safe policy improvement over the
-accepted policy as baseline (in the spirit of Thomas, Theocharous and Ghavamzadeh 2015), with a
-learned model's rollouts as the estimate and no confidence bound: where the model is wrong the
-gate is too, and the validation starts are the batch's, never the evaluation's.
+only if its mean cost there is no higher than the accepted one's. An ensemble model rolls each
+policy out in every member alone and takes the mean over members: each member is one plausible
+dynamics, while the members' mean prediction is none, and a policy trained on imagined episodes
+can exploit it where the members disagree (mountain car, `nfq-qbatch-imagined`, seed 4, episode
+2: from the 1000 validation starts the new policy cost 47.95 in the simulator against the held
+one's 37.15; the mean model rated them 35.52 and 37.45, the members 38.45 and 37.55 on average).
+Costs, terminal and failure sets come from the task (`PathOutcome`), never learned. This is safe
+policy improvement over the accepted policy as baseline (in the spirit of Thomas, Theocharous
+and Ghavamzadeh 2015), with a learned model's rollouts as the estimate and no confidence bound:
+where the model is wrong the gate is too, and the validation starts are the batch's, never the
+evaluation's.
 """
 
 from __future__ import annotations
@@ -42,8 +48,9 @@ StartSampler = Callable[[Batch, np.random.Generator], np.ndarray]
 
 def rollout_cost(model: Any, starts: np.ndarray, policy: Callable[[np.ndarray], np.ndarray], outcome: PathOutcome,
                  *, horizon: int, failure_cost: float, low: np.ndarray | None = None,
-                 high: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
-    """The cost of `policy` (obs (m, d) -> actions (m,)) from each start, rolled out in `model`'s mean.
+                 high: np.ndarray | None = None, member: int | None = None) -> np.ndarray:  # fmt: skip
+    """The cost of `policy` (obs (m, d) -> actions (m,)) from each start, rolled out in `model`'s mean,
+    or with `member` in that member of an ensemble alone (``model.predict_member``).
 
     A path's cost is the sum of its step costs until it enters a terminal set or `horizon` steps
     have passed, or `failure_cost` if it failed: entered a failure set, or left ``[low, high]``
@@ -56,13 +63,19 @@ def rollout_cost(model: Any, starts: np.ndarray, policy: Callable[[np.ndarray], 
     if (low is None) != (high is None):
         raise ValueError("give both low and high (the observation box) or neither")
     horizon = check_integer(horizon, "horizon")
+    if member is not None and not hasattr(model, "predict_member"):
+        raise TypeError(f"member rollouts need an ensemble model (predict_member); {type(model).__name__} has none")
     m = len(states)
     cost, failed, active = np.zeros(m), np.zeros(m, bool), np.ones(m, bool)
     for _ in range(horizon):
         rows = np.flatnonzero(active)
         if len(rows) == 0:
             break
-        mean, _ = model.predict(states[rows], np.asarray(policy(states[rows]), dtype=np.int64))
+        actions = np.asarray(policy(states[rows]), dtype=np.int64)
+        if member is None:
+            mean, _ = model.predict(states[rows], actions)
+        else:
+            mean = model.predict_member(states[rows], actions, np.full(len(rows), member))
         step, terminal, fail = (np.asarray(x) for x in outcome(mean))
         fail = fail | ~np.all(np.isfinite(mean), axis=1)
         if low is not None:
@@ -92,7 +105,8 @@ class AcceptanceGatedFQI:
             snapshot saves); None before the first update.
         model_: the transition model fitted at the last update.
         scores_: per update, the mean rollout cost of the new and of the accepted policy
-            (``inf`` for the accepted one at the first update), both in that update's model.
+            (``inf`` for the accepted one at the first update), both in that update's model
+            (an ensemble's: the mean over its members, each rolled out alone).
         accepted_: per update, whether the new Q-function was accepted.
     """
 
@@ -169,6 +183,7 @@ class AcceptanceGatedFQI:
         return self
 
     def _score(self, policy: Callable[[np.ndarray], np.ndarray], starts: np.ndarray) -> float:
-        return float(rollout_cost(self.model_, starts, policy, self.outcome, horizon=self.horizon,
-                                  failure_cost=self.failure_cost, low=self.observation_low,
-                                  high=self.observation_high).mean())  # fmt: skip
+        members = range(self.model_.n_members) if hasattr(self.model_, "predict_member") else [None]
+        return float(np.mean([rollout_cost(self.model_, starts, policy, self.outcome, horizon=self.horizon,
+                                           failure_cost=self.failure_cost, low=self.observation_low,
+                                           high=self.observation_high, member=k).mean() for k in members]))  # fmt: skip
