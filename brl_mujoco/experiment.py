@@ -275,6 +275,10 @@ LEARNERS["nfq-qbatch-imagined"] = dataclasses.replace(
                            "search": {"horizon": 10, "n_candidates": 16, "n_elites": 4, "n_iterations": 2,
                                       "particles": True}}},
 )  # fmt: skip
+# nfq-qbatch-imagined behind the acceptance gate, scored in an ensemble fitted as the imagination's
+# (the same seed and real batch), each policy rolled out in every member alone.
+LEARNERS["nfq-qbatch-imagined-gated"] = dataclasses.replace(
+    LEARNERS["nfq-qbatch-imagined"], acceptance={"model": "ensemble", "params": {}, "n_starts": 500})
 # Model learning and planning (thesis Alg. 10): Extra-Trees FQI on real transitions plus synthetic
 # ones planned in a per-output GP model (benchmarks/model_based.py compares with model={}).
 _PLAN = {"type": "gp", "planner": "shooting", "synthetic_ratio": 3, "horizon": 40, "tau": 0.5,

@@ -10,6 +10,7 @@ import pytest
 
 from brl_mujoco.data import Batch
 from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig, make_exploration
+from brl_mujoco.learn.acceptance import AcceptanceGatedFQI
 from brl_mujoco.learn.fqi import FittedQIteration
 from brl_mujoco.learn.model_based import ModelBasedFQI
 from brl_mujoco.learn.planners import cem, imagine, lookahead_q, naive_exploration, random_shooting, simulate
@@ -395,11 +396,13 @@ def test_bad_imagination_names_what_is_allowed(imagination, extra, error, match)
         _wrapped_trees(imagination=imagination, **{**BOUNDED, **extra})
 
 
-def test_the_imagined_preset_imagines_from_the_tasks_start_box_and_acts_on_its_fitted_q() -> None:
-    base = LEARNERS["nfq-qbatch-imagined"]
+@pytest.mark.parametrize("preset", ["nfq-qbatch-imagined", "nfq-qbatch-imagined-gated"])
+def test_the_imagined_preset_imagines_from_the_tasks_start_box_and_acts_on_its_fitted_q(preset) -> None:
+    base = LEARNERS[preset]
     model = {**base.model, "imagination": {**base.model["imagination"], "n_episodes": 4, "horizon": 20}}
     learner = dataclasses.replace(base, model=model, iterations_per_episode=1,
-                                  regressor_params={**base.regressor_params, "n_epochs": 20})  # fmt: skip
+                                  regressor_params={**base.regressor_params, "n_epochs": 20},
+                                  acceptance=base.acceptance and {**base.acceptance, "n_starts": 5})  # fmt: skip
     exp = Experiment(ExperimentConfig("brl/MountainCar-v0", learner, episodes=1, seed=0))
     try:
         m = exp.run_episode(evaluate=False)
@@ -415,6 +418,11 @@ def test_the_imagined_preset_imagines_from_the_tasks_start_box_and_acts_on_its_f
     assert imagined.n_synthetic == len(imagined) > 4 and exp.batch.n_synthetic == 0 and m.transitions == len(exp.batch)
     obs = exp.batch.obs[:10]
     np.testing.assert_array_equal(mb.q_values(obs), mb.fqi.q_values(obs))  # the fitted Q acts: no model at run time
+    if base.acceptance:  # the gate's ensemble is the imagination's: the same config, seed and real batch
+        gate = mb.fqi
+        assert isinstance(gate, AcceptanceGatedFQI) and gate.accepted_ == [True]
+        actions = exp.batch.action[:10]
+        np.testing.assert_array_equal(gate.model_.predict(obs, actions)[0], mb.model_.predict(obs, actions)[0])
 
 
 def test_wrapper_plans_on_real_transitions_only() -> None:
