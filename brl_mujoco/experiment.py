@@ -276,7 +276,11 @@ LEARNERS["nfq-qbatch-imagined"] = dataclasses.replace(
                                       "particles": True}}},
 )  # fmt: skip
 # nfq-qbatch-imagined behind the acceptance gate, scored in an ensemble fitted as the imagination's
-# (the same seed and real batch), each policy rolled out in every member alone.
+# (the same seed and real batch), each policy rolled out in every member alone (the members' mean
+# and the GP both rated seed 4's episode-2 policy better; in the simulator it cost 29% more).
+# Scratch runs (mountain car, 1000 CLS2 starts, seeds 0-5, 6 episodes; README): X+ from all starts
+# after episodes 2, 4, 1, 1, 1, 1; best test cost 27.78-29.68; after the best, at most 1.2% above it
+# (ungated, 10 episodes, seeds 0 and 1: 3.5% and 212%).
 LEARNERS["nfq-qbatch-imagined-gated"] = dataclasses.replace(
     LEARNERS["nfq-qbatch-imagined"], acceptance={"model": "ensemble", "params": {}, "n_starts": 500})
 # Model learning and planning (thesis Alg. 10): Extra-Trees FQI on real transitions plus synthetic
