@@ -177,16 +177,17 @@ def test_an_ensemble_gate_rolls_out_each_member_alone_and_rejects_what_only_thei
     starts = np.arange(-2.0, 3.0)[:, None]
     kwargs = {"horizon": 10, "failure_cost": 100.0}
     # Left in member 0 jumps into the goal (one cost from -2, which lands on 2); in member 1 it walks into failure.
-    np.testing.assert_array_equal(rollout_cost(SplitChainModel(), starts, left, chain_outcome, member=0, **kwargs),
+    np.testing.assert_array_equal(rollout_cost(SplitChainModel(), starts, left, chain_outcome, members=np.zeros(5, int), **kwargs),
                                   [1.0, 0.0, 0.0, 0.0, 0.0])  # fmt: skip
-    np.testing.assert_array_equal(rollout_cost(SplitChainModel(), starts, left, chain_outcome, member=1, **kwargs), 100.0)
+    np.testing.assert_array_equal(rollout_cost(SplitChainModel(), starts, left, chain_outcome, members=np.ones(5, int), **kwargs),
+                                  100.0)  # fmt: skip
     # In the mean model (s + 1.5 a step) left beats right (s + 1) from every start but the goal's neighbour.
     mean_left = rollout_cost(SplitChainModel(), starts, left, chain_outcome, **kwargs)
     mean_right = rollout_cost(SplitChainModel(), starts, right, chain_outcome, **kwargs)
     np.testing.assert_array_equal(mean_left, [3.0, 2.0, 1.0, 1.0, 0.0])
     np.testing.assert_array_equal(mean_right, [4.0, 3.0, 2.0, 1.0, 0.0])
     with pytest.raises(TypeError, match="predict_member"):
-        rollout_cost(ChainModel(), starts, left, chain_outcome, member=0, **kwargs)
+        rollout_cost(ChainModel(), starts, left, chain_outcome, members=np.zeros(5, int), **kwargs)
     # The gate: the learner turns left on the misleading batch; scored member by member, rejected.
     fqi = FittedQIteration(ExtraTreesRegressor(n_estimators=10, random_state=0), 2, objective="cost",
                            n_iterations=8, action_encoding="per_action")  # fmt: skip

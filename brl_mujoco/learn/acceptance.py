@@ -48,9 +48,10 @@ StartSampler = Callable[[Batch, np.random.Generator], np.ndarray]
 
 def rollout_cost(model: Any, starts: np.ndarray, policy: Callable[[np.ndarray], np.ndarray], outcome: PathOutcome,
                  *, horizon: int, failure_cost: float, low: np.ndarray | None = None,
-                 high: np.ndarray | None = None, member: int | None = None) -> np.ndarray:  # fmt: skip
+                 high: np.ndarray | None = None, members: np.ndarray | None = None) -> np.ndarray:  # fmt: skip
     """The cost of `policy` (obs (m, d) -> actions (m,)) from each start, rolled out in `model`'s mean,
-    or with `member` in that member of an ensemble alone (``model.predict_member``).
+    or with `members` (m,) ints, from start i in ensemble member ``members[i]`` alone
+    (``model.predict_member``, as `brl_mujoco.learn.planners.simulate`'s ``members``).
 
     A path's cost is the sum of its step costs until it enters a terminal set or `horizon` steps
     have passed, or `failure_cost` if it failed: entered a failure set, or left ``[low, high]``
@@ -63,8 +64,10 @@ def rollout_cost(model: Any, starts: np.ndarray, policy: Callable[[np.ndarray], 
     if (low is None) != (high is None):
         raise ValueError("give both low and high (the observation box) or neither")
     horizon = check_integer(horizon, "horizon")
-    if member is not None and not hasattr(model, "predict_member"):
-        raise TypeError(f"member rollouts need an ensemble model (predict_member); {type(model).__name__} has none")
+    if members is not None:
+        if not hasattr(model, "predict_member"):
+            raise TypeError(f"members needs an ensemble model with predict_member, got {type(model).__name__}")
+        members = np.asarray(members)
     m = len(states)
     cost, failed, active = np.zeros(m), np.zeros(m, bool), np.ones(m, bool)
     for _ in range(horizon):
@@ -72,10 +75,10 @@ def rollout_cost(model: Any, starts: np.ndarray, policy: Callable[[np.ndarray], 
         if len(rows) == 0:
             break
         actions = np.asarray(policy(states[rows]), dtype=np.int64)
-        if member is None:
+        if members is None:
             mean, _ = model.predict(states[rows], actions)
         else:
-            mean = model.predict_member(states[rows], actions, np.full(len(rows), member))
+            mean = model.predict_member(states[rows], actions, members[rows])
         step, terminal, fail = (np.asarray(x) for x in outcome(mean))
         fail = fail | ~np.all(np.isfinite(mean), axis=1)
         if low is not None:
@@ -183,7 +186,10 @@ class AcceptanceGatedFQI:
         return self
 
     def _score(self, policy: Callable[[np.ndarray], np.ndarray], starts: np.ndarray) -> float:
-        members = range(self.model_.n_members) if hasattr(self.model_, "predict_member") else [None]
-        return float(np.mean([rollout_cost(self.model_, starts, policy, self.outcome, horizon=self.horizon,
-                                           failure_cost=self.failure_cost, low=self.observation_low,
-                                           high=self.observation_high, member=k).mean() for k in members]))  # fmt: skip
+        members = None
+        if hasattr(self.model_, "predict_member"):  # every start in every member, one batched rollout
+            k = self.model_.n_members
+            starts, members = np.tile(starts, (k, 1)), np.repeat(np.arange(k), len(starts))
+        return float(rollout_cost(self.model_, starts, policy, self.outcome, horizon=self.horizon,
+                                  failure_cost=self.failure_cost, low=self.observation_low,
+                                  high=self.observation_high, members=members).mean())  # fmt: skip
