@@ -492,7 +492,8 @@ def _train_loop(run: Any, exp: Any, record_every: int, quiet: bool) -> dict[str,
                 dynamic_ncols=True,
             ) as bar:
                 while not finished():
-                    iterations = config.learner.iterations_per_episode * getattr(exp.fqi, "fits_per_update", 1)
+                    fits = getattr(exp.fqi, "fits_per_update", lambda n_episodes: 1)(exp.batch.n_episodes + 1)
+                    iterations = config.learner.iterations_per_episode * fits
                     with tqdm(total=iterations, desc="  fitted-Q", unit="iter", leave=False, disable=quiet,
                               dynamic_ncols=True) as fqi_bar:  # fmt: skip
 

@@ -335,7 +335,7 @@ def test_an_imagining_learner_fits_on_the_real_batch_then_plans_on_that_q_and_fi
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         mb.update(real)
-    assert mb.fits_per_update == 2 and mb.n_updates_ == len(mb.losses_) == 4  # two passes of 2 iterations
+    assert mb.fits_per_update(1) == 2 and mb.n_updates_ == len(mb.losses_) == 4  # two passes of 2 iterations
     # The same steps one by one: FQI on the real batch, imagine with its Q's plans, FQI on both.
     twin, _ = _wrapped_trees(imagination=IMAGINATION, **BOUNDED, **box)
     twin.model_ = mb.model_
@@ -371,6 +371,19 @@ def test_an_imagining_learner_fits_on_the_real_batch_then_plans_on_that_q_and_fi
         spread.update(real)
     starts = spread.synthetic_.obs[spread.synthetic_.step == 0][3:6]
     assert np.all((starts >= real.obs.min()) & (starts <= real.obs.max())) and not np.isin(starts, real.obs).any()
+    # max_real_episodes 1: a second real episode ends the imagination; that update is one fit on the
+    # real batch alone, continuing from the last (real + imagined) fit, as the FQI's own update.
+    capped, _ = _wrapped_trees(imagination={**IMAGINATION, "max_real_episodes": 1}, **BOUNDED, **box)
+    two = real.append(Batch.from_episode(obs[::-1], 1 - act[::-1], np.full(60, 0.01), truncated=True))
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        capped.update(real)
+        np.testing.assert_array_equal(capped.q_values(real.obs), mb.q_values(real.obs))  # imagined, as mb
+        assert capped.fits_per_update(1) == 2 and capped.fits_per_update(2) == 1
+        capped.update(two)
+        mb.fqi.update(two)
+    assert len(capped.synthetic_) == 0 and capped.n_updates_ == len(capped.losses_) == 6
+    np.testing.assert_array_equal(capped.q_values(two.obs), mb.q_values(two.obs))
     from sklearn.ensemble import ExtraTreesRegressor
 
     for fqi, match in ((FittedQIteration(ExtraTreesRegressor(), 2, objective="cost"), "needs an FQI with value_bounds"),
@@ -389,6 +402,7 @@ def test_an_imagining_learner_fits_on_the_real_batch_then_plans_on_that_q_and_fi
      ({"search": {"guide_horizon": 3}}, {}, ValueError, "imagination search: guide_horizon"),
      ({"search": {"particles": True}}, {}, ValueError, "particles needs an ensemble model"),
      ({"starts": "box"}, {}, ValueError, "imagination starts must be one of"),
+     ({"max_real_episodes": 0}, {}, ValueError, r"max_real_episodes must be an integer >= 1 \(or None\), got 0"),
      ({}, {"synthetic_ratio": 1}, ValueError, "synthetic_ratio must be 0")],
 )  # fmt: skip
 def test_bad_imagination_names_what_is_allowed(imagination, extra, error, match) -> None:
@@ -409,7 +423,7 @@ def test_the_imagined_preset_imagines_from_the_tasks_start_box_and_acts_on_its_f
     finally:
         exp.close()
     mb, spec = exp.fqi, exp.spec
-    assert isinstance(mb, ModelBasedFQI) and mb.fits_per_update == 2 and not mb.greedy_plans
+    assert isinstance(mb, ModelBasedFQI) and mb.fits_per_update(1) == 2 and not mb.greedy_plans
     imagined = mb.synthetic_
     starts = imagined.obs[imagined.step == 0][:4]  # the paths come first, then the one-step branches
     assert np.all((starts[:2] >= spec.start.low) & (starts[:2] <= spec.start.high))

@@ -35,7 +35,7 @@ SEARCH_KEYS = {"horizon", "n_candidates", "n_elites", "n_iterations", "smoothing
                "guide_horizon"}
 LOOKAHEAD_KEYS = SEARCH_KEYS | {"optimism", "greedy", "policies"}
 IMAGINATION_DEFAULTS: dict[str, Any] = {"n_episodes": 100, "horizon": 150, "branch": True, "search": {},
-                                        "starts": "visited"}
+                                        "starts": "visited", "max_real_episodes": None}
 IMAGINATION_STARTS = ("visited", "visited_box")
 _IMAGINATION_STREAM = 7  # the imagination's generator, apart from the plans' ([random_state, iterations])
 PLANNING_POLICIES = ("both", "greedy", "exploring")
@@ -213,6 +213,8 @@ class ModelBasedFQI:
         config = {**IMAGINATION_DEFAULTS, **imagination}
         for key in ("n_episodes", "horizon"):
             check_integer(config[key], key, context="imagination: ")
+        if config["max_real_episodes"] is not None:
+            check_integer(config["max_real_episodes"], "max_real_episodes", context="imagination: ", note="or None")
         if not isinstance(config["branch"], bool):
             raise TypeError(f"imagination branch must be True or False, got {config['branch']!r}")
         if config["starts"] not in IMAGINATION_STARTS:
@@ -250,10 +252,17 @@ class ModelBasedFQI:
     def regressors_(self) -> list[Any] | None:
         return self.fqi.regressors_
 
-    @property
-    def fits_per_update(self) -> int:
-        """FQI runs per `update`: two with `imagination` (on the real batch, then on real + imagined), else one."""
-        return 1 if self.imagination is None else 2
+    def imagines(self, n_real_episodes: int) -> bool:
+        """Whether the update of a real batch of `n_real_episodes` episodes imagines (`imagination`)."""
+        if self.imagination is None:
+            return False
+        limit = self.imagination["max_real_episodes"]
+        return limit is None or n_real_episodes <= limit
+
+    def fits_per_update(self, n_real_episodes: int) -> int:
+        """FQI runs in the update of a real batch of `n_real_episodes` episodes: two where it
+        `imagines` (on the real batch, then on real + imagined), else one."""
+        return 2 if self.imagines(n_real_episodes) else 1
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         """The fitted Q, or with `lookahead` (once a model is fitted) the Q-values planned in the model."""
@@ -348,7 +357,7 @@ class ModelBasedFQI:
         if len(real) < 2:
             raise ValueError(f"need at least 2 real transitions to learn a model, got {len(real)}")
         self.model_ = clone(self.model).fit(real.obs, real.action, real.next_obs)
-        if self.imagination is None:
+        if not self.imagines(real.n_episodes):
             self.synthetic_ = self.plan(real)
         else:  # the learner's own FQI first (a gate vets the second fit only)
             own = self._fitted_fqi(exploring=True)
