@@ -410,7 +410,7 @@ def test_bad_imagination_names_what_is_allowed(imagination, extra, error, match)
         _wrapped_trees(imagination=imagination, **{**BOUNDED, **extra})
 
 
-@pytest.mark.parametrize("preset", ["nfq-qbatch-imagined", "nfq-qbatch-imagined-gated"])
+@pytest.mark.parametrize("preset", ["nfq-qbatch-imagined", "nfq-qbatch-imagined-gated", "nfq-qbatch-imagined-then-real"])
 def test_the_imagined_preset_imagines_from_the_tasks_start_box_and_acts_on_its_fitted_q(preset) -> None:
     base = LEARNERS[preset]
     model = {**base.model, "imagination": {**base.model["imagination"], "n_episodes": 4, "horizon": 20}}
@@ -424,6 +424,7 @@ def test_the_imagined_preset_imagines_from_the_tasks_start_box_and_acts_on_its_f
         exp.close()
     mb, spec = exp.fqi, exp.spec
     assert isinstance(mb, ModelBasedFQI) and mb.fits_per_update(1) == 2 and not mb.greedy_plans
+    assert mb.fits_per_update(5) == (1 if preset.endswith("then-real") else 2)  # then-real: 4 imagining updates
     imagined = mb.synthetic_
     starts = imagined.obs[imagined.step == 0][:4]  # the paths come first, then the one-step branches
     assert np.all((starts[:2] >= spec.start.low) & (starts[:2] <= spec.start.high))
