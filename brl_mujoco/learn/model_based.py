@@ -101,7 +101,12 @@ class ModelBasedFQI:
             transitions from every imagined state); ``search`` (`lookahead_q`'s keyword arguments,
             the lookahead's search keys); ``starts``: half the episodes start in the task's start
             box (`start_low`, `start_high`, where given), the rest at states of the real batch
-            (``"visited"``) or uniformly in the box those states span (``"visited_box"``).
+            (``"visited"``) or uniformly in the box those states span (``"visited_box"``);
+            ``max_real_episodes`` (None: no limit): imagine only at updates whose real batch
+            holds at most this many episodes; later updates run FQI on the real batch alone, one
+            fit continuing from the last. On the mountain car those fits first lose what the
+            imagined ones solved, then relearn it from the real batch
+            (`nfq-qbatch-imagined-then-real`, whose gate holds the imagined policy meanwhile).
             Why: a plan that reaches the goal in the model shows Q-Batch a whole path's costs at
             once, from starts the real batch has never been near. With a gate, only the second
             fit is vetted. Needs ``synthetic_ratio`` 0 (it replaces the planner).
