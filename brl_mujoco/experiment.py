@@ -74,10 +74,14 @@ class LearnerConfig:
         acceptance: empty for none, else the greedy policy changes only where a model learned from
             the batch rates the new one no worse (`brl_mujoco.learn.acceptance.AcceptanceGatedFQI`):
             after each update both greedy policies are rolled out in a transition model fitted on
-            the real transitions, from validation starts drawn from the task's start box and from
-            the batch's visited states, and scored by the task's evaluation costs. Keys: ``model``
-            (``"gp"`` or ``"ensemble"``, default ``"gp"``), ``params`` (the model's keyword
-            arguments), ``n_starts`` (from each source, default 500). The exploring policy acts on
+            the real transitions, from 2 x ``n_starts`` validation starts, and scored by the task's
+            evaluation costs. Keys: ``model`` (``"gp"`` or ``"ensemble"``, default ``"gp"``),
+            ``params`` (the model's keyword arguments), ``n_starts`` (default 500), ``starts``:
+            ``"visited"`` (the default: half in the task's start box, half at the batch's visited
+            states) or ``"evaluation"`` (uniform in the box the task's evaluation start states span:
+            fresh draws from the distribution the policy is tested on, never those states
+            themselves), ``quorum`` (with ``"ensemble"``: the fraction of members that must rate
+            the new policy no worse, besides their mean; default None). The exploring policy acts on
             the learner's own, latest Q. With a `model`, the gate sits inside it: it scores the
             fitted Q-functions' own greedy policies (not plans), the greedy plans take the accepted
             Q as terminal value and guide, and the exploring plans and synthetic planning the
@@ -592,7 +596,8 @@ def _model_based(fqi: Any, model: dict[str, Any], spec: Any, seed: int, *, actio
                                      start_high=spec.start.high, seed=seed)  # fmt: skip
 
 
-ACCEPTANCE_KEYS = {"model": "gp", "params": {}, "n_starts": 500}
+ACCEPTANCE_KEYS = {"model": "gp", "params": {}, "n_starts": 500, "starts": "visited", "quorum": None}
+ACCEPTANCE_STARTS = ("visited", "evaluation")
 
 
 def _acceptance_gated(fqi: FittedQIteration, learner: LearnerConfig, spec: Any, seed: int) -> Any:
@@ -608,6 +613,8 @@ def _acceptance_gated(fqi: FittedQIteration, learner: LearnerConfig, spec: Any, 
         raise ValueError("acceptance is not implemented with action_repeat > 1")
     config = {**ACCEPTANCE_KEYS, **learner.acceptance}
     n_starts = check_integer(config["n_starts"], "n_starts", context="acceptance: ")
+    if config["starts"] not in ACCEPTANCE_STARTS:
+        raise ValueError(f"acceptance starts must be one of {list(ACCEPTANCE_STARTS)}, got {config['starts']!r}")
     if not isinstance(config["params"], dict):
         raise TypeError(f"acceptance params must be a dict of the model's keyword arguments, got {config['params']!r}")
     try:
@@ -622,13 +629,16 @@ def _acceptance_gated(fqi: FittedQIteration, learner: LearnerConfig, spec: Any, 
         return np.where(o.entered == GOAL, 0.0, test.step_cost), o.terminal, o.entered == FAILURE
 
     def starts(batch: Batch, rng: np.random.Generator) -> np.ndarray:
+        if config["starts"] == "evaluation":
+            low, high = test.start_states.min(axis=0), test.start_states.max(axis=0)
+            return rng.uniform(low, high, size=(2 * n_starts, spec.n_features))
         visited = batch.real().obs
         return np.concatenate([rng.uniform(spec.start.low, spec.start.high, size=(n_starts, spec.n_features)),
                                visited[rng.integers(0, len(visited), n_starts)]])  # fmt: skip
 
     return AcceptanceGatedFQI(fqi, model, outcome, starts, horizon=test.horizon, failure_cost=test.failure_cost,
                               observation_low=spec.observation_low, observation_high=spec.observation_high,
-                              random_state=seed)  # fmt: skip
+                              random_state=seed, quorum=config["quorum"])  # fmt: skip
 
 
 class Experiment:

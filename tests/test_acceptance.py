@@ -112,6 +112,33 @@ def test_rollout_cost_in_the_simulator_matches_the_evaluator() -> None:
     np.testing.assert_array_equal(ours, theirs)
 
 
+
+@pytest.mark.parametrize("source", ["visited", "evaluation"])
+def test_validation_starts_come_from_the_chosen_distribution(source) -> None:
+    """"visited": half in the start box, half at visited states; "evaluation": uniform in the box the
+    evaluation starts span, fresh draws, none of them an evaluation start."""
+    from brl_mujoco.experiment import _acceptance_gated
+
+    spec = get_spec(MOUNTAIN_CAR)
+    learner = dataclasses.replace(LEARNERS["trees"], acceptance={"n_starts": 400, "starts": source})
+    gate = _acceptance_gated(FittedQIteration(ExtraTreesRegressor(), 2, objective="cost"), learner, spec, seed=0)
+    visited = np.array([[-0.5, 0.0], [-0.9, 0.9], [0.3, 2.0]])  # the last outside the evaluation box
+    batch = Batch.from_episode(np.concatenate([visited, [[0.8, 2.5]]]), np.zeros(3, np.int64), np.zeros(3))
+    starts = gate.starts(batch, np.random.default_rng(0))
+    assert starts.shape == (800, 2)
+    test = spec.evaluation.start_states
+    low, high = test.min(axis=0), test.max(axis=0)
+    in_start_box = np.all((starts >= spec.start.low) & (starts <= spec.start.high), axis=1)
+    at_visited = (starts[:, None, :] == batch.obs[None].astype(float)).all(axis=2).any(axis=1)
+    if source == "visited":
+        assert in_start_box[:400].all() and at_visited[400:].all()
+    else:
+        assert np.all((starts >= low) & (starts <= high))
+        assert in_start_box.mean() < 0.5  # the start box is a quarter of the evaluation box
+        np.testing.assert_allclose(starts.min(axis=0), low, atol=0.05)
+        np.testing.assert_allclose(starts.max(axis=0), high, atol=0.05)
+        assert not (starts[:, None, :] == test[None]).all(axis=2).any()
+
 def chain_batch(goal_right: bool) -> Batch:
     """Every integer state -2..2 with both actions; the goal at +3 (or, for a misleading batch, at -3)."""
     obs = np.repeat(np.arange(-2.0, 3.0), 2)[:, None]
@@ -200,11 +227,33 @@ def test_an_ensemble_gate_rolls_out_each_member_alone_and_rejects_what_only_thei
     np.testing.assert_array_equal(gate.greedy_actions(starts), 1)
 
 
+
+@pytest.mark.parametrize(("quorum", "accepted"), [(None, True), (0.5, True), (0.6, False), (1.0, False)])
+def test_a_quorum_rejects_a_policy_that_one_members_score_carries(quorum, accepted) -> None:
+    """Left on the misleading batch reaches the goal in member 0 (0.2) and fails in member 1 (3.0, a
+    cheap failure): its mean (1.6) beats right's 2.0, but in one member of the two only."""
+    starts = np.arange(-2.0, 3.0)[:, None]
+    fqi = FittedQIteration(ExtraTreesRegressor(n_estimators=10, random_state=0), 2, objective="cost",
+                           n_iterations=8, action_encoding="per_action")  # fmt: skip
+    gate = AcceptanceGatedFQI(fqi, SplitChainModel(), chain_outcome, lambda batch, rng: starts, horizon=10,
+                              failure_cost=3.0, random_state=0, quorum=quorum)  # fmt: skip
+    gate.update(chain_batch(goal_right=True))
+    gate.update(chain_batch(goal_right=False))
+    np.testing.assert_array_equal(fqi.greedy_actions(starts), 0)
+    new, old = gate.member_scores_[1]
+    np.testing.assert_allclose(new, [0.2, 3.0])
+    np.testing.assert_allclose(old, [2.0, 2.0])
+    assert gate.scores_[1] == (pytest.approx(1.6), 2.0) and gate.accepted_ == [True, accepted]
+    np.testing.assert_array_equal(gate.greedy_actions(starts), 0 if accepted else 1)
+
 @pytest.mark.parametrize(
     ("acceptance", "error", "match"),
     [({"modle": "gp"}, ValueError, "keys from"), ({"model": "tree"}, ValueError, "unknown transition model"),
      ({"n_starts": 0}, ValueError, "n_starts"), ({"params": 3}, TypeError, "params must be a dict"),
-     ({"params": {"max_exactt": 10}}, ValueError, "acceptance params: .*max_exactt")],
+     ({"params": {"max_exactt": 10}}, ValueError, "acceptance params: .*max_exactt"),
+     ({"starts": "test"}, ValueError, r"acceptance starts must be one of \['visited', 'evaluation'\], got 'test'"),
+     ({"quorum": 0.6}, ValueError, "quorum needs an ensemble model"),
+     ({"model": "ensemble", "quorum": 1.5}, ValueError, r"quorum must be a fraction of the members in \(0, 1\]")],
 )  # fmt: skip
 def test_bad_acceptance_config_names_what_is_allowed(acceptance, error, match) -> None:
     learner = dataclasses.replace(LEARNERS["trees"], acceptance=acceptance)

@@ -18,11 +18,15 @@ dynamics, while the members' mean prediction is none, and a policy trained on im
 can exploit it where the members disagree (mountain car, `nfq-qbatch-imagined`, seed 4, episode
 2: from the 1000 validation starts the new policy cost 47.95 in the simulator against the held
 one's 37.15; the mean model rated them 35.52 and 37.45, the members 38.45 and 37.55 on average).
+With ``quorum`` q the new one must also be no worse in at least a fraction q of the members
+(ME-TRPO's policy validation, Kurutach et al. 2018, with q = 0.7), so that one member's low
+score cannot carry the mean.
 Costs, terminal and failure sets come from the task (`PathOutcome`), never learned. This is safe
 policy improvement over the accepted policy as baseline (in the spirit of Thomas, Theocharous
 and Ghavamzadeh 2015), with a learned model's rollouts as the estimate and no confidence bound:
-where the model is wrong the gate is too, and the validation starts are the batch's, never the
-evaluation's.
+where the model is wrong the gate is too. The validation starts are the caller's (`StartSampler`):
+drawn from what the learner knows, or from the distribution the policy is evaluated on, never the
+evaluation's own start states.
 """
 
 from __future__ import annotations
@@ -43,7 +47,7 @@ __all__ = ["AcceptanceGatedFQI", "PathOutcome", "rollout_cost"]
 PathOutcome = Callable[[np.ndarray], tuple[np.ndarray, np.ndarray, np.ndarray]]
 """``outcome(next_states (m, d)) -> (step cost (m,), terminal (m,) bool, failed (m,) bool)`` from the task."""
 StartSampler = Callable[[Batch, np.random.Generator], np.ndarray]
-"""``starts(batch, rng) -> (n, d)`` validation start states drawn from what the learner knows."""
+"""``starts(batch, rng) -> (n, d)`` validation start states (from the batch, or the evaluation's distribution)."""
 
 
 def rollout_cost(model: Any, starts: np.ndarray, policy: Callable[[np.ndarray], np.ndarray], outcome: PathOutcome,
@@ -102,6 +106,8 @@ class AcceptanceGatedFQI:
         horizon, failure_cost: the rollouts' length and a failed path's cost (`rollout_cost`).
         observation_low, observation_high: the task's observation box (`rollout_cost`'s ``low``, ``high``).
         random_state: seed of the validation starts.
+        quorum: with an ensemble model, the fraction of members (in (0, 1]) that must rate the new
+            policy no worse, besides their mean; None: the mean alone.
 
     Attributes:
         regressors_: the accepted Q-function's regressors (what the greedy policy reads and a
@@ -111,11 +117,14 @@ class AcceptanceGatedFQI:
             (``inf`` for the accepted one at the first update), both in that update's model
             (an ensemble's: the mean over its members, each rolled out alone).
         accepted_: per update, whether the new Q-function was accepted.
+        member_scores_: per update, the (new, accepted) mean rollout cost in each member (one
+            entry for a model without members).
     """
 
     def __init__(self, fqi: FittedQIteration, model: Any, outcome: PathOutcome, starts: StartSampler, *,
                  horizon: int, failure_cost: float, observation_low: np.ndarray | None = None,
-                 observation_high: np.ndarray | None = None, random_state: int | None = None):  # fmt: skip
+                 observation_high: np.ndarray | None = None, random_state: int | None = None,
+                 quorum: float | None = None):  # fmt: skip
         if not isinstance(fqi, FittedQIteration):
             raise TypeError(f"the acceptance gate wraps a FittedQIteration, got {type(fqi).__name__}")
         if not fqi.minimize:
@@ -128,10 +137,17 @@ class AcceptanceGatedFQI:
         self.observation_low = None if observation_low is None else np.asarray(observation_low, dtype=float)
         self.observation_high = None if observation_high is None else np.asarray(observation_high, dtype=float)
         self.random_state = random_state
+        if quorum is not None:
+            if not hasattr(model, "predict_member"):
+                raise ValueError(f"quorum needs an ensemble model (one with members), got {type(model).__name__}")
+            if isinstance(quorum, bool) or not isinstance(quorum, int | float) or not 0 < quorum <= 1:
+                raise ValueError(f"quorum must be a fraction of the members in (0, 1] (or None), got {quorum!r}")
+        self.quorum = quorum
         self._accepted = copy.copy(fqi)  # reads the accepted regressors with the learner's encoding
         self.model_: Any = None
         self.scores_: list[tuple[float, float]] = []
         self.accepted_: list[bool] = []
+        self.member_scores_: list[tuple[np.ndarray, np.ndarray]] = []
 
     def __getattr__(self, name: str) -> Any:  # losses_, n_updates_, n_actions, ... of the learner
         if name in ("fqi", "_accepted"):  # not set yet (e.g. during copy): no recursion
@@ -162,7 +178,7 @@ class AcceptanceGatedFQI:
     def reset(self) -> AcceptanceGatedFQI:
         """Forget both Q-functions and the gate's history: Q = 0, nothing accepted."""
         self.fqi.reset()
-        self._accepted.regressors_, self.scores_, self.accepted_ = None, [], []
+        self._accepted.regressors_, self.scores_, self.accepted_, self.member_scores_ = None, [], [], []
         return self
 
     def fit(self, batch: Batch) -> AcceptanceGatedFQI:
@@ -171,25 +187,31 @@ class AcceptanceGatedFQI:
 
     def update(self, batch: Batch, n_iterations: int | None = None,
                on_iteration: Callable[[int, float], None] | None = None) -> AcceptanceGatedFQI:  # fmt: skip
-        """Update the learner, then accept its new Q-function if the model rates it no worse."""
+        """Update the learner, then accept its new Q-function if the model rates it no worse (and, with a
+        `quorum`, enough of its members do)."""
         self.fqi.update(batch, n_iterations, on_iteration)
         real = batch.real()
         self.model_ = clone(self.model).fit(real.obs, real.action, real.next_obs)
         seed = None if self.random_state is None else [self.random_state, self.fqi.n_updates_]
         starts = np.asarray(self.starts(batch, np.random.default_rng(seed)), dtype=float)
         new = self._score(self.fqi.greedy_actions, starts)
-        old = np.inf if self._accepted.regressors_ is None else self._score(self._accepted.greedy_actions, starts)
-        self.scores_.append((new, old))
-        self.accepted_.append(bool(new <= old))
+        first = self._accepted.regressors_ is None
+        old = np.full_like(new, np.inf) if first else self._score(self._accepted.greedy_actions, starts)
+        self.member_scores_.append((new, old))
+        self.scores_.append((float(new.mean()), float(old.mean())))
+        accept = new.mean() <= old.mean() and (self.quorum is None or np.mean(new <= old) >= self.quorum - 1e-9)
+        self.accepted_.append(bool(accept))
         if self.accepted_[-1]:  # a fit replaces regressors, never changes one: sharing the list is safe
             self._accepted.regressors_ = list(self.fqi.regressors_)
         return self
 
-    def _score(self, policy: Callable[[np.ndarray], np.ndarray], starts: np.ndarray) -> float:
-        members = None
+    def _score(self, policy: Callable[[np.ndarray], np.ndarray], starts: np.ndarray) -> np.ndarray:
+        """The policy's mean rollout cost from `starts` in each member of the model (one entry without members)."""
+        members, k = None, 1
         if hasattr(self.model_, "predict_member"):  # every start in every member, one batched rollout
             k = self.model_.n_members
             starts, members = np.tile(starts, (k, 1)), np.repeat(np.arange(k), len(starts))
-        return float(rollout_cost(self.model_, starts, policy, self.outcome, horizon=self.horizon,
-                                  failure_cost=self.failure_cost, low=self.observation_low,
-                                  high=self.observation_high, members=members).mean())  # fmt: skip
+        costs = rollout_cost(self.model_, starts, policy, self.outcome, horizon=self.horizon,
+                             failure_cost=self.failure_cost, low=self.observation_low,
+                             high=self.observation_high, members=members)  # fmt: skip
+        return costs.reshape(k, -1).mean(axis=1)
