@@ -288,17 +288,20 @@ LEARNERS["nfq-qbatch-imagined"] = dataclasses.replace(
 LEARNERS["nfq-qbatch-imagined-gated"] = dataclasses.replace(
     LEARNERS["nfq-qbatch-imagined"], acceptance={"model": "ensemble", "params": {}, "n_starts": 500})
 # nfq-qbatch-imagined-gated imagining at its first 4 updates only (imagination max_real_episodes),
-# then NFQ + Q-Batch on the real batch alone (10 iterations an episode), behind the same gate: the
-# imagined fits solve at once, and the gate holds them while the model-free fits, which collapse
-# once the imagined transitions leave the batch, learn again from the real one. Scratch runs
-# (mountain car, 1000 CLS2 starts, seeds 0-5, 20 episodes; README): X+ from all starts after
-# episodes 2, 4, 1, 1, 1, 1; best test cost 27.59, 26.76, 27.69, 29.66, 27.62, 26.50 (median
-# 27.6; at most 27.5 on seeds 1 and 5); after the best, at most 1.34% above it (seed 2; the
-# others 0); 1304-2097 s a run (seeds 0-3, 2-3 processes on the 2 cores).
+# then NFQ + Q-Batch on the real batch alone (10 iterations an episode): the imagined fits solve at
+# once, and the gate holds them while the model-free fits, which collapse once the imagined
+# transitions leave the batch, learn again from the real one. Its gate scores from starts drawn in
+# the box the evaluation starts span and accepts only where a majority of the 5 members agree: with
+# the visited-state starts its scores ranked policies 1-3% apart wrongly, and with the mean alone one
+# member's score carried it. Scratch runs (mountain car, 1000 CLS2 starts, seeds 0-4, 30 episodes,
+# the gate replayed offline on the saved fits; README): X+ from all starts after episodes 2, 4, 1,
+# 1, 1; best test cost 27.59, 26.76, 27.69, 27.17 (X+ from 99.8%), 27.05 (median 27.17); after the
+# best, none above it (the visited-state gate: median 27.61, seed 2 later 1.34% above its best).
 _IMAGINED_GATED = LEARNERS["nfq-qbatch-imagined-gated"]
 LEARNERS["nfq-qbatch-imagined-then-real"] = dataclasses.replace(
     _IMAGINED_GATED, model={**_IMAGINED_GATED.model,
-                            "imagination": {**_IMAGINED_GATED.model["imagination"], "max_real_episodes": 4}})
+                            "imagination": {**_IMAGINED_GATED.model["imagination"], "max_real_episodes": 4}},
+    acceptance={**_IMAGINED_GATED.acceptance, "starts": "evaluation", "quorum": 0.6})
 # Model learning and planning (thesis Alg. 10): Extra-Trees FQI on real transitions plus synthetic
 # ones planned in a per-output GP model (benchmarks/model_based.py compares with model={}).
 _PLAN = {"type": "gp", "planner": "shooting", "synthetic_ratio": 3, "horizon": 40, "tau": 0.5,

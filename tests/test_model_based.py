@@ -436,6 +436,7 @@ def test_the_imagined_preset_imagines_from_the_tasks_start_box_and_acts_on_its_f
     if base.acceptance:  # the gate's ensemble is the imagination's: the same config, seed and real batch
         gate = mb.fqi
         assert isinstance(gate, AcceptanceGatedFQI) and gate.accepted_ == [True]
+        assert gate.quorum == (0.6 if preset.endswith("then-real") else None)  # then-real: a majority of 5 members
         actions = exp.batch.action[:10]
         np.testing.assert_array_equal(gate.model_.predict(obs, actions)[0], mb.model_.predict(obs, actions)[0])
 
