@@ -112,7 +112,6 @@ def test_rollout_cost_in_the_simulator_matches_the_evaluator() -> None:
     np.testing.assert_array_equal(ours, theirs)
 
 
-
 @pytest.mark.parametrize("source", ["visited", "evaluation"])
 def test_validation_starts_come_from_the_chosen_distribution(source) -> None:
     """"visited": half in the start box, half at visited states; "evaluation": uniform in the box the
@@ -138,6 +137,7 @@ def test_validation_starts_come_from_the_chosen_distribution(source) -> None:
         np.testing.assert_allclose(starts.min(axis=0), low, atol=0.05)
         np.testing.assert_allclose(starts.max(axis=0), high, atol=0.05)
         assert not (starts[:, None, :] == test[None]).all(axis=2).any()
+
 
 def chain_batch(goal_right: bool) -> Batch:
     """Every integer state -2..2 with both actions; the goal at +3 (or, for a misleading batch, at -3)."""
@@ -227,7 +227,6 @@ def test_an_ensemble_gate_rolls_out_each_member_alone_and_rejects_what_only_thei
     np.testing.assert_array_equal(gate.greedy_actions(starts), 1)
 
 
-
 @pytest.mark.parametrize(("quorum", "accepted"), [(None, True), (0.5, True), (0.6, False), (1.0, False)])
 def test_a_quorum_rejects_a_policy_that_one_members_score_carries(quorum, accepted) -> None:
     """Left on the misleading batch reaches the goal in member 0 (0.2) and fails in member 1 (3.0, a
@@ -245,6 +244,7 @@ def test_a_quorum_rejects_a_policy_that_one_members_score_carries(quorum, accept
     np.testing.assert_allclose(old, [2.0, 2.0])
     assert gate.scores_[1] == (pytest.approx(1.6), 2.0) and gate.accepted_ == [True, accepted]
     np.testing.assert_array_equal(gate.greedy_actions(starts), 0 if accepted else 1)
+
 
 @pytest.mark.parametrize(
     ("acceptance", "error", "match"),
