@@ -631,14 +631,17 @@ def _acceptance_gated(fqi: FittedQIteration, learner: LearnerConfig, spec: Any, 
         o = Outcome.of(spec, states)  # the Evaluator's costs: none in the goal, failure_cost for a failed path
         return np.where(o.entered == GOAL, 0.0, test.step_cost), o.terminal, o.entered == FAILURE
 
-    def starts(batch: Batch, rng: np.random.Generator) -> np.ndarray:
-        if config["starts"] == "evaluation":
-            low, high = test.start_states.min(axis=0), test.start_states.max(axis=0)
-            return rng.uniform(low, high, size=(2 * n_starts, spec.n_features))
+    def visited_starts(batch: Batch, rng: np.random.Generator) -> np.ndarray:
         visited = batch.real().obs
         return np.concatenate([rng.uniform(spec.start.low, spec.start.high, size=(n_starts, spec.n_features)),
                                visited[rng.integers(0, len(visited), n_starts)]])  # fmt: skip
 
+    test_low, test_high = test.start_states.min(axis=0), test.start_states.max(axis=0)
+
+    def evaluation_starts(batch: Batch, rng: np.random.Generator) -> np.ndarray:
+        return rng.uniform(test_low, test_high, size=(2 * n_starts, spec.n_features))
+
+    starts = evaluation_starts if config["starts"] == "evaluation" else visited_starts
     return AcceptanceGatedFQI(fqi, model, outcome, starts, horizon=test.horizon, failure_cost=test.failure_cost,
                               observation_low=spec.observation_low, observation_high=spec.observation_high,
                               random_state=seed, quorum=config["quorum"])  # fmt: skip

@@ -199,6 +199,7 @@ class AcceptanceGatedFQI:
         old = np.full_like(new, np.inf) if first else self._score(self._accepted.greedy_actions, starts)
         self.member_scores_.append((new, old))
         self.scores_.append((float(new.mean()), float(old.mean())))
+        # the tolerance: a quorum such as 0.6 of 5 members is met by 3 of them despite rounding
         accept = new.mean() <= old.mean() and (self.quorum is None or np.mean(new <= old) >= self.quorum - 1e-9)
         self.accepted_.append(bool(accept))
         if self.accepted_[-1]:  # a fit replaces regressors, never changes one: sharing the list is safe
