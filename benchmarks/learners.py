@@ -16,7 +16,7 @@ Part 2, peers, on our data. The final batch of one run (default: ``nfq-qbatch``,
 peer task) is saved with `brl_mujoco.data.save_batch` and handed to a server in the peers' own
 virtualenv (``benchmarks/peers/``, see its README): MushroomRL 1.10 ``FQI`` with scikit-learn
 Extra-Trees and d3rlpy 2.8 ``NFQ`` and ``DQN``. Each trains offline on the first k episodes of
-the batch for every k (the growing batch replayed), and its greedy policy is evaluated here, on the
+the batch for every k (the growing batch replayed; ``--peer-episodes N``: k <= N only), and its greedy policy is evaluated here, on the
 same start states, with our vectorised `Evaluator`, asking the server for Q(obs) each step. So the
 peers get the same figures, episodes-to-solve included, on exactly our data. Also timed:
 MushroomRL's own one-episode-at-a-time ``Core.evaluate(initial_states=...)`` of its FQI policy on
@@ -301,7 +301,8 @@ def peer_params(learner: str, quick: bool, episodes: int) -> dict[str, Any]:
 
 def run_peers(task: str, ours: dict[str, Any], python: str, args: argparse.Namespace, workdir: str,
               ours_trees_eval_s: float | None) -> dict[str, Any]:  # fmt: skip
-    """Train every peer on the first k episodes of our saved batch for each k; evaluate each policy here."""
+    """Train every peer on the first k episodes of our saved batch for each k (up to ``args.peer_episodes``);
+    evaluate each policy here."""
     from brl_mujoco.agents import GreedyPolicy
     from brl_mujoco.data import load_batch
     from brl_mujoco.evaluate import Evaluator
@@ -313,14 +314,16 @@ def run_peers(task: str, ours: dict[str, Any], python: str, args: argparse.Names
     evaluator = Evaluator(task, seed=ours["seed"])
     period = evaluator.spec.control_period
     client = PeerClient(python, os.path.join(workdir, "peers-server.log"))
+    prefixes = min(int(batch.n_episodes), args.peer_episodes or int(batch.n_episodes))
     out: dict[str, Any] = {"batch": {"learner": ours["learner"], "seed": ours["seed"], "episodes": int(batch.n_episodes),
-                                     "transitions": len(batch), "sha256_obs": header["arrays"]["obs"]["sha256"]}}  # fmt: skip
+                                     "transitions": len(batch), "sha256_obs": header["arrays"]["obs"]["sha256"]},
+                           "prefixes_trained": prefixes}  # fmt: skip
     try:
         out["versions"] = client.call({"cmd": "load", "path": ours["saved_batch"]})["versions"]
         policy = GreedyPolicy(client.q_costs)
         for learner in args.peers:
             rows = []
-            for k in range(1, batch.n_episodes + 1):
+            for k in range(1, prefixes + 1):
                 params = peer_params(learner, args.quick, k)
                 reply = client.call({"cmd": "train", "learner": learner, "episodes": k, "gamma": gamma,
                                      "seed": ours["seed"], "params": params})  # fmt: skip
@@ -394,9 +397,11 @@ def targets(summary: dict[str, Any], peers: dict[str, Any]) -> dict[str, Any]:
             continue
         ours_ep = p["ours"]["solved_episode"]
         peer_eps = {name: p[name]["solved_episode"] for name in PEERS if name in p}
+        # A peer that never solved within the prefixes it was trained on is beaten only if we solved within them.
+        beaten = [e is None and ours_ep <= p["prefixes_trained"] or e is not None and ours_ep < e
+                  for e in peer_eps.values()] if ours_ep is not None else [False]  # fmt: skip
         out[f"fewer_episodes_than_every_peer[{task}]"] = {
-            "ours": ours_ep, "peers": peer_eps,
-            "pass": ours_ep is not None and all(e is None or ours_ep < e for e in peer_eps.values())}  # fmt: skip
+            "ours": ours_ep, "peers": peer_eps, "peer_prefixes_trained": p["prefixes_trained"], "pass": all(beaten)}
         ev = p.get("mushroom-fqi", {}).get("mushroom_core_evaluate", {})
         if "ratio_ours_over_mushroom" in ev:
             out[f"evaluation_le_tenth_of_mushroom[{task}]"] = {"ratio": ev["ratio_ours_over_mushroom"],
@@ -417,6 +422,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--peer-tasks", nargs="*", default=["brl/MountainCar-v0"])
     parser.add_argument("--batch-learner", default="nfq-qbatch", help="whose final batch (first seed) the peers get")
     parser.add_argument("--peers-python", default=DEFAULT_PEERS_PYTHON, help="the peers' virtualenv's python")
+    parser.add_argument("--peer-episodes", type=int, help="train the peers on the first k episodes for k <= this "
+                        "only (default: every k; the episodes-to-solve target needs k up to our solve)")  # fmt: skip
     # One episode at a time, MushroomRL needs about 0.2 s a start here: all 1000 would add half an hour.
     parser.add_argument("--mushroom-starts", type=int, default=100,
                         help="starts for MushroomRL's Core.evaluate, its time scaled to all of them (default 100)")  # fmt: skip
@@ -426,6 +433,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--out", help="also write the JSON here")
     parser.add_argument("--curves", action="store_true", help="keep per-run learning curves in the JSON")
     args = parser.parse_args(argv)
+    if args.peer_episodes is not None and args.peer_episodes < 1:
+        parser.error(f"--peer-episodes must be at least 1, got {args.peer_episodes}")
     n_seeds = args.seeds or (2 if args.quick else 5)
     budget = {task: args.episodes or (5 if args.quick else TASK_EPISODES.get(task, 20)) for task in args.tasks}
     workdir = args.workdir or tempfile.mkdtemp(prefix="brl-learners-")
