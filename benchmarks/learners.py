@@ -401,7 +401,7 @@ def targets(summary: dict[str, Any], peers: dict[str, Any]) -> dict[str, Any]:
         beaten = [e is None and ours_ep <= p["prefixes_trained"] or e is not None and ours_ep < e
                   for e in peer_eps.values()] if ours_ep is not None else [False]  # fmt: skip
         out[f"fewer_episodes_than_every_peer[{task}]"] = {
-            "ours": ours_ep, "peers": peer_eps, "peer_prefixes_trained": p["prefixes_trained"], "pass": all(beaten)}
+            "ours": ours_ep, "peers": peer_eps, "peer_prefixes_trained": p["prefixes_trained"], "pass": all(beaten)}  # fmt: skip
         ev = p.get("mushroom-fqi", {}).get("mushroom_core_evaluate", {})
         if "ratio_ours_over_mushroom" in ev:
             out[f"evaluation_le_tenth_of_mushroom[{task}]"] = {"ratio": ev["ratio_ours_over_mushroom"],
