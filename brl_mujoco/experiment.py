@@ -297,6 +297,8 @@ LEARNERS["nfq-qbatch-imagined-gated"] = dataclasses.replace(
 # the gate replayed offline on the saved fits; README): X+ from all starts after episodes 2, 4, 1,
 # 1, 1; best test cost 27.59, 26.76, 27.69, 27.17 (X+ from 99.8%), 27.05 (median 27.17); after the
 # best, none above it (the visited-state gate: median 27.61, seed 2 later 1.34% above its best).
+# benchmarks/learners.py, seeds 5-9, 30 episodes: solved after 1, 6, 1, 1, 1; best 26.50, 26.89,
+# 27.42, 28.45, 27.20; none above it later. Ten seeds: median 1 episode, median best 27.19.
 _IMAGINED_GATED = LEARNERS["nfq-qbatch-imagined-gated"]
 LEARNERS["nfq-qbatch-imagined-then-real"] = dataclasses.replace(
     _IMAGINED_GATED, model={**_IMAGINED_GATED.model,
