@@ -16,9 +16,10 @@ Part 2, peers, on our data. The final batch of one run (default: ``nfq-qbatch``,
 peer task) is saved with `brl_mujoco.data.save_batch` and handed to a server in the peers' own
 virtualenv (``benchmarks/peers/``, see its README): MushroomRL 1.10 ``FQI`` with scikit-learn
 Extra-Trees and d3rlpy 2.8 ``NFQ`` and ``DQN``. Each trains offline on the first k episodes of
-the batch for every k (the growing batch replayed; ``--peer-episodes N``: k <= N only), and its greedy policy is evaluated here, on the
-same start states, with our vectorised `Evaluator`, asking the server for Q(obs) each step. So the
-peers get the same figures, episodes-to-solve included, on exactly our data. Also timed:
+the batch for every k (the growing batch replayed; ``--peer-episodes N``: k <= N only), and its
+greedy policy is evaluated here, on the same start states, with our vectorised `Evaluator`, asking
+the server for Q(obs) each step. So the peers get the same figures, episodes-to-solve included,
+on exactly our data. Also timed:
 MushroomRL's own one-episode-at-a-time ``Core.evaluate(initial_states=...)`` of its FQI policy on
 CLS2's mountain car (``--mushroom-starts`` of the 1000 starts, scaled to 1000 where fewer: the
 JSON says which), against our evaluation of our ``trees`` policy of the same size.
@@ -398,7 +399,7 @@ def targets(summary: dict[str, Any], peers: dict[str, Any]) -> dict[str, Any]:
         ours_ep = p["ours"]["solved_episode"]
         peer_eps = {name: p[name]["solved_episode"] for name in PEERS if name in p}
         # A peer that never solved within the prefixes it was trained on is beaten only if we solved within them.
-        beaten = [e is None and ours_ep <= p["prefixes_trained"] or e is not None and ours_ep < e
+        beaten = [(ours_ep <= p["prefixes_trained"]) if e is None else (ours_ep < e)
                   for e in peer_eps.values()] if ours_ep is not None else [False]  # fmt: skip
         out[f"fewer_episodes_than_every_peer[{task}]"] = {
             "ours": ours_ep, "peers": peer_eps, "peer_prefixes_trained": p["prefixes_trained"], "pass": all(beaten)}  # fmt: skip
