@@ -115,7 +115,7 @@ class AcceptanceGatedFQI:
         model_: the transition model fitted at the last update.
         scores_: per update, the mean rollout cost of the new and of the accepted policy
             (``inf`` for the accepted one at the first update), both in that update's model
-            (an ensemble's: the mean over its members, each rolled out alone).
+            (an ensemble's: the mean over its members, each rolled out alone); read from `member_scores_`.
         accepted_: per update, whether the new Q-function was accepted.
         member_scores_: per update, the (new, accepted) mean rollout cost in each member (one
             entry for a model without members).
@@ -145,7 +145,6 @@ class AcceptanceGatedFQI:
         self.quorum = quorum
         self._accepted = copy.copy(fqi)  # reads the accepted regressors with the learner's encoding
         self.model_: Any = None
-        self.scores_: list[tuple[float, float]] = []
         self.accepted_: list[bool] = []
         self.member_scores_: list[tuple[np.ndarray, np.ndarray]] = []
 
@@ -157,6 +156,10 @@ class AcceptanceGatedFQI:
     @property
     def regressors_(self) -> list[Any] | None:
         return self._accepted.regressors_
+
+    @property
+    def scores_(self) -> list[tuple[float, float]]:
+        return [(float(new.mean()), float(old.mean())) for new, old in self.member_scores_]
 
     def q_values(self, obs: np.ndarray) -> np.ndarray:
         """The accepted Q-function (zeros before the first update)."""
@@ -178,7 +181,7 @@ class AcceptanceGatedFQI:
     def reset(self) -> AcceptanceGatedFQI:
         """Forget both Q-functions and the gate's history: Q = 0, nothing accepted."""
         self.fqi.reset()
-        self._accepted.regressors_, self.scores_, self.accepted_, self.member_scores_ = None, [], [], []
+        self._accepted.regressors_, self.accepted_, self.member_scores_ = None, [], []
         return self
 
     def fit(self, batch: Batch) -> AcceptanceGatedFQI:
@@ -198,7 +201,6 @@ class AcceptanceGatedFQI:
         first = self._accepted.regressors_ is None
         old = np.full_like(new, np.inf) if first else self._score(self._accepted.greedy_actions, starts)
         self.member_scores_.append((new, old))
-        self.scores_.append((float(new.mean()), float(old.mean())))
         # the tolerance: a quorum such as 0.6 of 5 members is met by 3 of them despite rounding
         accept = new.mean() <= old.mean() and (self.quorum is None or np.mean(new <= old) >= self.quorum - 1e-9)
         self.accepted_.append(bool(accept))
