@@ -25,13 +25,19 @@ CLS2's mountain car (``--mushroom-starts`` of the 1000 starts, scaled to 1000 wh
 JSON says which), against our evaluation of our ``trees`` policy of the same size.
 
 Targets (printed with pass/fail): every learner of ours solves mountain car in every seed;
-NFQ + q_batch median episodes to solve <= 3; best mean test cost <= 27.5 (the limit is 26.97);
+NFQ + q_batch (every learner with a neural regressor and Q-Batch's rule) median episodes to
+solve <= 3; best mean test cost <= 27.5 (the limit is 26.97);
 later degradation <= 1%; our run solves in fewer episodes than every peer on the same data;
 our evaluation time <= 1/10 of MushroomRL's.
+
+Runs split over seeds (``--first-seed``: processes, machines) pool with ``--merge``: their runs
+in one JSON, summarised and judged over all the seeds.
 
     python benchmarks/learners.py --quick                # 2 seeds, 5 episodes
     python benchmarks/learners.py --budget-s 3600        # 5 seeds, 20 episodes; long on 2 cores
     python benchmarks/learners.py --peers-python /tmp/peers-venv/bin/python --jobs 2 --out result.json
+    python benchmarks/learners.py --seeds 5 --first-seed 5 --peers --out seeds5-9.json  # on another machine
+    python benchmarks/learners.py --merge result.json seeds5-9.json --out seeds0-9.json
 """
 
 from __future__ import annotations
@@ -192,6 +198,12 @@ def run_ours(task: str, learner: str, seed: int, episodes: int, save_to: str | N
         exp.close()
 
 
+#: What `summarize` reads of a finished run (`run_ours`'s record).
+SUMMARIZED_RUN_KEYS = ("solved_episode", "solved_interaction_s", "best_mean_test_cost", "best_episode",
+                       "best_success_rate", "final_success_rate", "max_later_degradation", "n_later", "wall_s",
+                       "one_evaluation_wall_s")  # fmt: skip
+
+
 def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
     """Medians and IQRs over the seeds of one (task, learner); for a gated one, its ungated run's too."""
     own = [r["ungated"] for r in runs if r.get("ungated")]
@@ -216,6 +228,84 @@ def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
         "per_seed": {str(r["seed"]): {k: r[k] for k in ("solved_episode", "solved_interaction_s", "best_mean_test_cost",
                                                          "best_episode", "best_success_rate", "final_success_rate",
                                                          "max_later_degradation", "wall_s")} for r in runs},
+    }  # fmt: skip
+
+
+def report(runs: list[dict[str, Any]], peers: dict[str, Any], configs: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """The runs in (seed, task, learner) order, their `summarize` per task and learner, the peers and `targets`."""
+    runs = sorted(runs, key=lambda r: (r["seed"], r["task"], r["learner"]))
+    summary: dict[str, dict[str, Any]] = {}
+    for r in runs:
+        if "error" not in r:
+            summary.setdefault(r["task"], {}).setdefault(r["learner"], [])
+    for task, learners in summary.items():
+        for learner in learners:
+            learners[learner] = summarize([r for r in runs if "error" not in r and (r["task"], r["learner"]) == (task, learner)])
+    return {"summary": summary, "peers": peers, "targets": targets(summary, peers, configs), "runs": runs}
+
+
+# -- merging split runs -------------------------------------------------------------------------
+def merge(paths: list[str]) -> dict[str, Any]:
+    """One result from the JSON of runs split over seeds (``--first-seed``, other processes or machines).
+
+    The runs are pooled and summarised and the targets judged over all their seeds, as one run of
+    those seeds would. Refused, naming the file: one that is not this benchmark's JSON, a mode,
+    episode budget or learner config that differs between files, a (task, learner, seed) run twice,
+    peers measured for one task in two files.
+    """
+    results = []
+    for path in paths:
+        try:
+            result = json.loads(Path(path).read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise ValueError(f"--merge: cannot read {path} as JSON: {e}") from None
+        missing = {"benchmark", "mode", "episodes", "learner_configs", "peers", "runs"} - set(
+            result if isinstance(result, dict) else ())
+        if not isinstance(result, dict) or result.get("benchmark") != "learners" or missing:
+            raise ValueError(f"--merge: {path} is not the JSON benchmarks/learners.py writes "
+                             f"(benchmark 'learners'{', missing ' + ', '.join(sorted(missing)) if missing else ''})")  # fmt: skip
+        results.append((path, result))
+    first_path, first = results[0]
+    episodes: dict[str, int] = {}
+    configs: dict[str, dict[str, Any]] = {}
+    peers: dict[str, Any] = {}
+    peers_from: dict[str, str] = {}
+    runs: list[dict[str, Any]] = []
+    run_from: dict[tuple[str, str, int], str] = {}
+    for path, result in results:
+        if result["mode"] != first["mode"]:
+            raise ValueError(f"--merge: {path} is a {result['mode']!r} run, {first_path} a {first['mode']!r} one")
+        for task, n in result["episodes"].items():
+            if episodes.setdefault(task, n) != n:
+                raise ValueError(f"--merge: {path} ran {n} episodes on {task}, an earlier file {episodes[task]}")
+        for name, config in result["learner_configs"].items():
+            if configs.setdefault(name, config) != config:
+                raise ValueError(f"--merge: learner {name!r} has another config in {path} than in an earlier file "
+                                 "(rerun the seeds with the same code)")  # fmt: skip
+        for task, p in result["peers"].items():
+            if "error" in p:  # kept only where no file has the peers on this task
+                if task not in peers_from:
+                    peers.setdefault(task, p)
+                continue
+            if task in peers_from:
+                raise ValueError(f"--merge: peers on {task} were measured in both {peers_from[task]} and {path}")
+            peers[task], peers_from[task] = p, path
+        for r in result["runs"]:
+            lacking = sorted(({"task", "learner", "seed"} | (set() if "error" in r else set(SUMMARIZED_RUN_KEYS))) - set(r))
+            if lacking:
+                raise ValueError(f"--merge: a run in {path} lacks {', '.join(lacking)}")
+            key = (r["task"], r["learner"], r["seed"])
+            if key in run_from:
+                raise ValueError(f"--merge: {key} is in both {run_from[key]} and {path}")
+            run_from[key] = path
+            runs.append(r)
+    return {
+        "benchmark": "learners", "mode": first["mode"], "seeds": sorted({r["seed"] for r in runs}),
+        "episodes": episodes, "learner_configs": configs,
+        "merged_from": [{"path": path, "seeds": result.get("seeds"), "machine": result.get("machine"),
+                         "wall_s": result.get("wall_s")} for path, result in results],
+        **report(runs, peers, configs),
+        "skipped_for_budget": [job for _, result in results for job in result.get("skipped_for_budget", [])],
     }  # fmt: skip
 
 
@@ -375,17 +465,28 @@ def run_peers(task: str, ours: dict[str, Any], python: str, args: argparse.Names
 
 
 # -- targets ------------------------------------------------------------------------------------
-def targets(summary: dict[str, Any], peers: dict[str, Any]) -> dict[str, Any]:
-    """Pass/fail of issue 3's targets on what was measured (None where it was not measured)."""
+def is_nfq_qbatch(config: dict[str, Any]) -> bool:
+    """Whether a learner config (`LearnerConfig` as a dict) is NFQ + q_batch: a neural regressor, Q-Batch's rule."""
+    return config.get("regressor") == "neural" and config.get("update_rule") == "q_batch"
+
+
+def targets(summary: dict[str, Any], peers: dict[str, Any], configs: dict[str, dict[str, Any]]) -> dict[str, Any]:
+    """Pass/fail of issue 3's targets on what was measured (None where it was not measured).
+
+    Args:
+        summary: `summarize` per task and learner. peers: `run_peers` per task.
+        configs: the learners' configs (`LearnerConfig` as dicts) by `LEARNERS` name; the
+            episodes target applies to every NFQ + q_batch learner (`is_nfq_qbatch`).
+    """
     mc = summary.get("brl/MountainCar-v0", {})
     out: dict[str, Any] = {}
     if mc:
         out["every_learner_solves_mountain_car"] = {
             name: s["solved_seeds"] == len(s["seeds"]) for name, s in mc.items()}  # fmt: skip
-        qb = mc.get("nfq-qbatch")
-        if qb:
-            med = qb["episodes_to_solve"]["median"]
-            out["nfq_qbatch_median_episodes_le_3"] = {"value": med, "pass": med is not None and med <= 3}
+        out["nfq_qbatch_median_episodes_le_3"] = {
+            name: {"median": s["episodes_to_solve"]["median"],
+                   "pass": s["episodes_to_solve"]["median"] is not None and s["episodes_to_solve"]["median"] <= 3}
+            for name, s in mc.items() if is_nfq_qbatch(configs.get(name, {}))}  # fmt: skip
         out["best_mean_test_cost_le_27.5"] = {
             name: {"median": s["best_mean_test_cost"]["median"],
                    "pass": (s["best_mean_test_cost"]["median"] or np.inf) <= 27.5} for name, s in mc.items()}  # fmt: skip
@@ -433,7 +534,14 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--workdir", help="where batches and the peer log go (default: a temporary folder)")
     parser.add_argument("--out", help="also write the JSON here")
     parser.add_argument("--curves", action="store_true", help="keep per-run learning curves in the JSON")
+    parser.add_argument("--merge", nargs="+", metavar="JSON", help="run nothing: pool these results of runs split "
+                        "over seeds into one (summary and targets over all their seeds); only --out applies")  # fmt: skip
     args = parser.parse_args(argv)
+    if args.merge:
+        try:
+            return emit(merge(args.merge), args.out)
+        except ValueError as e:
+            parser.error(str(e))
     if args.peer_episodes is not None and args.peer_episodes < 1:
         parser.error(f"--peer-episodes must be at least 1, got {args.peer_episodes}")
     n_seeds = args.seeds or (2 if args.quick else 5)
@@ -477,12 +585,6 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                 runs.append({"task": job[0], "learner": job[1], "seed": job[2], "error": f"{type(e).__name__}: {e}"})
 
     ok = [r for r in runs if "error" not in r]
-    summary: dict[str, dict[str, Any]] = {}
-    for task in args.tasks:
-        for learner in args.learners:
-            mine = sorted((r for r in ok if r["task"] == task and r["learner"] == learner), key=lambda r: r["seed"])
-            if mine:
-                summary.setdefault(task, {})[learner] = summarize(mine)
 
     def first_seed_run(task: str, learner: str) -> dict[str, Any] | None:
         return next((r for r in ok if (r["task"], r["learner"], r["seed"]) == (task, learner, seeds[0])), None)
@@ -511,18 +613,24 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     if not args.curves:
         for r in ok:
             r.pop("curve", None)
+    configs = {name: dataclasses.asdict(experiment.LEARNERS[name])
+               for name in sorted({learner_config_name(t, n) for t in args.tasks for n in args.learners})}  # fmt: skip
     result = {
         "benchmark": "learners", "mode": "quick" if args.quick else "full", "seeds": list(seeds), "episodes": budget,
-        "learner_configs": {name: dataclasses.asdict(experiment.LEARNERS[name])
-                            for name in sorted({learner_config_name(t, n) for t in args.tasks for n in args.learners})},
+        "learner_configs": configs,
         "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform(),
                     "load_average_at_end": list(os.getloadavg())},
-        "summary": summary, "peers": peers, "targets": targets(summary, peers),
-        "skipped_for_budget": skipped, "runs": runs, "wall_s": time.perf_counter() - started, "workdir": workdir,
+        **report(runs, peers, configs),
+        "skipped_for_budget": skipped, "wall_s": time.perf_counter() - started, "workdir": workdir,
     }  # fmt: skip
+    return emit(result, args.out)
+
+
+def emit(result: dict[str, Any], out: str | None) -> dict[str, Any]:
+    """Prints `result` as JSON, and writes it to `out` if given."""
     text = json.dumps(result, indent=2, default=_json_default)
-    if args.out:
-        Path(args.out).write_text(text)
+    if out:
+        Path(out).write_text(text)
     print(text)
     return result
 
