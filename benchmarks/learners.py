@@ -104,6 +104,11 @@ def later_degradation(costs: list[float]) -> dict[str, Any]:
     return {"best_index": best, "max_later_degradation": max(worst, 0.0), "n_later": len(later)}
 
 
+def finite_or_none(values: np.ndarray) -> list[float | None]:
+    """`values` as a JSON list, with None for each infinite or NaN entry (strict JSON has neither)."""
+    return [float(v) if np.isfinite(v) else None for v in np.asarray(values, dtype=float).ravel()]
+
+
 # -- our learners -------------------------------------------------------------------------------
 class TimedEvaluator:
     """Wraps an `Evaluator`, adding up the wall-clock of its calls."""
@@ -187,6 +192,10 @@ def run_ours(task: str, learner: str, seed: int, episodes: int, save_to: str | N
             "one_evaluation_wall_s": one_eval, "n_eval_starts": len(final.test_cost),
             "transitions": metrics[-1].transitions,
             "accepted_updates": accepted,
+            # per update, the new and the held policy's rollout cost in each of the gate model's members
+            # (held null at the first update: no policy held yet)
+            "gate_member_scores": None if accepted is None else [
+                {"new": finite_or_none(new), "held": finite_or_none(held)} for new, held in exp.fqi.member_scores_],
             "ungated": None if own is None else {  # the learner's own policies: the run without the gate
                 "solved_episode": own_solved, "best_mean_test_cost": min(own_costs), **later_degradation(own_costs),
                 "mean_test_costs": own_costs},
@@ -249,9 +258,9 @@ def merge(paths: list[str]) -> dict[str, Any]:
     """One result from the JSON of runs split over seeds (``--first-seed``, other processes or machines).
 
     The runs are pooled and summarised and the targets judged over all their seeds, as one run of
-    those seeds would. Refused, naming the file: one that is not this benchmark's JSON, a mode,
-    episode budget or learner config that differs between files, a (task, learner, seed) run twice,
-    peers measured for one task in two files.
+    those seeds would. Refused, naming the file: one that is not this benchmark's JSON, a run in it
+    lacking what `summarize` reads, a mode, episode budget or learner config that differs between
+    files, a (task, learner, seed) run twice, peers measured for one task in two files.
     """
     results = []
     for path in paths:
