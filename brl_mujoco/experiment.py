@@ -293,12 +293,11 @@ LEARNERS["nfq-qbatch-imagined-gated"] = dataclasses.replace(
 # transitions leave the batch, learn again from the real one. Its gate scores from starts drawn in
 # the box the evaluation starts span and accepts only where a majority of the 5 members agree: with
 # the visited-state starts its scores ranked policies 1-3% apart wrongly, and with the mean alone one
-# member's score carried it. Scratch runs (mountain car, 1000 CLS2 starts, seeds 0-4, 30 episodes,
-# the gate replayed offline on the saved fits; README): X+ from all starts after episodes 2, 4, 1,
-# 1, 1; best test cost 27.59, 26.76, 27.69, 27.17 (X+ from 99.8%), 27.05 (median 27.17); after the
-# best, none above it (the visited-state gate: median 27.61, seed 2 later 1.34% above its best).
-# benchmarks/learners.py, seeds 5-9, 30 episodes: solved after 1, 6, 1, 1, 1; best 26.50, 26.89,
-# 27.42, 28.45, 27.20; none above it later. Ten seeds: median 1 episode, median best 27.19.
+# member's score carried it. benchmarks/learners.py (mountain car, 1000 CLS2 starts, seeds 0-9, 30
+# episodes, pooled with --merge; README): X+ from all starts after episodes 2, 4, 1, 1, 1, 1, 6, 1,
+# 1, 1 (median 1); best test cost 27.59, 26.76, 27.69, 27.17 (X+ from 99.8%), 27.05, 26.50, 26.89,
+# 27.42, 28.45, 27.20 (median 27.19); after the best, none above it (the gate replayed on seeds
+# 0-4's saved fits with the visited-state starts: median 27.61, seed 2 later 1.34% above its best).
 _IMAGINED_GATED = LEARNERS["nfq-qbatch-imagined-gated"]
 LEARNERS["nfq-qbatch-imagined-then-real"] = dataclasses.replace(
     _IMAGINED_GATED, model={**_IMAGINED_GATED.model,
