@@ -243,13 +243,12 @@ def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
 def report(runs: list[dict[str, Any]], peers: dict[str, Any], configs: dict[str, dict[str, Any]]) -> dict[str, Any]:
     """The runs in (seed, task, learner) order, their `summarize` per task and learner, the peers and `targets`."""
     runs = sorted(runs, key=lambda r: (r["seed"], r["task"], r["learner"]))
-    summary: dict[str, dict[str, Any]] = {}
+    finished: dict[str, dict[str, list[dict[str, Any]]]] = {}
     for r in runs:
         if "error" not in r:
-            summary.setdefault(r["task"], {}).setdefault(r["learner"], [])
-    for task, learners in summary.items():
-        for learner in learners:
-            learners[learner] = summarize([r for r in runs if "error" not in r and (r["task"], r["learner"]) == (task, learner)])
+            finished.setdefault(r["task"], {}).setdefault(r["learner"], []).append(r)
+    summary = {task: {learner: summarize(mine) for learner, mine in by_learner.items()}
+               for task, by_learner in finished.items()}  # fmt: skip
     return {"summary": summary, "peers": peers, "targets": targets(summary, peers, configs), "runs": runs}
 
 
