@@ -10,7 +10,7 @@ Layout::
                             batch digest, the best episode, and which weight files belong to it
         q-<E>.safetensors   the Q-function after episode E (neural learners only)
         best-<E>.safetensors  the best policy's Q-function (neural learners only)
-      metrics.csv           one row per episode (`METRIC_COLUMNS`)
+      metrics.csv           one row per episode (`brl_mujoco.metrics_file`)
       learning_curve.png    evaluation cost vs episodes and vs interaction seconds
       recordings/*.rrd      best-policy.rrd (the best policy from the first evaluation start),
                             episode-<K>.rrd (training episodes, ``--record-every``, ``brl replay``)
@@ -35,10 +35,8 @@ batch of the episodes it was learned from, and loading it replays those updates.
 from __future__ import annotations
 
 import copy
-import csv
 import dataclasses
 import hashlib
-import io
 import json
 import math
 import os
@@ -52,9 +50,9 @@ from brl_mujoco.data import Batch, BatchFileError, load_batch, save_batch
 from brl_mujoco.data.atomic import TMP_PREFIX, atomic_path, atomic_write_bytes, atomic_write_text
 from brl_mujoco.experiment import EpisodeMetrics, Experiment, ExperimentConfig
 from brl_mujoco.learn.fqi import FittedQIteration
+from brl_mujoco.metrics_file import METRIC_COLUMNS, format_metrics_csv
 
 __all__ = [
-    "METRIC_COLUMNS",
     "Checkpoint",
     "RunDir",
     "RunDirError",
@@ -63,13 +61,11 @@ __all__ = [
     "atomic_write_text",
     "best_q_function",
     "episode_recording_path",
-    "read_metrics_csv",
     "record_policy",
     "record_training_episode",
     "snapshot_regressors",
 ]
 
-METRIC_COLUMNS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(EpisodeMetrics))
 CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "brl_mujoco.checkpoint", 1
 POLICY_FORMAT, POLICY_VERSION = "brl_mujoco.best_policy", 1
 
@@ -169,14 +165,6 @@ def _metrics_from_json(rows: Any) -> list[EpisodeMetrics]:
         values = {k: (float("nan") if v is None else v) for k, v in row.items()}
         out.append(EpisodeMetrics(**values))
     return out
-
-
-def read_metrics_csv(path: str | os.PathLike[str]) -> list[dict[str, float]]:
-    """The rows of a run's ``metrics.csv`` as dicts of floats (``episode`` and ``transitions`` as ints)."""
-    with open(path, newline="") as fh:
-        rows = list(csv.DictReader(fh))
-    ints = {"episode", "transitions"}
-    return [{k: (int(v) if k in ints else float(v)) for k, v in row.items()} for row in rows]
 
 
 @dataclasses.dataclass(frozen=True)
@@ -336,13 +324,8 @@ class RunDir:
             self.save_best_policy(exp)
 
     def write_metrics(self, metrics: Sequence[EpisodeMetrics]) -> None:
-        """``metrics.csv``: a header of `METRIC_COLUMNS`, one row per episode (floats as repr: exact)."""
-        buf = io.StringIO()
-        writer = csv.writer(buf, lineterminator="\n")
-        writer.writerow(METRIC_COLUMNS)
-        for m in metrics:
-            writer.writerow([repr(getattr(m, c)) for c in METRIC_COLUMNS])
-        atomic_write_text(self.metrics_path, buf.getvalue())
+        """``metrics.csv``: a header of `METRIC_COLUMNS`, one row per episode (`brl_mujoco.metrics_file`)."""
+        atomic_write_text(self.metrics_path, format_metrics_csv(metrics))
 
     def write_learning_curve(self, metrics: Sequence[EpisodeMetrics], title: str = "") -> None:
         """``learning_curve.png``: mean evaluation cost against episodes and interaction seconds."""

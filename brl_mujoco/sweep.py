@@ -76,13 +76,13 @@ import numpy as np
 
 from brl_mujoco.data.atomic import atomic_path, atomic_write_text
 from brl_mujoco.envs.registry import get_spec
-from brl_mujoco.experiment import LEARNERS, EpisodeMetrics, ExperimentConfig, LearnerConfig
+from brl_mujoco.experiment import LEARNERS, ExperimentConfig, LearnerConfig
+from brl_mujoco.metrics_file import format_metrics_csv, read_metrics_csv
 from brl_mujoco.validation import check_integer, is_integer
 
-__all__ = ["METRIC_COLUMNS", "SUMMARY_METRICS", "Cell", "Sweep", "SweepFileError", "SweepReport", "aggregate",
+__all__ = ["SUMMARY_METRICS", "Cell", "Sweep", "SweepFileError", "SweepReport", "aggregate",
            "config_hash", "load_sweep", "parse_sweep", "reproduce", "run_cell", "run_sweep", "sweeps_dir"]  # fmt: skip
 
-METRIC_COLUMNS: tuple[str, ...] = tuple(f.name for f in dataclasses.fields(EpisodeMetrics))
 VARIANTS = ("deterministic", "stochastic")
 RESULT_FORMAT, RESULT_VERSION = "brl_mujoco.sweep.cell", 1
 # Per-run numbers aggregated over seeds: result.json key -> column label.
@@ -370,7 +370,7 @@ def run_cell(config_json: str) -> dict[str, Any]:
     Returns:
         ``{"result": {...}, "metrics": [row, ...]}``: the summary that becomes ``result.json``
         (``status`` "ok" or "failed" with ``error`` and ``traceback``) and the learning
-        curve's rows (dicts over `METRIC_COLUMNS`; NaN where not evaluated).
+        curve's rows (dicts over `brl_mujoco.metrics_file.METRIC_COLUMNS`; NaN where not evaluated).
     """
     # One thread per worker: the pool already fills the cores, and the thread count must not
     # differ between the local pool and Ray (BLAS reductions may round differently).
@@ -422,23 +422,6 @@ def _json(obj: Any) -> str:
     return json.dumps(obj, indent=2, sort_keys=True, allow_nan=False) + "\n"
 
 
-def _metrics_csv(rows: Sequence[Mapping[str, Any]]) -> str:
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(METRIC_COLUMNS)
-    for row in rows:
-        writer.writerow([repr(row[c]) for c in METRIC_COLUMNS])
-    return buf.getvalue()
-
-
-def read_metrics(path: str | os.PathLike[str]) -> list[dict[str, float]]:
-    """A cell's ``metrics.csv`` as dicts of floats (``episode`` and ``transitions`` as ints)."""
-    with open(path, newline="", encoding="utf-8") as fh:
-        rows = list(csv.DictReader(fh))
-    ints = {"episode", "transitions"}
-    return [{k: (int(v) if k in ints else float(v)) for k, v in row.items()} for row in rows]
-
-
 def _read_result(path: Path) -> dict[str, Any] | None:
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
@@ -457,7 +440,7 @@ def _write_cell(cell_dir: Path, cell: Cell, output: Mapping[str, Any]) -> dict[s
     result = {**output["result"], "cell": cell.path, "task": cell.task, "variant": cell.variant,
               "learner": cell.learner, "seed": cell.seed, "env_id": cell.config.task, "config_hash": cell.hash}  # fmt: skip
     # metrics first, result.json last: result.json is the commit mark that resume trusts.
-    _atomic_write(cell_dir / "metrics.csv", _metrics_csv(output.get("metrics", [])))
+    _atomic_write(cell_dir / "metrics.csv", format_metrics_csv(output.get("metrics", [])))
     _atomic_write(cell_dir / "result.json", _json(result))
     return result
 
@@ -682,7 +665,7 @@ def aggregate(out: str | os.PathLike[str], sweep: Sweep, *, plots: bool = True) 
         rows.append(row)
         runs_note = f"{len(ok)}/{len(cells)}" + (f" ({failed} failed)" if failed else "")
         md.append(f"| {task} | {variant} | {learner} | {runs_note} | {solved}/{len(ok)} | " + " | ".join(cellmd) + " |")
-        curve = [read_metrics(runs / c.path / "metrics.csv") for c, r in zip(cells, results)
+        curve = [read_metrics_csv(runs / c.path / "metrics.csv") for c, r in zip(cells, results)
                  if r is not None and r.get("status") == "ok" and (runs / c.path / "metrics.csv").is_file()]  # fmt: skip
         curves.setdefault((task, variant), {})[learner] = curve
     buf = io.StringIO()

@@ -20,14 +20,8 @@ import numpy as np
 import pytest
 
 from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig, LearnerConfig
-from brl_mujoco.rundir import (
-    METRIC_COLUMNS,
-    RunDir,
-    atomic_write_text,
-    best_q_function,
-    read_metrics_csv,
-    snapshot_regressors,
-)
+from brl_mujoco.metrics_file import METRIC_COLUMNS, read_metrics_csv
+from brl_mujoco.rundir import RunDir, atomic_write_text, best_q_function, snapshot_regressors
 
 BRL = [sys.executable, "-m", "brl_mujoco.cli"]  # the console script's entry point, in this interpreter
 TASK = "brl/PendulumSwingup-v0"

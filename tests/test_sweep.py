@@ -11,8 +11,8 @@ from pathlib import Path
 import pytest
 
 from brl_mujoco.experiment import LEARNERS, ExperimentConfig
+from brl_mujoco.metrics_file import METRIC_COLUMNS, read_metrics_csv
 from brl_mujoco.sweep import (
-    METRIC_COLUMNS,
     README_BEGIN,
     README_END,
     SweepFileError,
@@ -20,7 +20,6 @@ from brl_mujoco.sweep import (
     config_hash,
     load_sweep,
     parse_sweep,
-    read_metrics,
     reproduce,
     run_sweep,
     sweeps_dir,
@@ -43,8 +42,8 @@ OK_LABEL, BAD_LABEL = "trees[min_samples_leaf=2]", "trees[min_samples_leaf=-1]"
 
 def metric_rows(out: Path, cell_path: str) -> list[dict[str, float]]:
     """A cell's learning curve without wall time (the one column that depends on the machine)."""
-    return [{k: v for k, v in row.items() if k != "wall_seconds"} for row in read_metrics(out / "runs" / cell_path
-                                                                                           / "metrics.csv")]  # fmt: skip
+    return [{k: v for k, v in row.items() if k != "wall_seconds"}
+            for row in read_metrics_csv(out / "runs" / cell_path / "metrics.csv")]  # fmt: skip
 
 
 @pytest.fixture(scope="module")
@@ -172,7 +171,7 @@ def test_local_pool_writes_each_cell_and_records_failures(tiny):
         assert result["config_hash"] == cell.hash and result["learner"] == cell.learner
         if cell.learner == OK_LABEL:
             assert result["status"] == "ok", result.get("traceback")
-            rows = read_metrics(d / "metrics.csv")
+            rows = read_metrics_csv(d / "metrics.csv")
             assert [r["episode"] for r in rows] == [1, 2] and list(rows[0]) == list(METRIC_COLUMNS)
             assert result["best_mean_test_cost"] == min(r["mean_test_cost"] for r in rows)
         else:
