@@ -455,13 +455,8 @@ def train(
 def _train_loop(run: Any, exp: Any, record_every: int, quiet: bool) -> dict[str, Any]:
     from tqdm import tqdm
 
-    from brl_mujoco.rundir import (
-        best_q_function,
-        episode_recording_path,
-        record_policy,
-        record_training_episode,
-        snapshot_regressors,
-    )
+    from brl_mujoco.replay import episode_recording_path, record_policy, record_training_episode
+    from brl_mujoco.rundir import best_q_function, snapshot_regressors
 
     config = exp.config
     options = {"record_every": record_every}
@@ -652,7 +647,8 @@ def replay(
     Prints the recording's path; open it with `rerun PATH`.
     """
     from brl_mujoco.data import BatchFileError, load_batch
-    from brl_mujoco.rundir import RunDirError, episode_recording_path, record_policy, record_training_episode
+    from brl_mujoco.replay import episode_recording_path, record_policy, record_training_episode
+    from brl_mujoco.rundir import RunDirError
 
     if (episode is None) == (not best):
         _fail("give exactly one of --episode K (a training episode) or --best (the best policy)")

@@ -197,7 +197,7 @@ def test_best_policy_loads_and_reproduces_its_evaluation(runs):
 def test_a_decision_period_carries_into_evaluate_and_the_best_policy_recording(tmp_path):
     from brl_mujoco.agents import GreedyPolicy
     from brl_mujoco.evaluate import Evaluator
-    from brl_mujoco.rundir import record_policy
+    from brl_mujoco.replay import record_policy
 
     run = tmp_path / "held"
     done = brl("train", TASK, "--learner", "nfq", "--episodes", "2", "--seed", "0", "--set",
