@@ -34,13 +34,11 @@ from __future__ import annotations
 import argparse
 import itertools
 import json
-import multiprocessing
 import platform
 import statistics
 import sys
 import time
 from collections.abc import Callable
-from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 import numpy as np
@@ -49,6 +47,7 @@ from sklearn.gaussian_process import GaussianProcessRegressor
 from threadpoolctl import threadpool_info, threadpool_limits
 
 from brl_mujoco.learn.gp import LocalGPRegressor, parse_kernel
+from brl_mujoco.parallel import JobResult, run_in_processes
 
 TASKS = ("brl/MountainCar-v0", "brl/PendulumSwingup-v0")
 STABILITY_LEARNERS = ("gp", "nfq")
@@ -234,13 +233,13 @@ def stability(args: argparse.Namespace) -> dict[str, Any]:
     configs = [ExperimentConfig(task, LEARNERS[learner(task, name)], episodes=episodes, seed=seed).to_json()
                for task, name, seed in jobs]  # fmt: skip
     start = time.perf_counter()
-    context = multiprocessing.get_context("spawn")
-    with ProcessPoolExecutor(max_workers=args.workers, mp_context=context) as pool:
-        curves = []
-        for (task, name, seed), text in zip(jobs, pool.map(learning_curve, configs), strict=True):
-            curves.append(json.loads(text))
-            # Progress on stderr as each run ends, so a run cut short still leaves its figures.
-            print(json.dumps({"task": task, "learner": name, "seed": seed, **curves[-1]}), file=sys.stderr, flush=True)
+
+    def progress(r: JobResult[str]) -> None:  # on stderr as each run ends, so a run cut short leaves its figures
+        task, name, seed = jobs[r.index]
+        print(json.dumps({"task": task, "learner": name, "seed": seed, **json.loads(r.get())}), file=sys.stderr,
+              flush=True)  # fmt: skip
+
+    curves = [json.loads(r.get()) for r in run_in_processes(learning_curve, configs, args.workers, progress)]
     results: dict[str, Any] = {}
     for task in TASKS:
         results[task] = {}

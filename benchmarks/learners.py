@@ -45,7 +45,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import multiprocessing
 import os
 import platform
 import struct
@@ -53,11 +52,12 @@ import subprocess
 import sys
 import tempfile
 import time
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from pathlib import Path
 from typing import Any, BinaryIO
 
 import numpy as np
+
+from brl_mujoco.parallel import JobResult, run_in_processes
 
 TASKS = ("brl/MountainCar-v0", "brl/MountainCarStochastic-v0", "brl/CartPoleBalance-v0")
 OURS = ("nfq", "nfq-qbatch", "nfq-qbatch-averaged", "nfq-qbatch-large-averaged", "nfq-watkins", "trees")
@@ -570,27 +570,28 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             os.path.join(workdir, job[0].replace("/", "_") + f"-{job[1]}-seed{job[2]}.npz") if job in saving else None
         )
 
-    with ProcessPoolExecutor(max_workers=args.jobs, mp_context=multiprocessing.get_context("spawn")) as ex:
-        pending = list(jobs)
-        futures = {}
-        while pending or futures:
-            while pending and len(futures) < args.jobs:
-                job = pending.pop(0)
-                if args.budget_s is not None and time.perf_counter() - started > args.budget_s:
-                    skipped.append(list(job))
-                    continue
-                futures[ex.submit(run_ours, *job, budget[job[0]], save_path(job))] = job
-            if not futures:
-                break
-            done = next(iter(as_completed(futures)))
-            job = futures.pop(done)
-            try:
-                runs.append(done.result())
-                r = runs[-1]
-                print(f"[learners] {job}: solved at {r['solved_episode']}, best {r['best_mean_test_cost']}, "
-                      f"{r['wall_s']:.0f} s", file=sys.stderr, flush=True)  # fmt: skip
-            except Exception as e:  # noqa: BLE001  (one failed run must not lose the others)
-                runs.append({"task": job[0], "learner": job[1], "seed": job[2], "error": f"{type(e).__name__}: {e}"})
+    started_jobs: list[tuple[str, str, int]] = []
+
+    def to_run() -> Any:  # read as a worker frees: the budget is checked when a run would start
+        for job in jobs:
+            if args.budget_s is not None and time.perf_counter() - started > args.budget_s:
+                skipped.append(list(job))
+                continue
+            started_jobs.append(job)
+            yield (*job, budget[job[0]], save_path(job))
+
+    def record(done: JobResult[dict[str, Any]]) -> None:
+        job = started_jobs[done.index]
+        if done.ok:  # one failed run must not lose the others
+            r = done.get()
+            runs.append(r)
+            print(f"[learners] {job}: solved at {r['solved_episode']}, best {r['best_mean_test_cost']}, "
+                  f"{r['wall_s']:.0f} s", file=sys.stderr, flush=True)  # fmt: skip
+        else:
+            runs.append({"task": job[0], "learner": job[1], "seed": job[2],
+                         "error": f"{type(done.error).__name__}: {done.error}"})  # fmt: skip
+
+    run_in_processes(run_ours, to_run(), args.jobs, record, unpack=True)
 
     ok = [r for r in runs if "error" not in r]
 

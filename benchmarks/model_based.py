@@ -45,10 +45,11 @@ import platform
 import sys
 import time
 import warnings
-from concurrent.futures import ProcessPoolExecutor, as_completed
 from typing import Any
 
 import numpy as np
+
+from brl_mujoco.parallel import run_in_processes
 
 TASKS = ("brl/MountainCar-v0", "brl/PendulumSwingup-v0", "brl/CartPoleSwingup-v0")
 CONFIGS = {"brl/MountainCar-v0": "model-based", "brl/PendulumSwingup-v0": "model-based-pendulum",
@@ -234,8 +235,8 @@ def main() -> None:
     args = parser.parse_args()
     if args.ceiling:
         start = time.perf_counter()
-        with ProcessPoolExecutor(args.jobs) as pool:
-            runs = list(pool.map(ceiling, CEILING_LEARNERS))
+        # One thread per run, as `ceiling` sets for torch.
+        runs = [r.get() for r in run_in_processes(ceiling, CEILING_LEARNERS, args.jobs, threads=1)]
         _print({"benchmark": "model_based_ceiling", "task": "brl/CartPoleSwingup-v0", "runs": runs,
                 "wall_seconds": round(time.perf_counter() - start, 1)}, args.out)  # fmt: skip
         return
@@ -247,10 +248,8 @@ def main() -> None:
     jobs = [(t, v, s, budgets[t], args.eval_every)
             for t in args.tasks for s in range(args.seeds) for v in ("model-based", "model-free")]
     start = time.perf_counter()
-    runs = []
-    with ProcessPoolExecutor(args.jobs) as pool:
-        for f in as_completed([pool.submit(run, *j) for j in jobs]):
-            runs.append(f.result())
+    # One thread per run: `run` asks for OMP_NUM_THREADS=1 before torch loads.
+    runs = [r.get() for r in run_in_processes(run, jobs, args.jobs, unpack=True, threads=1)]
     runs.sort(key=lambda r: (r["task"], r["variant"], r["seed"]))
     result = {"benchmark": "model_based", "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
               "budgets": budgets, "eval_every": args.eval_every, "summary": summarise(runs), "runs": runs,

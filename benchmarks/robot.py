@@ -36,7 +36,6 @@ import json
 import os
 import sys
 import time
-from concurrent.futures import ProcessPoolExecutor
 from typing import Any
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -48,6 +47,7 @@ import numpy as np
 import brl_mujoco  # noqa: F401  (registers the ids)
 from brl_mujoco.baselines import Evaluation, evaluate_controller
 from brl_mujoco.envs.registry import get_spec
+from brl_mujoco.parallel import run_in_processes
 
 TASKS = ("RobotRotate", "RobotDribble", "RobotReceivePass")
 TWINS = {"deterministic": False, "stochastic": True}  # --twins name: whether it is the stochastic twin
@@ -188,9 +188,8 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             for *_, env_id in ids}  # fmt: skip
     budget = {name: QUICK_EPISODES if args.quick else (args.episodes or EPISODES[name]) for name in args.tasks}
     jobs = [(env_id, LEARNER[name], seed, budget[name]) for name, _, env_id in ids for seed in seeds]
-    if args.jobs > 1:
-        with ProcessPoolExecutor(args.jobs) as pool:
-            runs = list(pool.map(train_and_evaluate, *zip(*jobs, strict=True)))
+    if args.jobs > 1:  # one thread per run, as in this process (OMP_NUM_THREADS above, torch in the run)
+        runs = [r.get() for r in run_in_processes(train_and_evaluate, jobs, args.jobs, unpack=True, threads=1)]
     else:
         runs = [train_and_evaluate(*job) for job in jobs]
 

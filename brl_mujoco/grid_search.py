@@ -5,7 +5,7 @@ Every point of a grid over the kernel's length scale, signal and noise levels is
 fixed hyperparameters) on the same task, budget and seeds; the points then rank by the success
 rate and mean test cost of their best policy, and the ten best make the thesis-style table.
 
-Points run in parallel processes (`concurrent.futures.ProcessPoolExecutor`, spawn context).
+Points run in parallel processes (`brl_mujoco.parallel.run_in_processes`, spawn context).
 What crosses the process boundary is JSON text (the config out, a dict of plain values back):
 nothing is pickled but strings and numbers.
 
@@ -29,15 +29,14 @@ import csv
 import dataclasses
 import json
 import math
-import multiprocessing
 import statistics
 import sys
 import tomllib
-from concurrent.futures import ProcessPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
+from brl_mujoco.parallel import run_in_processes
 from brl_mujoco.validation import check_integer, is_integer
 
 __all__ = ["COLUMNS", "GridResult", "GridSpec", "markdown_table", "rank", "run_grid", "run_point", "write_csv"]
@@ -232,10 +231,8 @@ def run_grid(spec: GridSpec, workers: int = 1) -> list[GridResult]:
     jobs = [(i, spec.config(*point, seed).to_json()) for i, point in enumerate(points) for seed in spec.seeds]
     if workers == 1:
         outputs = [run_point(text) for _, text in jobs]
-    else:
-        context = multiprocessing.get_context("spawn")  # no fork of a process holding MuJoCo and BLAS threads
-        with ProcessPoolExecutor(max_workers=min(workers, len(jobs)), mp_context=context) as pool:
-            outputs = list(pool.map(run_point, [text for _, text in jobs]))
+    else:  # a failed run fails the grid, once every run has ended (the first failure in job order)
+        outputs = [r.get() for r in run_in_processes(run_point, [text for _, text in jobs], min(workers, len(jobs)))]
     per_point: list[list[dict[str, Any]]] = [[] for _ in points]
     for (i, _), output in zip(jobs, outputs, strict=True):
         per_point[i].append(json.loads(output))

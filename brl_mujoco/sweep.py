@@ -78,6 +78,7 @@ from brl_mujoco.data.atomic import atomic_path, atomic_write_text
 from brl_mujoco.envs.registry import get_spec
 from brl_mujoco.experiment import LEARNERS, ExperimentConfig, LearnerConfig
 from brl_mujoco.metrics_file import format_metrics_csv, read_metrics_csv
+from brl_mujoco.parallel import run_in_processes
 from brl_mujoco.validation import check_integer, is_integer
 
 __all__ = ["SUMMARY_METRICS", "Cell", "Sweep", "SweepFileError", "SweepReport", "aggregate",
@@ -451,27 +452,6 @@ def _failure(error: BaseException) -> dict[str, Any]:
 
 
 # -- executors ---------------------------------------------------------------------------------
-def _run_local(jobs: list[str], workers: int, on_done: Callable[[int, dict[str, Any]], None]) -> None:
-    import multiprocessing
-    from concurrent.futures import ProcessPoolExecutor, as_completed
-
-    # spawn: no forked copies of the driver's threads, GL contexts or torch state.
-    pool = ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"))
-    try:
-        futures = {pool.submit(run_cell, job): i for i, job in enumerate(jobs)}
-        for fut in as_completed(futures):
-            try:
-                output = fut.result()
-            except Exception as e:  # noqa: BLE001  (a worker that died: BrokenProcessPool and the like)
-                output = _failure(e)
-            on_done(futures[fut], output)
-    except BaseException:
-        # Interrupted: drop the queued cells instead of running them all before returning.
-        pool.shutdown(wait=False, cancel_futures=True)
-        raise
-    pool.shutdown()
-
-
 def _import_ray() -> Any:
     try:
         import ray
@@ -585,7 +565,9 @@ def run_sweep(sweep: Sweep | str | os.PathLike[str], out: str | os.PathLike[str]
     jobs = [c.config.to_json() for c in todo]
     if jobs:
         if ray_address is None:
-            _run_local(jobs, min(workers or os.cpu_count() or 1, len(jobs)), on_done)
+            # A worker that died (BrokenProcessPool and the like) fails its cells only.
+            run_in_processes(run_cell, jobs, min(workers or os.cpu_count() or 1, len(jobs)),
+                             lambda r: on_done(r.index, r.value if r.ok else _failure(r.error)))  # fmt: skip
         else:
             _run_ray(jobs, ray_address, workers, on_done)
     report.results = [r for c in sweep.cells if (r := _read_result(runs / c.path / "result.json")) is not None]
