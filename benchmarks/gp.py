@@ -48,6 +48,7 @@ from threadpoolctl import threadpool_info, threadpool_limits
 
 from brl_mujoco.learn.gp import LocalGPRegressor, parse_kernel
 from brl_mujoco.parallel import JobResult, run_in_processes
+from brl_mujoco.summary import median
 
 TASKS = ("brl/MountainCar-v0", "brl/PendulumSwingup-v0")
 STABILITY_LEARNERS = ("gp", "nfq")
@@ -246,18 +247,17 @@ def stability(args: argparse.Namespace) -> dict[str, Any]:
         for name in STABILITY_LEARNERS:
             runs = [c for (t, n, _), c in zip(jobs, curves, strict=True) if (t, n) == (task, name)]
             fractions = [degradation(r["cost"], r["success"]) for r in runs]
-            solved = [np.inf if r["solved_at"] is None else r["solved_at"] for r in runs]
-            median_solved = float(np.median(solved))
+            median_solved = median(r["solved_at"] for r in runs)
             results[task][name] = {
                 "degradation_fraction_mean": statistics.fmean(f["cost_worse"] for f in fractions),
                 "degradation_fraction_per_seed": [round(f["cost_worse"], 3) for f in fractions],
                 "success_lost_fraction_mean": statistics.fmean(f["success_lost"] for f in fractions),
                 "episodes_to_solve_median": None if np.isinf(median_solved) else median_solved,
-                "solved_seeds": int(np.sum(np.isfinite(solved))),
-                "best_mean_test_cost_median": float(np.median([min(r["cost"]) for r in runs])),
-                "final_mean_test_cost_median": float(np.median([r["cost"][-1] for r in runs])),
-                "final_success_rate_median": float(np.median([r["success"][-1] for r in runs])),
-                "wall_s_per_run_median": float(np.median([r["wall_s"] for r in runs])),
+                "solved_seeds": sum(r["solved_at"] is not None for r in runs),
+                "best_mean_test_cost_median": median(min(r["cost"]) for r in runs),
+                "final_mean_test_cost_median": median(r["cost"][-1] for r in runs),
+                "final_success_rate_median": median(r["success"][-1] for r in runs),
+                "wall_s_per_run_median": median(r["wall_s"] for r in runs),
             }
     return {
         "config": {

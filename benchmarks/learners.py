@@ -58,6 +58,8 @@ from typing import Any, BinaryIO
 import numpy as np
 
 from brl_mujoco.parallel import JobResult, run_in_processes
+from brl_mujoco.summary import finite_or_none as _finite_or_none
+from brl_mujoco.summary import quartiles
 
 TASKS = ("brl/MountainCar-v0", "brl/MountainCarStochastic-v0", "brl/CartPoleBalance-v0")
 OURS = ("nfq", "nfq-qbatch", "nfq-qbatch-averaged", "nfq-qbatch-large-averaged", "nfq-watkins", "trees")
@@ -71,21 +73,12 @@ TASK_VARIANT = {"brl/CartPoleBalance-v0": "-cartpole"}
 TASK_EPISODES = {"brl/CartPoleBalance-v0": 60}
 PEER_SERVER = Path(__file__).resolve().parent / "peers" / "server.py"
 DEFAULT_PEERS_PYTHON = "/tmp/peers-venv/bin/python"
-NOT_REACHED = 1e18  # stands for "never solved" inside quantiles
 
 
 # -- statistics ---------------------------------------------------------------------------------
 def quantiles(values: list[float | None]) -> dict[str, Any]:
-    """Median and interquartile range; None (never reached) sorts above everything and reads back as None."""
-    if not values:
-        return {"median": None, "q25": None, "q75": None, "n": 0}
-    x = np.array([NOT_REACHED if v is None else float(v) for v in values])
-    q25, med, q75 = np.percentile(x, [25, 50, 75])
-
-    def back(v: float) -> float | None:
-        return None if v >= NOT_REACHED / 10 else float(v)
-
-    return {"median": back(med), "q25": back(q25), "q75": back(q75), "n": len(values)}
+    """Median and interquartile range as JSON; None (never reached) counts as never (`brl_mujoco.summary`)."""
+    return quartiles(values).to_json()
 
 
 def later_degradation(costs: list[float]) -> dict[str, Any]:
@@ -106,7 +99,7 @@ def later_degradation(costs: list[float]) -> dict[str, Any]:
 
 def finite_or_none(values: np.ndarray) -> list[float | None]:
     """`values` as a JSON list, with None for each infinite or NaN entry (strict JSON has neither)."""
-    return [float(v) if np.isfinite(v) else None for v in np.asarray(values, dtype=float).ravel()]
+    return [_finite_or_none(v) for v in np.asarray(values, dtype=float).ravel()]
 
 
 # -- our learners -------------------------------------------------------------------------------

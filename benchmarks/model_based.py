@@ -11,7 +11,8 @@ Per run: episodes and simulated interaction seconds (real transitions only) unti
 evaluation reaching X+ from >= 95% of the starts (``episodes_95``) and from all of them
 (``episodes_solved``), the best success rate and mean test cost, the episodes and seconds run, the
 wall-clock time, and the success-rate curve (``[episode, success rate]`` per evaluation). Over
-seeds: medians and IQRs (an unreached figure counts as never: a median it decides is ``null``).
+seeds: medians and IQRs (`brl_mujoco.summary`: an unreached figure counts as never, a median it
+decides is ``null``).
 
 Targets (printed with pass/fail): model-based needs fewer real episodes (median, to 95%) than
 model-free on every task; cart-pole swing-up solved with at most 64 s of simulated interaction
@@ -50,6 +51,7 @@ from typing import Any
 import numpy as np
 
 from brl_mujoco.parallel import run_in_processes
+from brl_mujoco.summary import quartiles
 
 TASKS = ("brl/MountainCar-v0", "brl/PendulumSwingup-v0", "brl/CartPoleSwingup-v0")
 CONFIGS = {"brl/MountainCar-v0": "model-based", "brl/PendulumSwingup-v0": "model-based-pendulum",
@@ -183,13 +185,6 @@ def ceiling(name: str, n_episodes: int = 1000, length: int = 100, iterations: in
     return out
 
 
-def _quantiles(values: list[float | None]) -> dict[str, float | None]:
-    """Median and IQR, an unreached figure (None) counting as never (infinite)."""
-    x = np.array([np.inf if v is None else v for v in values], dtype=float)
-    q = np.percentile(x, [25, 50, 75], method="lower") if len(x) else [np.inf] * 3
-    return {k: (None if not np.isfinite(v) else float(v)) for k, v in zip(("q25", "median", "q75"), q)}
-
-
 def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
     table: dict[str, Any] = {}
     for task in TASKS:
@@ -200,12 +195,12 @@ def summarise(runs: list[dict[str, Any]]) -> dict[str, Any]:
                 continue
             row[variant] = {
                 "seeds": len(rs),
-                "episodes_95": _quantiles([r["episodes_95"] for r in rs]),
-                "seconds_95": _quantiles([r["seconds_95"] for r in rs]),
-                "episodes_solved": _quantiles([r["episodes_solved"] for r in rs]),
-                "seconds_solved": _quantiles([r["seconds_solved"] for r in rs]),
-                "best_success_rate": _quantiles([r["best_success_rate"] for r in rs]),
-                "wall_seconds": _quantiles([r["wall_seconds"] for r in rs]),
+                "episodes_95": quartiles([r["episodes_95"] for r in rs]).to_json(),
+                "seconds_95": quartiles([r["seconds_95"] for r in rs]).to_json(),
+                "episodes_solved": quartiles([r["episodes_solved"] for r in rs]).to_json(),
+                "seconds_solved": quartiles([r["seconds_solved"] for r in rs]).to_json(),
+                "best_success_rate": quartiles([r["best_success_rate"] for r in rs]).to_json(),
+                "wall_seconds": quartiles([r["wall_seconds"] for r in rs]).to_json(),
             }
         if len(row) == 2:
             inf = float("inf")

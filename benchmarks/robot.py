@@ -10,7 +10,8 @@ For each robot task and twin (deterministic, stochastic):
   best policy (highest success rate, then lowest mean test cost) is then run through the same
   `evaluate_controller` as the hand-coded row, so both rows are the same protocol and metrics
   (in a stochastic twin the re-run draws the hand-coded row's noise, seed 0, not the noise the
-  best policy was picked on). Per seed and the median over seeds.
+  best policy was picked on). Per seed and the median over seeds (`brl_mujoco.summary`: a seed
+  whose mean time to goal is missing, no start reached, counts as never reaching it).
 * ``held_out`` (in both rows): the same on as many other starts from the task's start box
   (`held_out_starts`). The best policy was picked on the evaluation starts, so its figures there
   are the best of many evaluations; on these starts no choice was made.
@@ -48,6 +49,7 @@ import brl_mujoco  # noqa: F401  (registers the ids)
 from brl_mujoco.baselines import Evaluation, evaluate_controller
 from brl_mujoco.envs.registry import get_spec
 from brl_mujoco.parallel import run_in_processes
+from brl_mujoco.summary import median
 
 TASKS = ("RobotRotate", "RobotDribble", "RobotReceivePass")
 TWINS = {"deterministic": False, "stochastic": True}  # --twins name: whether it is the stochastic twin
@@ -124,9 +126,10 @@ def train_and_evaluate(env_id: str, learner: str, seed: int, episodes: int) -> d
     return out
 
 
-def _median(values: list[float]) -> float | None:
-    x = np.asarray([v for v in values if v is not None and np.isfinite(v)], dtype=float)
-    return round(float(np.median(x)), 4) if len(x) else None
+def _median(values: list[float | None]) -> float | None:
+    """The median over seeds, rounded; None where not reached (`brl_mujoco.summary`: a None counts as never)."""
+    m = median(values)
+    return round(m, 4) if np.isfinite(m) else None
 
 
 def beats(learned: dict[str, Any], hand: dict[str, Any]) -> bool:

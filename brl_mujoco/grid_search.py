@@ -37,6 +37,7 @@ from pathlib import Path
 from typing import Any
 
 from brl_mujoco.parallel import run_in_processes
+from brl_mujoco.summary import median
 from brl_mujoco.validation import check_integer, is_integer
 
 __all__ = ["COLUMNS", "GridResult", "GridSpec", "markdown_table", "rank", "run_grid", "run_point", "write_csv"]
@@ -152,9 +153,11 @@ class GridResult:
     Attributes:
         length_scale, signal, noise: The point.
         episodes_to_solve: Median over seeds of the first episode whose greedy policy reached X+
-            from every evaluation start (an unsolved seed counts as never); None if that median is never.
+            from every evaluation start (an unsolved seed counts as never, `brl_mujoco.summary`);
+            None if that median is never.
         solved_runs: Seeds that solved the task within the budget.
-        best_mean_test_cost: Median over seeds of the best policy's mean test cost.
+        best_mean_test_cost: Median over seeds of the best policy's mean test cost (NaN if a seed
+            had no evaluated policy).
         success_rate: Mean over seeds of the best policy's success rate.
         runs: Number of seeds.
         wall_seconds: Total wall-clock seconds of the point's runs.
@@ -204,13 +207,12 @@ def run_point(config_json: str) -> str:
 
 
 def _summarise(point: tuple[Any, float, float], runs: list[dict[str, Any]]) -> GridResult:
-    episodes = [math.inf if r["episodes_to_solve"] is None else r["episodes_to_solve"] for r in runs]
-    median_episodes = statistics.median(episodes)
+    median_episodes = median(r["episodes_to_solve"] for r in runs)
     return GridResult(
         length_scale=point[0], signal=point[1], noise=point[2],
-        episodes_to_solve=None if math.isinf(median_episodes) else float(median_episodes),
-        solved_runs=sum(not math.isinf(e) for e in episodes),
-        best_mean_test_cost=float(statistics.median(r["best_mean_test_cost"] for r in runs)),
+        episodes_to_solve=None if math.isinf(median_episodes) else median_episodes,
+        solved_runs=sum(r["episodes_to_solve"] is not None for r in runs),
+        best_mean_test_cost=median(r["best_mean_test_cost"] for r in runs),
         success_rate=float(statistics.fmean(r["best_success_rate"] for r in runs)), runs=len(runs),
         wall_seconds=float(sum(r["wall_seconds"] for r in runs)),
     )  # fmt: skip

@@ -79,6 +79,7 @@ from brl_mujoco.envs.registry import get_spec
 from brl_mujoco.experiment import LEARNERS, ExperimentConfig, LearnerConfig
 from brl_mujoco.metrics_file import format_metrics_csv, read_metrics_csv
 from brl_mujoco.parallel import run_in_processes
+from brl_mujoco.summary import finite_or_none, quartiles
 from brl_mujoco.validation import check_integer, is_integer
 
 __all__ = ["SUMMARY_METRICS", "Cell", "Sweep", "SweepFileError", "SweepReport", "aggregate",
@@ -97,7 +98,6 @@ _LEARNER_FIELDS = {f.name for f in dataclasses.fields(LearnerConfig)}
 _DICT_FIELDS = ("regressor_params", "update_params")
 _TOP_KEYS = {"description", "tasks", "variants", "seeds", "episodes", "eval_every", "stop_when_solved", "learners"}
 _LEARNER_KEYS = {"base", "if_available", "grid"}
-_HUGE = 1e300
 _SAFE = re.compile(r"[^A-Za-z0-9._=+-]+")
 
 
@@ -357,10 +357,6 @@ def sweeps_dir() -> Path:
 
 
 # -- one cell, in a worker ---------------------------------------------------------------------
-def _finite(x: float | None) -> float | None:
-    return None if x is None or not math.isfinite(x) else float(x)
-
-
 def run_cell(config_json: str) -> dict[str, Any]:
     """Run one cell in this process; never raises for a failing run (it is reported instead).
 
@@ -401,10 +397,11 @@ def run_cell(config_json: str) -> dict[str, Any]:
             episodes_to_solve=solved.episode if solved else None,
             seconds_to_solve=solved.interaction_seconds if solved else None,
             best_episode=best.episode if best else None,
-            best_mean_test_cost=_finite(best.mean_test_cost) if best else None,
-            best_success_rate=_finite(best.success_rate) if best else None,
-            best_failure_rate=_finite(best.failure_rate) if best else None,
-            final_mean_test_cost=_finite(last.mean_test_cost), final_success_rate=_finite(last.success_rate),
+            best_mean_test_cost=finite_or_none(best.mean_test_cost) if best else None,
+            best_success_rate=finite_or_none(best.success_rate) if best else None,
+            best_failure_rate=finite_or_none(best.failure_rate) if best else None,
+            final_mean_test_cost=finite_or_none(last.mean_test_cost),
+            final_success_rate=finite_or_none(last.success_rate),
         )  # fmt: skip
     except Exception as e:  # noqa: BLE001  (a failing cell is data for the sweep, not the sweep's end)
         result.update(error=f"{type(e).__name__}: {e}", traceback=traceback.format_exc())
@@ -577,17 +574,6 @@ def run_sweep(sweep: Sweep | str | os.PathLike[str], out: str | os.PathLike[str]
 
 
 # -- aggregation -------------------------------------------------------------------------------
-def _quartiles(values: Sequence[float | None]) -> tuple[float, float, float]:
-    """Median and quartiles; None counts as +inf (an unsolved run is slower than any solved one)."""
-    x = np.array([math.inf if v is None else v for v in values], dtype=float)
-    if len(x) == 0:
-        return (math.nan,) * 3
-    # A huge stand-in for inf: interpolating towards an unsolved run stays unsolved (inf - inf is NaN).
-    q = np.percentile(np.where(np.isinf(x), _HUGE, x), [50, 25, 75])
-    q = np.where(q >= _HUGE / 4, math.inf, q)
-    return float(q[0]), float(q[1]), float(q[2])
-
-
 def _groups(cells: Iterable[Cell]) -> dict[tuple[str, str, str], list[Cell]]:
     groups: dict[tuple[str, str, str], list[Cell]] = {}
     for c in cells:
@@ -638,7 +624,8 @@ def aggregate(out: str | os.PathLike[str], sweep: Sweep, *, plots: bool = True) 
             vals = [r.get(key) for r in ok]
             if key not in ("episodes_to_solve", "seconds_to_solve"):
                 vals = [math.nan if v is None else v for v in vals]
-            med, q25, q75 = _quartiles(vals) if ok else (math.nan,) * 3
+            q = quartiles(vals)  # brl_mujoco.summary: None (unsolved) as +inf; no runs: NaN
+            med, q25, q75 = q.median, q.q25, q.q75
             row += [med, q25, q75]
             if not ok or (math.isinf(q25) and math.isinf(med)):
                 cellmd.append("n/a" if not ok else "unsolved")

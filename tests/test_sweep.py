@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import csv
 import json
-import math
 import subprocess
 from pathlib import Path
 
@@ -16,7 +15,6 @@ from brl_mujoco.sweep import (
     README_BEGIN,
     README_END,
     SweepFileError,
-    _quartiles,
     config_hash,
     load_sweep,
     parse_sweep,
@@ -215,14 +213,6 @@ def test_resume_skips_finished_cells_and_reruns_the_rest(tiny, tmp_path):
 
 
 # -- aggregation ------------------------------------------------------------------------------------
-def test_quartiles_count_unsolved_runs_as_infinitely_slow():
-    assert _quartiles([1, 2, 3, 4, 5]) == (3.0, 2.0, 4.0)
-    med, q25, q75 = _quartiles([2, 4, None, None, None])
-    assert math.isinf(med) and q25 == 4.0 and math.isinf(q75)
-    assert _quartiles([3, None, 5])[0] == 5.0
-    assert all(math.isnan(v) for v in _quartiles([]))
-
-
 def test_table_and_plots(tiny):
     out, sweep, report = tiny
     assert report.table_csv == out / "table.csv" and report.table_md == out / "table.md"
