@@ -208,7 +208,7 @@ def learning_curve(config_json: str) -> str:
     return json.dumps({
         "cost": [m.mean_test_cost for m in metrics],
         "success": [m.success_rate for m in metrics],
-        "solved_at": None if experiment.solved_at is None else experiment.solved_at.episode,
+        "episodes_to_solve": None if experiment.solved_at is None else experiment.solved_at.episode,
         "wall_s": metrics[-1].wall_seconds,
     })  # fmt: skip
 
@@ -247,13 +247,13 @@ def stability(args: argparse.Namespace) -> dict[str, Any]:
         for name in STABILITY_LEARNERS:
             runs = [c for (t, n, _), c in zip(jobs, curves, strict=True) if (t, n) == (task, name)]
             fractions = [degradation(r["cost"], r["success"]) for r in runs]
-            median_solved = median(r["solved_at"] for r in runs)
+            median_solved = median(r["episodes_to_solve"] for r in runs)
             results[task][name] = {
                 "degradation_fraction_mean": statistics.fmean(f["cost_worse"] for f in fractions),
                 "degradation_fraction_per_seed": [round(f["cost_worse"], 3) for f in fractions],
                 "success_lost_fraction_mean": statistics.fmean(f["success_lost"] for f in fractions),
                 "episodes_to_solve_median": None if np.isinf(median_solved) else median_solved,
-                "solved_seeds": sum(r["solved_at"] is not None for r in runs),
+                "solved_seeds": sum(r["episodes_to_solve"] is not None for r in runs),
                 "best_mean_test_cost_median": median(min(r["cost"]) for r in runs),
                 "final_mean_test_cost_median": median(r["cost"][-1] for r in runs),
                 "final_success_rate_median": median(r["success"][-1] for r in runs),

@@ -73,6 +73,8 @@ TASK_VARIANT = {"brl/CartPoleBalance-v0": "-cartpole"}
 TASK_EPISODES = {"brl/CartPoleBalance-v0": 60}
 PEER_SERVER = Path(__file__).resolve().parent / "peers" / "server.py"
 DEFAULT_PEERS_PYTHON = "/tmp/peers-venv/bin/python"
+#: Keys of earlier versions' JSON, read by ``--merge`` as the current ones (saved results stay mergeable).
+OLD_KEYS = {"solved_episode": "episodes_to_solve"}
 
 
 # -- statistics ---------------------------------------------------------------------------------
@@ -172,7 +174,7 @@ def run_ours(task: str, learner: str, seed: int, episodes: int, save_to: str | N
         return {
             "task": task, "learner": learner, "seed": seed, "episodes": len(metrics),
             "config": json.loads(config.to_json())["learner"],
-            "solved_episode": None if solved is None else solved.episode,
+            "episodes_to_solve": None if solved is None else solved.episode,
             "solved_interaction_s": None if solved is None else solved.interaction_seconds,
             "best_mean_test_cost": None if best is None else best.mean_test_cost,
             "best_episode": None if best is None else best.episode,
@@ -190,7 +192,7 @@ def run_ours(task: str, learner: str, seed: int, episodes: int, save_to: str | N
             "gate_member_scores": None if accepted is None else [
                 {"new": finite_or_none(new), "held": finite_or_none(held)} for new, held in exp.fqi.member_scores_],
             "ungated": None if own is None else {  # the learner's own policies: the run without the gate
-                "solved_episode": own_solved, "best_mean_test_cost": min(own_costs), **later_degradation(own_costs),
+                "episodes_to_solve": own_solved, "best_mean_test_cost": min(own_costs), **later_degradation(own_costs),
                 "mean_test_costs": own_costs},
             "curve": [{"episode": m.episode, "interaction_s": m.interaction_seconds, "mean_test_cost": m.mean_test_cost,
                        "success_rate": m.success_rate, "failure_rate": m.failure_rate} for m in metrics],
@@ -201,7 +203,7 @@ def run_ours(task: str, learner: str, seed: int, episodes: int, save_to: str | N
 
 
 #: What `summarize` reads of a finished run (`run_ours`'s record).
-SUMMARIZED_RUN_KEYS = ("solved_episode", "solved_interaction_s", "best_mean_test_cost", "best_episode",
+SUMMARIZED_RUN_KEYS = ("episodes_to_solve", "solved_interaction_s", "best_mean_test_cost", "best_episode",
                        "best_success_rate", "final_success_rate", "max_later_degradation", "n_later", "wall_s",
                        "one_evaluation_wall_s")  # fmt: skip
 
@@ -210,14 +212,14 @@ def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
     """Medians and IQRs over the seeds of one (task, learner); for a gated one, its ungated run's too."""
     own = [r["ungated"] for r in runs if r.get("ungated")]
     ungated = {} if not own else {"ungated": {
-        "episodes_to_solve": quantiles([u["solved_episode"] for u in own]),
+        "episodes_to_solve": quantiles([u["episodes_to_solve"] for u in own]),
         "best_mean_test_cost": quantiles([u["best_mean_test_cost"] for u in own]),
         "max_later_degradation": quantiles([u["max_later_degradation"] for u in own]),
         "worst_later_degradation": max((u["max_later_degradation"] or 0.0) for u in own)}}  # fmt: skip
     return {**ungated,
         "seeds": [r["seed"] for r in runs],
-        "solved_seeds": sum(r["solved_episode"] is not None for r in runs),
-        "episodes_to_solve": quantiles([r["solved_episode"] for r in runs]),
+        "solved_seeds": sum(r["episodes_to_solve"] is not None for r in runs),
+        "episodes_to_solve": quantiles([r["episodes_to_solve"] for r in runs]),
         "interaction_s_to_solve": quantiles([r["solved_interaction_s"] for r in runs]),
         "best_mean_test_cost": quantiles([r["best_mean_test_cost"] for r in runs]),
         "best_success_rate": quantiles([r["best_success_rate"] for r in runs]),
@@ -227,9 +229,10 @@ def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
         "evaluations_after_best": [r["n_later"] for r in runs],  # 0: the stability check had nothing to check
         "wall_s": quantiles([r["wall_s"] for r in runs]),
         "one_evaluation_wall_s": quantiles([r["one_evaluation_wall_s"] for r in runs]),
-        "per_seed": {str(r["seed"]): {k: r[k] for k in ("solved_episode", "solved_interaction_s", "best_mean_test_cost",
-                                                         "best_episode", "best_success_rate", "final_success_rate",
-                                                         "max_later_degradation", "wall_s")} for r in runs},
+        "per_seed": {str(r["seed"]): {k: r[k] for k in ("episodes_to_solve", "solved_interaction_s",
+                                                         "best_mean_test_cost", "best_episode", "best_success_rate",
+                                                         "final_success_rate", "max_later_degradation", "wall_s")}
+                     for r in runs},
     }  # fmt: skip
 
 
@@ -284,6 +287,7 @@ def merge(paths: list[str]) -> dict[str, Any]:
                 raise ValueError(f"--merge: learner {name!r} has another config in {path} than in an earlier file "
                                  "(rerun the seeds with the same code)")  # fmt: skip
         for task, p in result["peers"].items():
+            p = {k: _renamed(v) if isinstance(v, dict) else v for k, v in p.items()}  # "ours" and each peer
             if "error" in p:  # kept only where no file has the peers on this task
                 if task not in peers_from:
                     peers.setdefault(task, p)
@@ -292,6 +296,7 @@ def merge(paths: list[str]) -> dict[str, Any]:
                 raise ValueError(f"--merge: peers on {task} were measured in both {peers_from[task]} and {path}")
             peers[task], peers_from[task] = p, path
         for r in result["runs"]:
+            r = _renamed(r)
             lacking = sorted(({"task", "learner", "seed"} | (set() if "error" in r else set(SUMMARIZED_RUN_KEYS))) - set(r))
             if lacking:
                 raise ValueError(f"--merge: a run in {path} lacks {', '.join(lacking)}")
@@ -308,6 +313,14 @@ def merge(paths: list[str]) -> dict[str, Any]:
         **report(runs, peers, configs),
         "skipped_for_budget": [job for _, result in results for job in result.get("skipped_for_budget", [])],
     }  # fmt: skip
+
+
+def _renamed(record: dict[str, Any]) -> dict[str, Any]:
+    """A run's or peer's record with `OLD_KEYS` under their current names (its ``ungated`` part too)."""
+    out = {OLD_KEYS.get(k, k): v for k, v in record.items()}
+    if isinstance(out.get("ungated"), dict):
+        out["ungated"] = {OLD_KEYS.get(k, k): v for k, v in out["ungated"].items()}
+    return out
 
 
 # -- peers --------------------------------------------------------------------------------------
@@ -433,7 +446,7 @@ def run_peers(task: str, ours: dict[str, Any], python: str, args: argparse.Names
             deg = later_degradation(costs)
             best = rows[deg["best_index"]]
             entry = {
-                "params": params, "solved_episode": None if solved is None else solved["episode"],
+                "params": params, "episodes_to_solve": None if solved is None else solved["episode"],
                 "solved_interaction_s": None if solved is None else solved["interaction_s"],
                 "best_mean_test_cost": best["mean_test_cost"], "best_episode": best["episode"],
                 "best_success_rate": best["success_rate"], "final_success_rate": rows[-1]["success_rate"],
@@ -498,8 +511,8 @@ def targets(summary: dict[str, Any], peers: dict[str, Any], configs: dict[str, d
     for task, p in peers.items():
         if "error" in p:
             continue
-        ours_ep = p["ours"]["solved_episode"]
-        peer_eps = {name: p[name]["solved_episode"] for name in PEERS if name in p}
+        ours_ep = p["ours"]["episodes_to_solve"]
+        peer_eps = {name: p[name]["episodes_to_solve"] for name in PEERS if name in p}
         # A peer that never solved within the prefixes it was trained on is beaten only if we solved within them.
         beaten = [(ours_ep <= p["prefixes_trained"]) if e is None else (ours_ep < e)
                   for e in peer_eps.values()] if ours_ep is not None else [False]  # fmt: skip
@@ -578,7 +591,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         if done.ok:  # one failed run must not lose the others
             r = done.get()
             runs.append(r)
-            print(f"[learners] {job}: solved at {r['solved_episode']}, best {r['best_mean_test_cost']}, "
+            print(f"[learners] {job}: solved at {r['episodes_to_solve']}, best {r['best_mean_test_cost']}, "
                   f"{r['wall_s']:.0f} s", file=sys.stderr, flush=True)  # fmt: skip
         else:
             runs.append({"task": job[0], "learner": job[1], "seed": job[2],
@@ -605,7 +618,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
             p = run_peers(task, ours, args.peers_python, args, workdir, trees and trees["one_evaluation_wall_s"])
         except Exception as e:  # noqa: BLE001
             p = {"error": f"{type(e).__name__}: {e}"}
-        p["ours"] = {k: ours[k] for k in ("learner", "seed", "solved_episode", "solved_interaction_s",
+        p["ours"] = {k: ours[k] for k in ("learner", "seed", "episodes_to_solve", "solved_interaction_s",
                                           "best_mean_test_cost", "best_success_rate", "max_later_degradation",
                                           "learn_and_collect_wall_s", "one_evaluation_wall_s")}  # fmt: skip
         peers[task] = p

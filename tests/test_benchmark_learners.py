@@ -31,7 +31,7 @@ def run(learner: str, seed: int, solved: int | None, costs: list[float]) -> dict
     best = min(costs)
     return {
         "task": TASK, "learner": learner, "seed": seed, "episodes": len(costs),
-        "solved_episode": solved, "solved_interaction_s": None if solved is None else 15.0 * solved,
+        "episodes_to_solve": solved, "solved_interaction_s": None if solved is None else 15.0 * solved,
         "best_mean_test_cost": best, "best_episode": costs.index(best) + 1, "best_success_rate": 1.0,
         "final_success_rate": 1.0, "final_mean_test_cost": costs[-1], **learners.later_degradation(costs),
         "wall_s": 10.0, "one_evaluation_wall_s": 1.0,
@@ -45,8 +45,9 @@ def result(runs: list[dict], peers: dict | None = None, episodes: int = 3, confi
             "peers": peers or {}, "runs": runs, "skipped_for_budget": [], "wall_s": 30.0}  # fmt: skip
 
 
-PEERS = {TASK: {"prefixes_trained": 3, "mushroom-fqi": {"solved_episode": None}, "d3rlpy-nfq": {"solved_episode": 3},
-                "d3rlpy-dqn": {"solved_episode": 2}, "ours": {"solved_episode": 1}}}  # fmt: skip
+PEERS = {TASK: {"prefixes_trained": 3, "mushroom-fqi": {"episodes_to_solve": None},
+                "d3rlpy-nfq": {"episodes_to_solve": 3}, "d3rlpy-dqn": {"episodes_to_solve": 2},
+                "ours": {"episodes_to_solve": 1}}}  # fmt: skip
 
 
 def write(tmp_path: Path, name: str, content: object) -> str:
@@ -86,6 +87,18 @@ def test_merge_pools_the_seeds_of_split_runs(tmp_path: Path, capsys: pytest.Capt
     assert targets[f"fewer_episodes_than_every_peer[{TASK}]"]["pass"] is True  # the peers, from the first file
     assert [m["path"] for m in out["merged_from"]] == [first, second]
     assert merged(capsys, second, first)["summary"] == out["summary"]  # the files' order does not matter
+
+
+def test_merge_reads_the_old_solved_episode_key(tmp_path: Path, capsys: pytest.CaptureFixture[str]) -> None:
+    def old(record: dict) -> dict:  # as results saved before the key was renamed episodes_to_solve
+        return {("solved_episode" if k == "episodes_to_solve" else k): v for k, v in record.items()}
+
+    runs = [run("nfq-qbatch", 0, 1, [30.0, 27.0, 27.5]), run("nfq-qbatch", 1, 5, [90.0, 29.0, 28.0])]
+    peers = {TASK: {k: old(v) if isinstance(v, dict) else v for k, v in PEERS[TASK].items()}}
+    new = merged(capsys, write(tmp_path, "new.json", result(runs, PEERS)))
+    out = merged(capsys, write(tmp_path, "old.json", result([old(r) for r in runs], peers)))
+    assert out["summary"] == new["summary"] and out["targets"] == new["targets"]
+    assert all("solved_episode" not in r for r in out["runs"])
 
 
 @pytest.mark.parametrize(
