@@ -1,9 +1,8 @@
 """Deploy a new greedy policy only where a model learned from the batch rates it no worse.
 
 A fresh-refit FQI changes its greedy policy after every update, and not always for the better:
-on the mountain car, the same batch and starting Q refitted with 5 weight inits gave greedy
-policies whose test costs spread by 7-19%, and an NFQ + Q-Batch run that reached X+ from every
-start at episode 2 (10 iterations per episode, seed 0) reached it from 88% at episode 13.
+the same batch and starting Q refitted from another weight initialisation gives another greedy
+policy, and a policy that solved the task can be followed by one that no longer does.
 `AcceptanceGatedFQI` keeps two Q-functions:
 
 - the learner's own, which FQI continues from and the exploring policy acts on (so the batch
@@ -15,9 +14,8 @@ greedy policies in it from the same validation start states, and accepts the new
 only if its mean cost there is no higher than the accepted one's. An ensemble model rolls each
 policy out in every member alone and takes the mean over members: each member is one plausible
 dynamics, while the members' mean prediction is none, and a policy trained on imagined episodes
-can exploit it where the members disagree (mountain car, `nfq-qbatch-imagined`, seed 4, episode
-2: from the 1000 validation starts the new policy cost 47.95 in the simulator against the held
-one's 37.15; the mean model rated them 35.52 and 37.45, the members 38.45 and 37.55 on average).
+can exploit it where the members disagree (a path one member sends off an edge and another to
+the goal looks safe in their mean, so the mean model can rate a worse policy better).
 With ``quorum`` q the new one must also be no worse in at least a fraction q of the members
 (ME-TRPO's policy validation, Kurutach et al. 2018, with q = 0.7), so that one member's low
 score cannot carry the mean.

@@ -7,7 +7,7 @@ so every member trains on the same full-batch tensor). The ensemble's mean is th
 the spread of the members' predictions is its (epistemic) std, large where the data are thin.
 
 All members train together as one batched network (weights stacked along a member axis), full
-batch with Adam, in float32 (2.6x faster than float64 on one CPU thread, which matters when a
+batch with Adam, in float32 (faster than float64 on a CPU thread, which matters when a
 planner calls the model thousands of times per decision; inputs and targets are standardised,
 so float32's precision is far below the models' error); weights come from a local
 ``torch.Generator`` seeded by ``random_state``, so the global torch RNG is neither used nor seeded.

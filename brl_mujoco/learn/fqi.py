@@ -15,17 +15,15 @@ Actions are discrete. They reach the regressor in one of two ways:
 With ``averaged_fits=k > 1`` the Q-function is the mean of the last k fits, for the targets as
 well as the policy (Averaged-DQN, Anschel, Baram and Shimkin 2017). A fresh refit is a noisy
 estimate of the backup; now and then a neural fit goes wrong everywhere, and a greedy policy read
-off it alone fails from every start (NFQ on the mountain car: test costs jumping from 28 to 300 or
-1000 late in a run). Averaging divides the noise's variance by about k, at the price of slower
-propagation: each average carries k - 1 older, less propagated fits.
+off it alone fails from every start, late in a run too. Averaging divides the noise's variance
+by about k, at the price of slower propagation: each average carries k - 1 older, less propagated fits.
 
 With ``value_bounds=(low, high)`` the successor values are clipped into the interval every true
-value lies in (for a task's costs, `brl_mujoco.experiment.cost_to_go_bounds`) before the update
+value lies in (for a task's costs, `brl_mujoco.envs.task_maths.cost_to_go_bounds`) before the update
 rule sees them. A fitted Q can extrapolate past it (a cost-to-go below 0), and the rules that take
 the best of several values pick those errors first: Q-Batch's best of the bootstrapped value and
-the observed return carries one along a whole episode in one iteration (a 40-40 NFQ on the
-mountain car held targets down to -0.10 after 7 episodes). The policy reads the unclipped Q, so
-clipping creates no ties between actions.
+the observed return carries one along a whole episode in one iteration. The policy reads the
+unclipped Q, so clipping creates no ties between actions.
 """
 
 from __future__ import annotations
@@ -278,10 +276,9 @@ def _predict_mean(regressor: Any, x: np.ndarray) -> np.ndarray:
     """``regressor.predict(x)``, with a scikit-learn forest's trees (Extra-Trees, random forest) summed
     in a plain loop.
 
-    A forest's `predict` hands each tree to joblib even with ``n_jobs=1``, and in scikit-learn 1.9
-    that set-up (config context, warning filters) is about a third of its time on 1000 rows: a
-    50-tree forest took 11.2 ms, the loop 7.1 ms, and Extra-Trees FQI's first 4 mountain-car
-    episodes with their 1000-start evaluations (seed 0) 36.5 s against 53.4 s. The loop adds the
+    A forest's `predict` hands each tree to joblib even with ``n_jobs=1``, and that per-tree set-up
+    (config context, warning filters) is paid again on every call, of which FQI and its evaluations
+    make many on a few thousand rows each; the loop skips it. The loop adds the
     same trees in the same order into the same float64 sum, so the values are bit-identical
     (tested). Forests that run in parallel, have several outputs or get non-finite inputs take
     scikit-learn's own path.

@@ -521,7 +521,7 @@ class LocalGPRegressor(RegressorMixin, BaseEstimator):
       every region ends with about ``n / ceil(n / max_region_size)`` points, within
       ``(max_region_size / 2, max_region_size]``. Why: a region's cost grows with the square of
       its size per point, and unbalanced trees make the leaf size, hence the cost per point, jump
-      with n (plain 2-means on 10k vs 50k uniform points gives leaves of ~310 vs ~390 points).
+      with n.
     - ``False``: the plain 2-means boundary (thesis Alg. 8; falls back to the median cut where a
       side would get fewer than 2 points) or, for ``"pca"``, the median. Regions then follow the
       data's clusters, at the price of sizes that vary with the data.
@@ -532,10 +532,9 @@ class LocalGPRegressor(RegressorMixin, BaseEstimator):
     the training points that would consult it (whose ``n_neighbors_regions`` nearest centres
     include this region), ranked by ``(d_nearest / d_region)^2`` (the order of their blend
     weights); where fewer than h consult it, the other outside points nearest its centre fill
-    the halo. On a smooth 4-D function with 5,000 points this cuts the disagreement with the
-    exact GP sixfold (relative RMSE 0.010 against 0.065 without). The halo has a fixed size, not
-    the consulting set's (which grows as regions gain neighbours: its cubic cost grew 8% per
-    region from 10k to 50k uniform points in 4-D), so the GPs cost the same whatever n is. Fit
+    the halo. This cuts the disagreement with the exact GP near the borders. The halo has a fixed
+    size, not the consulting set's (which grows as regions gain neighbours, and a region's cost is
+    cubic in its points), so the GPs cost the same whatever n is. Fit
     costs O(n * max_region_size^2) time and O(n * max_region_size) memory: linear in n, plus the
     O(n log n) recursion of the splits and KD-tree queries, small next to the GP fits.
 

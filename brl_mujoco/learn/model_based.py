@@ -104,9 +104,9 @@ class ModelBasedFQI:
             (``"visited"``) or uniformly in the box those states span (``"visited_box"``);
             ``max_real_episodes`` (None: no limit): imagine only at updates whose real batch
             holds at most this many episodes; later updates run FQI on the real batch alone, one
-            fit continuing from the last. On the mountain car those fits first lose what the
-            imagined ones solved, then relearn it from the real batch
-            (`nfq-qbatch-imagined-then-real`, whose gate holds the imagined policy meanwhile).
+            fit continuing from the last. Those fits can first lose what the imagined ones
+            solved, then relearn it from the real batch (`nfq-qbatch-imagined` puts an
+            acceptance gate on them, which holds the imagined policy meanwhile).
             Why: a plan that reaches the goal in the model shows Q-Batch a whole path's costs at
             once, from starts the real batch has never been near. With a gate, only the second
             fit is vetted. Needs ``synthetic_ratio`` 0 (it replaces the planner).
@@ -190,7 +190,7 @@ class ModelBasedFQI:
                     periodic: np.ndarray | None = None, observation_low: np.ndarray | None = None,
                     observation_high: np.ndarray | None = None, start_low: np.ndarray | None = None,
                     start_high: np.ndarray | None = None, seed: int | None = None) -> ModelBasedFQI:  # fmt: skip
-        """Build from a JSON-style config, as `LearnerConfig.model` holds it.
+        """Build from a JSON-style config, as `brl_mujoco.build` makes it from a learner's ``[model]``.
 
         Keys: ``type`` (``"gp"`` or ``"ensemble"``, default ``"gp"``), ``params`` (the model's
         keyword arguments), and this class's keyword arguments (``planner``, ``synthetic_ratio``,

@@ -69,7 +69,7 @@ class DeltaModel(BaseEstimator):
             self.action_features_ = np.eye(max(int(n), 2))
         # Data standardisation, not the observation bounds: the bounds are often far wider than
         # the visited region (cart velocity +-10 m/s, visited +-1), which squeezes the inputs and
-        # pins the GP length scales at their lower bound (measured: 30% error on the cart's step).
+        # pins the GP length scales at their lower bound.
         spread = obs.std(axis=0)
         self.input_offset_ = obs.mean(axis=0)
         self.input_scale_ = np.where(spread > 1e-12, spread, 1.0)
@@ -168,7 +168,7 @@ class GPTransitionModel(DeltaModel):
         n_hyperparameter_points: size of the subset the hyperparameters are fitted on.
         max_optimizer_iter: L-BFGS iterations of the hyperparameter fit.
         n_threads: BLAS threads during fit and predict (threadpoolctl; None: leave alone). One is
-            fastest for these small matrices on a loaded machine (5x over two threads measured).
+            fastest for these small matrices on a loaded machine.
         random_state: seed of the hyperparameter subset.
         periodic, action_features, n_actions: see `DeltaModel`.
 
@@ -207,8 +207,8 @@ class GPTransitionModel(DeltaModel):
                     from brl_mujoco.learn.gp import LocalGPRegressor
 
                     # The consulting halo: a model's few thousand transitions make its cost small,
-                    # and model-based FQI on the mountain car (tests/test_model_based.py) solves at
-                    # episode 4 with it, not within 4 with the fixed one.
+                    # and model-based FQI's mountain-car learning test (tests/test_model_based.py)
+                    # does not pass with the fixed one.
                     gp = LocalGPRegressor(k, max_region_size=self.max_region_size, split="pca", optimizer=None,
                                           halo="consulting", normalize_y=False,
                                           random_state=self.random_state)  # fmt: skip

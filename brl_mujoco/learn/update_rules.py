@@ -26,7 +26,7 @@ keeps episodes contiguous and in time order (`brl_mujoco.data.Batch`).
   goal is first reached; from an optimistic Q (e.g. 0 for costs) it reduces to Q-learning,
   and penalties propagate by bootstrapping as in Q-learning. In stochastic tasks the best of
   a noisy return and an estimate is optimistically biased, the price paid for the speed
-  (measured in benchmarks/learners.py on the stochastic twins).
+  (the stochastic twins are there to show it).
 - `n_step(n)`: y_t = sum_{k<m} gamma^k c_t+k + gamma^m best_a Q(s_t+m, a), m = min(n, steps
   left in the episode); no bootstrap when the episode ends in a terminal within the window.
   Uncorrected (off-policy bias for exploratory actions), as commonly used.

@@ -11,7 +11,7 @@ constraint takes the normal part.
 MuJoCo's constraint dynamics drop the curvature term (dJ/dt qdot = -H'' (ds/dt)^2) and let
 the stiffness k pull the car back instead, which leaves it off the hill by H'' v^2 / k. The
 re-centred polynomial is raised by exactly that much so that the constraint's reference
-acceleration carries the centripetal term (it cuts the height error about 20-fold).
+acceleration carries the centripetal term and the car keeps close to H.
 """
 
 from __future__ import annotations
