@@ -29,7 +29,7 @@ def random_policy(obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
 
 
 def pump_policy(obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
-    """Push along the velocity: reaches the mountain car's goal (a terminal) in ~40 steps."""
+    """Push along the velocity: reaches the mountain car's goal (a terminal) well within the horizon."""
     return (obs[:, 1] > 0).astype(np.int64)
 
 
@@ -474,7 +474,7 @@ def test_every_flipped_byte_is_caught_or_harmless(tmp_path):
     """Flip bytes of a file: loading raises BatchFileError or returns the very same batch, never anything else.
 
     A sample of positions over the whole file plus every byte of the zip directory at its end
-    (all ~8600 positions take ~30 s, mostly file writes).
+    (every position would take long, mostly file writes).
     """
     b = episode(3)
     p = save(b, tmp_path / "b.npz")
@@ -492,7 +492,7 @@ def test_every_flipped_byte_is_caught_or_harmless(tmp_path):
             caught[i] = True
         else:
             assert got == b, f"byte {i} changed the batch without an error"
-    # Over the whole file ~92% of flips are caught; the rest hit zip bookkeeping that nothing
+    # Most flips over the whole file are caught; the rest hit zip bookkeeping that nothing
     # reads (local-header copies of sizes and times, zip64 extra fields, version fields).
     assert sum(caught.get(i, False) for i in sample) > 0.85 * len(sample)
     # A flip inside the obs data is caught (zip CRC, and the SHA-256 behind it).

@@ -97,8 +97,7 @@ def test_hill_derivatives_match_finite_differences():
 
 def test_mountain_car_matches_cls2_equation():
     """20 random starts, 60 steps of random +-4 N. The issue's bounds are position 1e-2 and
-    velocity 5e-2 (CLS2's own 10-substep RK4 is off by about 5e-3 and 2e-2 there); we hold
-    1e-3 and 1e-2 (measured: about 1.3e-4 and 2.7e-3)."""
+    velocity 5e-2; we hold 1e-3 and 1e-2."""
     starts, actions = random_runs(np.random.default_rng(2015), 20, [-1.0, -1.5], [0.4, 1.5], 2, 60)
     refs = integrate(mountain_car_ode, starts, np.array([-4.0, 4.0])[actions.T], 0.05)
     worst_pos = worst_vel = 0.0

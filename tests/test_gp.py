@@ -19,7 +19,7 @@ FIXED_KERNEL = (
 @pytest.fixture(autouse=True)
 def _single_blas_thread():
     # Regional GPs factor small matrices, where BLAS threads cost more than they give; on a busy
-    # CI machine oversubscribed OpenBLAS threads made these tests ~20x slower.
+    # CI machine oversubscribed OpenBLAS threads made these tests many times slower.
     with threadpool_limits(limits=1, user_api="blas"):
         yield
 
@@ -52,8 +52,8 @@ def test_sklearn_estimator_contract(estimator, check):
 
 
 def test_agrees_with_exact_gp_on_2k_points():
-    # Fixed hyperparameters on both sides so only the localisation differs. Measured: ~0.02-0.03;
-    # the bound leaves headroom for BLAS and platform differences.
+    # Fixed hyperparameters on both sides so only the localisation differs; the bound leaves
+    # headroom for BLAS and platform differences.
     X, y = dataset(2000)
     X_test, _ = dataset(500, seed=1)
     kernel = parse_kernel(FIXED_KERNEL)

@@ -210,8 +210,8 @@ def test_nfq_qbatch_solves_mountain_car_and_no_later_than_q_learning_on_the_same
 def test_nfq_qbatch_lookahead_solves_mountain_car_from_the_random_episode_alone():
     """nfq-qbatch-lookahead after the random episode alone (seed 7): its plans, each scored in every
     ensemble member alone (particles), reach X+ from every one of the first 100 CLS2 starts. The same
-    plans scored in the members' mean do not (measured: 97%, off the left edge from 3), and the fitted
-    Q's own greedy policy reaches X+ from at most 80% (measured: 53%, off the edge from 22)."""
+    plans scored in the members' mean do not (a path one member sends off the left edge can look
+    safe in their mean), and the fitted Q's own greedy policy reaches X+ from at most 80%."""
     from brl_mujoco.agents import GreedyPolicy
     from brl_mujoco.evaluate import Evaluator
 
@@ -235,7 +235,7 @@ def test_nfq_qbatch_lookahead_solves_mountain_car_from_the_random_episode_alone(
 
 def test_extra_trees_fqi_solves_mountain_car():
     """Ernst's Extra-Trees FQI (50 trees, one forest per action) reaches X+ from >= 95% of the
-    1000 starts within 12 episodes (seed 0; measured: 98% at episode 11)."""
+    1000 starts within 12 episodes (seed 0)."""
     config = ExperimentConfig("brl/MountainCar-v0", LEARNERS["trees"], episodes=12, seed=0, eval_every=1)
     exp = Experiment(config)
     for _ in range(config.episodes):

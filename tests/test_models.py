@@ -21,10 +21,10 @@ from brl_mujoco.envs.registry import get_spec
 from brl_mujoco.learn.models import GPTransitionModel, wrap_angle
 
 TASKS = {"brl/MountainCar-v0": 3, "brl/PendulumSwingup-v0": 2}  # training episodes (~400-700 transitions)
-# Bounds (measured values in the comments, 2-core CPU): median one-step error per output in
+# Bounds, with headroom over what the models reach: median one-step error per output in
 # units of the delta's std, and median 10-step error in units of the observation box.
-ONE_STEP = {"gp": 0.01, "ensemble": 0.06}  # measured: gp 0.002, ensemble 0.023 (mountain car velocity)
-TEN_STEP = {"gp": 0.003, "ensemble": 0.015}  # measured: gp 0.0004, ensemble 0.0036
+ONE_STEP = {"gp": 0.01, "ensemble": 0.06}
+TEN_STEP = {"gp": 0.003, "ensemble": 0.015}
 
 
 @functools.cache

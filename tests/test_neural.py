@@ -29,7 +29,7 @@ def rmse(a: np.ndarray, b: np.ndarray) -> float:
     return float(np.sqrt(np.mean((a - b) ** 2)))
 
 
-# Small nets and few epochs keep the ~60 checks at about a second per configuration; the
+# Small nets and few epochs keep the ~60 checks fast for each configuration; the
 # second configuration covers min-max inputs, sigmoid hidden units and a sigmoid output.
 @parametrize_with_checks(
     [
@@ -48,8 +48,8 @@ def test_sklearn_estimator_contract(estimator, check):
     check(estimator)
 
 
-# Held-out RMSE measured over seeds 0-4 (targets span about [-1, 4]): tanh 0.020-0.039,
-# sigmoid 0.028-0.037, relu 0.043-0.062; the bounds leave room for seed 0 on other BLAS builds.
+# Held-out RMSE bounds per activation (targets span about [-1, 4]); they leave room for seed 0
+# on other BLAS builds.
 @pytest.mark.parametrize(("activation", "bound"), [("tanh", 0.05), ("sigmoid", 0.06), ("relu", 0.1)])
 def test_fits_smooth_2d_function(activation, bound):
     X, y = smooth_function(500, seed=0)
@@ -102,7 +102,7 @@ def test_hint_targets_one_per_pattern_pull_each_region_to_its_own_target():
     model = NeuralQRegressor(n_epochs=300, random_state=0, n_threads=1, hint_to_goal=np.vstack([goal, fail]),
                              hint_target=targets).fit(X, y)  # fmt: skip
     assert np.abs(model.predict(goal)).mean() < 0.3
-    assert np.abs(model.predict(fail) - 5.0).mean() < 0.3  # unhinted, the net extrapolates ~1.1 there
+    assert np.abs(model.predict(fail) - 5.0).mean() < 0.3  # unhinted, the net extrapolates far below 5 there
     assert rmse(model.predict(X), y) < 0.1
     config, tensors = model.to_state()
     loaded = NeuralQRegressor.from_state(json.loads(json.dumps(config)), tensors)

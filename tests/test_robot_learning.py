@@ -1,9 +1,9 @@
 """NFQ + Q-Batch learns the easiest soccer-robot task (issue 6), on a small seeded budget.
 
-Expected (measured on 2 cores, single-threaded torch): with `LEARNERS["nfq-qbatch-rotate"]`,
-seed 1, the best greedy policy of 10 growing-batch episodes (about 45 s) reaches X+ from all
-100 evaluation starts of ``brl/RobotRotate-v0`` (asserted: at least 95%) in 62 steps on
-average, faster than CAMBADA's PD rotation controller (75 steps, 1.51 s).
+Expected (single-threaded torch): with the `nfq-qbatch` learner file, seed 1, the best greedy
+policy of `EPISODES` growing-batch episodes reaches X+ from at least 95% of the 100 evaluation
+starts of ``brl/RobotRotate-v0``, fails from none, and reaches it in less time on average than
+CAMBADA's PD rotation controller.
 """
 
 from __future__ import annotations
