@@ -1,16 +1,17 @@
-"""Learning benchmark (issue 3): our fitted-Q learners vs MushroomRL and d3rlpy on the same batch; prints JSON.
+"""Learning benchmark (issue 3): our fitted-Q learners vs MushroomRL and d3rlpy on the same batch.
 
 Part 1, ours. For each task (``brl/MountainCar-v0``, ``brl/MountainCarStochastic-v0``,
 ``brl/CartPoleBalance-v0``), learner (``nfq``, ``nfq-qbatch``, ``nfq-qbatch-averaged``,
-``nfq-qbatch-large-averaged``, ``nfq-watkins``, ``trees``; their configs are read from
-`brl_mujoco.experiment.LEARNERS` when the run starts) and seed, one growing-batch `Experiment` with an evaluation on the task's fixed
-start states after every episode (on the 20 ms cart-pole, each learner's ``-cartpole`` entry, `TASK_VARIANT`,
-for 60 episodes, `TASK_EPISODES`). Per run: episodes and simulated interaction seconds until the first evaluation that
-reached X+ from every start (``solved``), the best mean test cost and its success rate, the final
-success rate, the largest later degradation of the test cost relative to the best
-(``(cost_k - best) / best`` over evaluations after the best; the target is <= 1%), wall-clock
-split into evaluation and the rest, and the learning curve. Over seeds: medians and IQRs (an
-unsolved run counts as never solving: a median it decides is ``null``).
+``nfq-watkins``, ``trees``: learner files, `brl_mujoco.config.load_learner`, read when the run
+starts; one file serves every task, its seconds resolved with the task's control period) and
+seed, one growing-batch `Experiment` with an evaluation on the task's fixed start states after
+every episode (``TASK_EPISODES``: a longer budget on the cart-pole). Per run
+(`brl_mujoco.learner_benchmark.run_figures`): episodes and simulated interaction seconds until
+the first evaluation that reached X+ from every start (``solved``), the best mean test cost and
+its success rate, the final success rate, the largest later degradation of the test cost
+relative to the best (``(cost_k - best) / best`` over evaluations after the best), wall-clock
+split into evaluation and the rest, and the learning curve (``--curves``). Over seeds: medians
+and IQRs (an unsolved run counts as never solving: a median it decides is ``null``).
 
 Part 2, peers, on our data. The final batch of one run (default: ``nfq-qbatch``, first seed, per
 peer task) is saved with `brl_mujoco.data.save_batch` and handed to a server in the peers' own
@@ -19,34 +20,34 @@ Extra-Trees and d3rlpy 2.8 ``NFQ`` and ``DQN``. Each trains offline on the first
 the batch for every k (the growing batch replayed; ``--peer-episodes N``: k <= N only), and its
 greedy policy is evaluated here, on the same start states, with our vectorised `Evaluator`, asking
 the server for Q(obs) each step. So the peers get the same figures, episodes-to-solve included,
-on exactly our data. Also timed:
-MushroomRL's own one-episode-at-a-time ``Core.evaluate(initial_states=...)`` of its FQI policy on
-CLS2's mountain car (``--mushroom-starts`` of the 1000 starts, scaled to 1000 where fewer: the
-JSON says which), against our evaluation of our ``trees`` policy of the same size.
+on exactly our data. Also timed: MushroomRL's own one-episode-at-a-time
+``Core.evaluate(initial_states=...)`` of its FQI policy on CLS2's mountain car
+(``--mushroom-starts`` of the 1000 starts, scaled to 1000 where fewer: the JSON says which),
+against our evaluation of our ``trees`` policy of the same size.
 
-Targets (printed with pass/fail): every learner of ours solves mountain car in every seed;
-NFQ + q_batch (every learner with a neural regressor and Q-Batch's rule) median episodes to
-solve <= 3; best mean test cost <= 27.5 (the limit is 26.97);
-later degradation <= 1%; our run solves in fewer episodes than every peer on the same data;
-our evaluation time <= 1/10 of MushroomRL's.
+Targets (judged in the JSON, `brl_mujoco.learner_benchmark.targets`): every learner of ours
+solves mountain car in every seed; NFQ + Q-Batch (every learner with a neural regressor and
+Q-Batch's rule) median episodes to solve <= 3; best mean test cost <= 27.5 (docs/evaluation.md
+has the task's reference limit); later degradation <= 1%; our run solves in fewer episodes than
+every peer on the same data; our evaluation time <= 1/10 of MushroomRL's.
 
-Runs split over seeds (``--first-seed``: processes, machines) pool with ``--merge``: their runs
-in one JSON, summarised and judged over all the seeds.
+The result goes to ``benchmarks/results/learners.json`` (``--out``: elsewhere) with its
+provenance (`brl_mujoco.results.write_result`), and to stdout. Runs split over seeds
+(``--first-seed``: processes, machines) pool with ``--merge``: their runs in one result,
+summarised and judged over all the seeds (`brl_mujoco.learner_benchmark.merge`).
 
     python benchmarks/learners.py --quick                # 2 seeds, 5 episodes
-    python benchmarks/learners.py --budget-s 3600        # 5 seeds, 20 episodes; long on 2 cores
-    python benchmarks/learners.py --peers-python /tmp/peers-venv/bin/python --jobs 2 --out result.json
-    python benchmarks/learners.py --seeds 5 --first-seed 5 --peers --out seeds5-9.json  # on another machine
-    python benchmarks/learners.py --merge result.json seeds5-9.json --out seeds0-9.json
+    python benchmarks/learners.py --budget-s 3600        # 5 seeds, 20 episodes (60 on the cart-pole)
+    python benchmarks/learners.py --peers-python /tmp/peers-venv/bin/python --jobs 2
+    python benchmarks/learners.py --seeds 5 --first-seed 5 --out seeds5-9.json  # on another machine
+    python benchmarks/learners.py --merge seeds0-4.json seeds5-9.json             # the pooled result
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
-import platform
 import struct
 import subprocess
 import sys
@@ -57,46 +58,21 @@ from typing import Any, BinaryIO
 
 import numpy as np
 
+from brl_mujoco.learner_benchmark import PEERS, merge, report, run_figures
 from brl_mujoco.parallel import JobResult, run_in_processes
+from brl_mujoco.results import write_result
 from brl_mujoco.summary import finite_or_none as _finite_or_none
-from brl_mujoco.summary import quartiles
 
+TITLE = (
+    "Fitted-Q learners on the mountain car and the cart-pole, and peers trained on our batch: "
+    "episodes to solve, best test cost, stability"
+)
 TASKS = ("brl/MountainCar-v0", "brl/MountainCarStochastic-v0", "brl/CartPoleBalance-v0")
-OURS = ("nfq", "nfq-qbatch", "nfq-qbatch-averaged", "nfq-qbatch-large-averaged", "nfq-watkins", "trees")
-PEERS = ("mushroom-fqi", "d3rlpy-nfq", "d3rlpy-dqn")
-#: Tasks whose learners run as a LEARNERS variant: on the 20 ms cart-pole cycle each learner runs as its
-#: ``-cartpole`` entry (gamma 0.98, no hint-to-goal, a decision every 3 cycles; the reasons are at those
-#: entries in experiment.py).
-TASK_VARIANT = {"brl/CartPoleBalance-v0": "-cartpole"}
-#: Episode budgets other than the default 20 (``--episodes`` overrides every task's): NFQ took 16-59
-#: episodes to first balance the cart-pole from every start; most runs solve the mountain car within 20.
+OURS = ("nfq", "nfq-qbatch", "nfq-qbatch-averaged", "nfq-watkins", "trees")
+#: Episode budgets other than the default 20 (``--episodes`` overrides every task's).
 TASK_EPISODES = {"brl/CartPoleBalance-v0": 60}
 PEER_SERVER = Path(__file__).resolve().parent / "peers" / "server.py"
 DEFAULT_PEERS_PYTHON = "/tmp/peers-venv/bin/python"
-#: Keys of earlier versions' JSON, read by ``--merge`` as the current ones (saved results stay mergeable).
-OLD_KEYS = {"solved_episode": "episodes_to_solve"}
-
-
-# -- statistics ---------------------------------------------------------------------------------
-def quantiles(values: list[float | None]) -> dict[str, Any]:
-    """Median and interquartile range as JSON; None (never reached) counts as never (`brl_mujoco.summary`)."""
-    return quartiles(values).to_json()
-
-
-def later_degradation(costs: list[float]) -> dict[str, Any]:
-    """Largest relative rise of the test cost over the best, among evaluations after the best one.
-
-    Args:
-        costs: mean test cost of each evaluation in order (NaN where an episode was not evaluated).
-    """
-    c = np.asarray(costs, dtype=float)
-    ok = np.flatnonzero(np.isfinite(c))
-    if len(ok) == 0:
-        return {"best_index": None, "max_later_degradation": None, "n_later": 0}
-    best = int(ok[np.argmin(c[ok])])  # the first of equal bests, as Experiment keeps it
-    later = c[ok[ok > best]]
-    worst = float(np.max(later / c[best] - 1.0)) if len(later) else 0.0
-    return {"best_index": best, "max_later_degradation": max(worst, 0.0), "n_later": len(later)}
 
 
 def finite_or_none(values: np.ndarray) -> list[float | None]:
@@ -123,21 +99,18 @@ class TimedEvaluator:
         self.evaluator.close()
 
 
-def learner_config_name(task: str, learner: str) -> str:
-    """The `LEARNERS` entry that `learner` runs as on `task` (`TASK_VARIANT`)."""
-    return learner + TASK_VARIANT.get(task, "")
-
-
 def run_ours(task: str, learner: str, seed: int, episodes: int, save_to: str | None) -> dict[str, Any]:
-    """One growing-batch run of one of our learners; saves its final batch to `save_to` if given."""
+    """One growing-batch run of one of our learners (a learner file's name or path); saves its final batch
+    to `save_to` if given."""
     import torch
 
     torch.set_num_threads(1)
     from brl_mujoco.agents import GreedyPolicy
+    from brl_mujoco.config import ExperimentConfig, load_learner
     from brl_mujoco.data import save_batch
-    from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig
+    from brl_mujoco.experiment import Experiment
 
-    config = ExperimentConfig(task, LEARNERS[learner_config_name(task, learner)], episodes=episodes, seed=seed)
+    config = ExperimentConfig(task, load_learner(learner), episodes=episodes, seed=seed)
     exp = Experiment(config)
     timed = TimedEvaluator(exp.evaluator)
     exp.evaluator = timed
@@ -145,16 +118,16 @@ def run_ours(task: str, learner: str, seed: int, episodes: int, save_to: str | N
     # greedy policy after each episode is the ungated run's: evaluated beside the gated one (untimed).
     # (With a lookahead, the learner's own plans: the exploring ones, which read its own Q.)
     own = exp.fqi.exploring_q_values if hasattr(exp.fqi, "accepted_") else None
-    own_costs, own_solved, own_seconds = [], None, 0.0
+    own_curve: list[dict[str, Any]] = []
+    own_seconds = 0.0
 
     def evaluate_own(m: Any) -> None:
-        nonlocal own_solved, own_seconds
+        nonlocal own_seconds
         t = time.perf_counter()
         result = timed.evaluator(GreedyPolicy(own))
         own_seconds += time.perf_counter() - t
-        own_costs.append(result.mean_test_cost)
-        if own_solved is None and result.solved:
-            own_solved = m.episode
+        own_curve.append({"episode": m.episode, "interaction_s": m.interaction_seconds,
+                          "mean_test_cost": result.mean_test_cost, "success_rate": result.success_rate})  # fmt: skip
 
     start = time.perf_counter()
     try:
@@ -168,20 +141,14 @@ def run_ours(task: str, learner: str, seed: int, episodes: int, save_to: str | N
             save_batch(exp.batch, save_to, task_id=task, task_version=int(exp.spec.version),
                        observation_space=exp.env.observation_space, action_space=exp.env.action_space, seed=seed,
                        extra={"learner": learner, "episodes": len(metrics)})  # fmt: skip
-        costs = [m.mean_test_cost for m in metrics]
-        solved, best = exp.solved_at, exp.best
+        curve = [{"episode": m.episode, "interaction_s": m.interaction_seconds, "mean_test_cost": m.mean_test_cost,
+                  "success_rate": m.success_rate, "failure_rate": m.failure_rate} for m in metrics]  # fmt: skip
         accepted = getattr(exp.fqi, "accepted_", None)  # an acceptance-gated learner: per update
         return {
             "task": task, "learner": learner, "seed": seed, "episodes": len(metrics),
             "config": json.loads(config.to_json())["learner"],
-            "episodes_to_solve": None if solved is None else solved.episode,
-            "solved_interaction_s": None if solved is None else solved.interaction_seconds,
-            "best_mean_test_cost": None if best is None else best.mean_test_cost,
-            "best_episode": None if best is None else best.episode,
-            "best_success_rate": None if best is None else best.success_rate,
-            "final_success_rate": metrics[-1].success_rate,
-            "final_mean_test_cost": metrics[-1].mean_test_cost,
-            **later_degradation(costs),
+            "gamma": config.gamma, "action_repeat": config.action_repeat,
+            **run_figures(curve),
             "wall_s": wall, "evaluation_wall_s": eval_seconds, "evaluations": eval_calls,
             "learn_and_collect_wall_s": wall - eval_seconds,
             "one_evaluation_wall_s": one_eval, "n_eval_starts": len(final.test_cost),
@@ -192,135 +159,12 @@ def run_ours(task: str, learner: str, seed: int, episodes: int, save_to: str | N
             "gate_member_scores": None if accepted is None else [
                 {"new": finite_or_none(new), "held": finite_or_none(held)} for new, held in exp.fqi.member_scores_],
             "ungated": None if own is None else {  # the learner's own policies: the run without the gate
-                "episodes_to_solve": own_solved, "best_mean_test_cost": min(own_costs), **later_degradation(own_costs),
-                "mean_test_costs": own_costs},
-            "curve": [{"episode": m.episode, "interaction_s": m.interaction_seconds, "mean_test_cost": m.mean_test_cost,
-                       "success_rate": m.success_rate, "failure_rate": m.failure_rate} for m in metrics],
+                **run_figures(own_curve), "mean_test_costs": [row["mean_test_cost"] for row in own_curve]},
+            "curve": curve,
             "saved_batch": save_to,
         }  # fmt: skip
     finally:
         exp.close()
-
-
-#: What `summarize` reads of a finished run (`run_ours`'s record).
-SUMMARIZED_RUN_KEYS = ("episodes_to_solve", "solved_interaction_s", "best_mean_test_cost", "best_episode",
-                       "best_success_rate", "final_success_rate", "max_later_degradation", "n_later", "wall_s",
-                       "one_evaluation_wall_s")  # fmt: skip
-
-
-def summarize(runs: list[dict[str, Any]]) -> dict[str, Any]:
-    """Medians and IQRs over the seeds of one (task, learner); for a gated one, its ungated run's too."""
-    own = [r["ungated"] for r in runs if r.get("ungated")]
-    ungated = {} if not own else {"ungated": {
-        "episodes_to_solve": quantiles([u["episodes_to_solve"] for u in own]),
-        "best_mean_test_cost": quantiles([u["best_mean_test_cost"] for u in own]),
-        "max_later_degradation": quantiles([u["max_later_degradation"] for u in own]),
-        "worst_later_degradation": max((u["max_later_degradation"] or 0.0) for u in own)}}  # fmt: skip
-    return {**ungated,
-        "seeds": [r["seed"] for r in runs],
-        "solved_seeds": sum(r["episodes_to_solve"] is not None for r in runs),
-        "episodes_to_solve": quantiles([r["episodes_to_solve"] for r in runs]),
-        "interaction_s_to_solve": quantiles([r["solved_interaction_s"] for r in runs]),
-        "best_mean_test_cost": quantiles([r["best_mean_test_cost"] for r in runs]),
-        "best_success_rate": quantiles([r["best_success_rate"] for r in runs]),
-        "final_success_rate": quantiles([r["final_success_rate"] for r in runs]),
-        "max_later_degradation": quantiles([r["max_later_degradation"] for r in runs]),
-        "worst_later_degradation": max((r["max_later_degradation"] or 0.0) for r in runs),
-        "evaluations_after_best": [r["n_later"] for r in runs],  # 0: the stability check had nothing to check
-        "wall_s": quantiles([r["wall_s"] for r in runs]),
-        "one_evaluation_wall_s": quantiles([r["one_evaluation_wall_s"] for r in runs]),
-        "per_seed": {str(r["seed"]): {k: r[k] for k in ("episodes_to_solve", "solved_interaction_s",
-                                                         "best_mean_test_cost", "best_episode", "best_success_rate",
-                                                         "final_success_rate", "max_later_degradation", "wall_s")}
-                     for r in runs},
-    }  # fmt: skip
-
-
-def report(runs: list[dict[str, Any]], peers: dict[str, Any], configs: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    """The runs in (seed, task, learner) order, their `summarize` per task and learner, the peers and `targets`."""
-    runs = sorted(runs, key=lambda r: (r["seed"], r["task"], r["learner"]))
-    finished: dict[str, dict[str, list[dict[str, Any]]]] = {}
-    for r in runs:
-        if "error" not in r:
-            finished.setdefault(r["task"], {}).setdefault(r["learner"], []).append(r)
-    summary = {task: {learner: summarize(mine) for learner, mine in by_learner.items()}
-               for task, by_learner in finished.items()}  # fmt: skip
-    return {"summary": summary, "peers": peers, "targets": targets(summary, peers, configs), "runs": runs}
-
-
-# -- merging split runs -------------------------------------------------------------------------
-def merge(paths: list[str]) -> dict[str, Any]:
-    """One result from the JSON of runs split over seeds (``--first-seed``, other processes or machines).
-
-    The runs are pooled and summarised and the targets judged over all their seeds, as one run of
-    those seeds would. Refused, naming the file: one that is not this benchmark's JSON, a run in it
-    lacking what `summarize` reads, a mode, episode budget or learner config that differs between
-    files, a (task, learner, seed) run twice, peers measured for one task in two files.
-    """
-    results = []
-    for path in paths:
-        try:
-            result = json.loads(Path(path).read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise ValueError(f"--merge: cannot read {path} as JSON: {e}") from None
-        missing = {"benchmark", "mode", "episodes", "learner_configs", "peers", "runs"} - set(
-            result if isinstance(result, dict) else ())
-        if not isinstance(result, dict) or result.get("benchmark") != "learners" or missing:
-            raise ValueError(f"--merge: {path} is not the JSON benchmarks/learners.py writes "
-                             f"(benchmark 'learners'{', missing ' + ', '.join(sorted(missing)) if missing else ''})")  # fmt: skip
-        results.append((path, result))
-    first_path, first = results[0]
-    episodes: dict[str, int] = {}
-    configs: dict[str, dict[str, Any]] = {}
-    peers: dict[str, Any] = {}
-    peers_from: dict[str, str] = {}
-    runs: list[dict[str, Any]] = []
-    run_from: dict[tuple[str, str, int], str] = {}
-    for path, result in results:
-        if result["mode"] != first["mode"]:
-            raise ValueError(f"--merge: {path} is a {result['mode']!r} run, {first_path} a {first['mode']!r} one")
-        for task, n in result["episodes"].items():
-            if episodes.setdefault(task, n) != n:
-                raise ValueError(f"--merge: {path} ran {n} episodes on {task}, an earlier file {episodes[task]}")
-        for name, config in result["learner_configs"].items():
-            if configs.setdefault(name, config) != config:
-                raise ValueError(f"--merge: learner {name!r} has another config in {path} than in an earlier file "
-                                 "(rerun the seeds with the same code)")  # fmt: skip
-        for task, p in result["peers"].items():
-            p = {k: _renamed(v) if isinstance(v, dict) else v for k, v in p.items()}  # "ours" and each peer
-            if "error" in p:  # kept only where no file has the peers on this task
-                if task not in peers_from:
-                    peers.setdefault(task, p)
-                continue
-            if task in peers_from:
-                raise ValueError(f"--merge: peers on {task} were measured in both {peers_from[task]} and {path}")
-            peers[task], peers_from[task] = p, path
-        for r in result["runs"]:
-            r = _renamed(r)
-            lacking = sorted(({"task", "learner", "seed"} | (set() if "error" in r else set(SUMMARIZED_RUN_KEYS))) - set(r))
-            if lacking:
-                raise ValueError(f"--merge: a run in {path} lacks {', '.join(lacking)}")
-            key = (r["task"], r["learner"], r["seed"])
-            if key in run_from:
-                raise ValueError(f"--merge: {key} is in both {run_from[key]} and {path}")
-            run_from[key] = path
-            runs.append(r)
-    return {
-        "benchmark": "learners", "mode": first["mode"], "seeds": sorted({r["seed"] for r in runs}),
-        "episodes": episodes, "learner_configs": configs,
-        "merged_from": [{"path": path, "seeds": result.get("seeds"), "machine": result.get("machine"),
-                         "wall_s": result.get("wall_s")} for path, result in results],
-        **report(runs, peers, configs),
-        "skipped_for_budget": [job for _, result in results for job in result.get("skipped_for_budget", [])],
-    }  # fmt: skip
-
-
-def _renamed(record: dict[str, Any]) -> dict[str, Any]:
-    """A run's or peer's record with `OLD_KEYS` under their current names (its ``ungated`` part too)."""
-    out = {OLD_KEYS.get(k, k): v for k, v in record.items()}
-    if isinstance(out.get("ungated"), dict):
-        out["ungated"] = {OLD_KEYS.get(k, k): v for k, v in out["ungated"].items()}
-    return out
 
 
 # -- peers --------------------------------------------------------------------------------------
@@ -387,15 +231,15 @@ class PeerClient:
 
 def peer_params(learner: str, quick: bool, episodes: int) -> dict[str, Any]:
     """The peers' settings for a batch of `episodes` episodes (documented in peers/README.md; ours not copied)."""
-    from brl_mujoco.experiment import LEARNERS
+    from brl_mujoco.config import load_learner
 
     if learner == "mushroom-fqi":
-        # The policy size of our `trees` learner (read at run time), so evaluation times compare, and
-        # as many fitted-Q iterations as that learner has run by episode k of its growing batch: with
-        # a fixed 20 (MushroomRL's car-on-hill figure) the value of the goal cannot reach states more
-        # than 20 steps from it, and measured here MushroomRL then never solved (best success 0.38).
-        trees = LEARNERS["trees"]
-        params = {k: v for k, v in trees.regressor_params.items() if k not in ("n_jobs", "random_state")}
+        # The policy size of our `trees` learner (its learner file, read at run time), so evaluation
+        # times compare, and as many fitted-Q iterations as that learner has run by episode k of its
+        # growing batch: with a fixed number (MushroomRL's car-on-hill example uses 20) the value of
+        # the goal cannot reach states more steps from it than that.
+        trees = load_learner("trees")
+        params = {k: v for k, v in trees.regressor.params.items() if k not in ("n_jobs", "random_state")}
         return {"n_iterations": trees.iterations_per_episode * episodes, "trees": {"n_jobs": 1, **params}}
     steps = 1000 if quick else 10000
     config: dict[str, Any] = {"learning_rate": 1e-3, "batch_size": 256}
@@ -409,13 +253,15 @@ def run_peers(task: str, ours: dict[str, Any], python: str, args: argparse.Names
     """Train every peer on the first k episodes of our saved batch for each k (up to ``args.peer_episodes``);
     evaluate each policy here."""
     from brl_mujoco.agents import GreedyPolicy
+    from brl_mujoco.config import ExperimentConfig, load_learner
     from brl_mujoco.data import load_batch
     from brl_mujoco.evaluate import Evaluator
-    from brl_mujoco.experiment import LEARNERS
 
     batch, header = load_batch(ours["saved_batch"], expect_task_id=task)
     lengths = batch.episode_lengths()
-    gamma = LEARNERS[learner_config_name(task, ours["learner"])].gamma
+    # The peers learn on the batch's control steps with our learner's discount per control step and
+    # decide every control step (our learner holds each decision for its `action_repeat` steps).
+    gamma = ExperimentConfig(task, load_learner(ours["learner"])).gamma
     evaluator = Evaluator(task, seed=ours["seed"])
     period = evaluator.spec.control_period
     client = PeerClient(python, os.path.join(workdir, "peers-server.log"))
@@ -441,16 +287,8 @@ def run_peers(task: str, ours: dict[str, Any], python: str, args: argparse.Names
                 print(f"[learners] peer {learner} on {k} episodes: success {res.success_rate:.3f}, "
                       f"cost {res.mean_test_cost:.2f}, trained in {reply['train_seconds']:.1f} s", file=sys.stderr,
                       flush=True)  # fmt: skip
-            solved = next((r for r in rows if r["solved"]), None)
-            costs = [r["mean_test_cost"] for r in rows]
-            deg = later_degradation(costs)
-            best = rows[deg["best_index"]]
             entry = {
-                "params": params, "episodes_to_solve": None if solved is None else solved["episode"],
-                "solved_interaction_s": None if solved is None else solved["interaction_s"],
-                "best_mean_test_cost": best["mean_test_cost"], "best_episode": best["episode"],
-                "best_success_rate": best["success_rate"], "final_success_rate": rows[-1]["success_rate"],
-                "max_later_degradation": deg["max_later_degradation"],
+                "params": params, **run_figures(rows),
                 "train_wall_s_full_batch": rows[-1]["train_wall_s"],
                 "train_wall_s_all_prefixes": sum(r["train_wall_s"] for r in rows),
                 "evaluation_wall_s_1000_via_server": rows[-1]["evaluation_wall_s"], "curve": rows,
@@ -470,7 +308,7 @@ def run_peers(task: str, ours: dict[str, Any], python: str, args: argparse.Names
                     entry["mushroom_core_evaluate"]["ours_trees_evaluation_wall_s"] = ours_trees_eval_s
                     entry["mushroom_core_evaluate"]["ratio_ours_over_mushroom"] = ours_trees_eval_s / per_1000
             out[learner] = entry
-            # The peers' part runs for about an hour on 2 cores: what is done survives an interruption.
+            # The peers' part is long (every peer trained on every prefix): what is done survives an interruption.
             Path(workdir, "peers-partial.json").write_text(json.dumps(out, indent=2, default=_json_default))
     finally:
         client.close()
@@ -478,54 +316,8 @@ def run_peers(task: str, ours: dict[str, Any], python: str, args: argparse.Names
     return out
 
 
-# -- targets ------------------------------------------------------------------------------------
-def is_nfq_qbatch(config: dict[str, Any]) -> bool:
-    """Whether a learner config (`LearnerConfig` as a dict) is NFQ + q_batch: a neural regressor, Q-Batch's rule."""
-    return config.get("regressor") == "neural" and config.get("update_rule") == "q_batch"
-
-
-def targets(summary: dict[str, Any], peers: dict[str, Any], configs: dict[str, dict[str, Any]]) -> dict[str, Any]:
-    """Pass/fail of issue 3's targets on what was measured (None where it was not measured).
-
-    Args:
-        summary: `summarize` per task and learner. peers: `run_peers` per task.
-        configs: the learners' configs (`LearnerConfig` as dicts) by `LEARNERS` name; the
-            episodes target applies to every NFQ + q_batch learner (`is_nfq_qbatch`).
-    """
-    mc = summary.get("brl/MountainCar-v0", {})
-    out: dict[str, Any] = {}
-    if mc:
-        out["every_learner_solves_mountain_car"] = {
-            name: s["solved_seeds"] == len(s["seeds"]) for name, s in mc.items()}  # fmt: skip
-        out["nfq_qbatch_median_episodes_le_3"] = {
-            name: {"median": s["episodes_to_solve"]["median"],
-                   "pass": s["episodes_to_solve"]["median"] is not None and s["episodes_to_solve"]["median"] <= 3}
-            for name, s in mc.items() if is_nfq_qbatch(configs.get(name, {}))}  # fmt: skip
-        out["best_mean_test_cost_le_27.5"] = {
-            name: {"median": s["best_mean_test_cost"]["median"],
-                   "pass": (s["best_mean_test_cost"]["median"] or np.inf) <= 27.5} for name, s in mc.items()}  # fmt: skip
-        out["later_degradation_le_1pct"] = {
-            name: {"worst": s["worst_later_degradation"], "evaluations_after_best": s["evaluations_after_best"],
-                   "pass": s["worst_later_degradation"] <= 0.01 if any(s["evaluations_after_best"]) else None}
-            for name, s in mc.items()}  # fmt: skip
-    for task, p in peers.items():
-        if "error" in p:
-            continue
-        ours_ep = p["ours"]["episodes_to_solve"]
-        peer_eps = {name: p[name]["episodes_to_solve"] for name in PEERS if name in p}
-        # A peer that never solved within the prefixes it was trained on is beaten only if we solved within them.
-        beaten = [(ours_ep <= p["prefixes_trained"]) if e is None else (ours_ep < e)
-                  for e in peer_eps.values()] if ours_ep is not None else [False]  # fmt: skip
-        out[f"fewer_episodes_than_every_peer[{task}]"] = {
-            "ours": ours_ep, "peers": peer_eps, "peer_prefixes_trained": p["prefixes_trained"], "pass": all(beaten)}  # fmt: skip
-        ev = p.get("mushroom-fqi", {}).get("mushroom_core_evaluate", {})
-        if "ratio_ours_over_mushroom" in ev:
-            out[f"evaluation_le_tenth_of_mushroom[{task}]"] = {"ratio": ev["ratio_ours_over_mushroom"],
-                                                                "pass": ev["ratio_ours_over_mushroom"] <= 0.1}  # fmt: skip
-    return out
-
-
 def main(argv: list[str] | None = None) -> dict[str, Any]:
+    """Run the benchmark (or pool results, ``--merge``), write its results file and print it; returns the record."""
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--quick", action="store_true", help="2 seeds, 5 episodes, shorter peer training")
     parser.add_argument("--seeds", type=int, help="number of seeds; default 5, quick 2")
@@ -540,13 +332,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--peers-python", default=DEFAULT_PEERS_PYTHON, help="the peers' virtualenv's python")
     parser.add_argument("--peer-episodes", type=int, help="train the peers on the first k episodes for k <= this "
                         "only (default: every k; the episodes-to-solve target needs k up to our solve)")  # fmt: skip
-    # One episode at a time, MushroomRL needs about 0.2 s a start here: all 1000 would add half an hour.
+    # MushroomRL evaluates one episode at a time, slowly: a subset of the starts, its time scaled to all of them.
     parser.add_argument("--mushroom-starts", type=int, default=100,
                         help="starts for MushroomRL's Core.evaluate, its time scaled to all of them (default 100)")  # fmt: skip
     parser.add_argument("--jobs", type=int, default=1, help="runs in parallel processes")
     parser.add_argument("--budget-s", type=float, help="start no new run of ours after this many seconds")
     parser.add_argument("--workdir", help="where batches and the peer log go (default: a temporary folder)")
-    parser.add_argument("--out", help="also write the JSON here")
+    parser.add_argument("--out", help="write the results file here instead of benchmarks/results/learners.json")
     parser.add_argument("--curves", action="store_true", help="keep per-run learning curves in the JSON")
     parser.add_argument("--merge", nargs="+", metavar="JSON", help="run nothing: pool these results of runs split "
                         "over seeds into one (summary and targets over all their seeds); only --out applies")  # fmt: skip
@@ -555,7 +347,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         try:
             return emit(merge(args.merge), args.out)
         except ValueError as e:
-            parser.error(str(e))
+            parser.error(f"--merge: {e}")
     if args.peer_episodes is not None and args.peer_episodes < 1:
         parser.error(f"--peer-episodes must be at least 1, got {args.peer_episodes}")
     n_seeds = args.seeds or (2 if args.quick else 5)
@@ -623,31 +415,28 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                                           "learn_and_collect_wall_s", "one_evaluation_wall_s")}  # fmt: skip
         peers[task] = p
 
-    from brl_mujoco import experiment
+    from brl_mujoco.config import load_learner
 
     if not args.curves:
         for r in ok:
             r.pop("curve", None)
-    configs = {name: dataclasses.asdict(experiment.LEARNERS[name])
-               for name in sorted({learner_config_name(t, n) for t in args.tasks for n in args.learners})}  # fmt: skip
+    configs = {name: load_learner(name).to_dict() for name in sorted(set(args.learners))}
     result = {
-        "benchmark": "learners", "mode": "quick" if args.quick else "full", "seeds": list(seeds), "episodes": budget,
-        "learner_configs": configs,
-        "machine": {"python": platform.python_version(), "cpus": os.cpu_count(), "platform": platform.platform(),
-                    "load_average_at_end": list(os.getloadavg())},
+        "mode": "quick" if args.quick else "full", "seeds": list(seeds), "episodes": budget,
+        "learner_configs": configs, "load_average_at_end": list(os.getloadavg()),
         **report(runs, peers, configs),
         "skipped_for_budget": skipped, "wall_s": time.perf_counter() - started, "workdir": workdir,
     }  # fmt: skip
     return emit(result, args.out)
 
 
-def emit(result: dict[str, Any], out: str | None) -> dict[str, Any]:
-    """Prints `result` as JSON, and writes it to `out` if given."""
-    text = json.dumps(result, indent=2, default=_json_default)
-    if out:
-        Path(out).write_text(text)
-    print(text)
-    return result
+def emit(figures: dict[str, Any], out: str | None) -> dict[str, Any]:
+    """Write `figures` with their provenance (`write_result`: benchmarks/results/learners.json, or `out`),
+    print the file, and return its record."""
+    plain = json.loads(json.dumps(figures, default=_json_default))  # numpy values as plain ones
+    text = write_result("learners", {"title": TITLE, **plain}, out=out).read_text(encoding="utf-8")
+    print(text, end="")
+    return json.loads(text)
 
 
 def _json_default(x: Any) -> Any:
