@@ -1,4 +1,4 @@
-"""Environment speed, per task, measured in one run (prints JSON).
+"""Environment speed, per task, measured in one run: our APIs against dm_control, Shimmy and mujoco.rollout.
 
 For each classic task: raw `mj_step` cost of one control step (n substeps on the task's own
 model), our dm_control `Environment.step`, our Gymnasium `step`, the same dm_control task
@@ -8,14 +8,17 @@ step, its thread pool on every core). Ratios are what to read: the machines are 
 ``physics_step_us`` is our `Physics.step` alone (mj_step plus the domain's substep work, which
 every path pays) and ``added_over_physics_us`` what each API adds on top of it.
 
-Targets (issue 2): gym / dm_control <= 1.05, gym / shimmy <= 0.8, vector / rollout >= 0.5 at
-1000 copies. Usage: ``python benchmarks/env_speed.py [--steps N] [--quick]``.
+Targets (issue 2, judged per task in ``targets``): gym / dm_control <= 1.05, gym / shimmy <= 0.8,
+vector / rollout >= 0.5 at 1000 copies (not judged with ``--quick``, which runs 64 copies only).
+The result goes to ``benchmarks/results/env_speed.json`` (``--out``: elsewhere) with its
+provenance (`brl_mujoco.results.write_result`), and to stdout.
+
+    python benchmarks/env_speed.py [--steps N] [--quick] [--out PATH]
 """
 
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
 
@@ -27,7 +30,11 @@ from mujoco import rollout
 import brl_mujoco
 from brl_mujoco.envs.domains import get_domain
 from brl_mujoco.paths import asset_path
+from brl_mujoco.results import write_result
 
+TITLE = "Environment speed: our dm_control, Gymnasium and vector APIs against Shimmy and mujoco.rollout"
+#: Issue 2's targets: the most gym / dm_control and gym / shimmy may be, the least vector / rollout at 1000 copies.
+TARGETS = {"gym_over_dm_control_max": 1.05, "gym_over_shimmy_max": 0.8, "vector_over_rollout_1000_min": 0.5}
 CLASSIC = ["brl/MountainCar-v0", "brl/PendulumSwingup-v0", "brl/CartPoleBalance-v0", "brl/CartPoleSwingup-v0"]
 
 
@@ -135,15 +142,33 @@ def measure(env_id: str, n: int, vector_sizes: tuple[int, ...], repeats: int = 1
     }
 
 
+def targets(result: dict) -> dict:
+    """Pass/fail of `TARGETS` on one task's `measure` (the vector target only where 1000 copies ran)."""
+    out = {"gym_over_dm_control": result["gym_over_dm_control"] <= TARGETS["gym_over_dm_control_max"],
+           "gym_over_shimmy": result["gym_over_shimmy"] <= TARGETS["gym_over_shimmy_max"]}  # fmt: skip
+    if "1000" in result["vector"]:
+        out["vector_over_rollout_1000"] = (
+            result["vector"]["1000"]["vector_over_rollout"] >= TARGETS["vector_over_rollout_1000_min"]
+        )
+    return out
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--steps", type=int, default=1000, help="control steps per single-env round (15 rounds)")
-    parser.add_argument("--quick", action="store_true", help="fewer steps, vector sizes 64 only")
+    parser.add_argument("--quick", action="store_true", help="300 steps, vector size 64 only")
+    parser.add_argument("--out", default=None, help="write the results file here instead of "
+                        "benchmarks/results/env_speed.json")  # fmt: skip
     args = parser.parse_args()
     n = 300 if args.quick else args.steps
     sizes = (64,) if args.quick else (64, 1000)
+    start = time.perf_counter()
     results = {env_id: measure(env_id, n, sizes) for env_id in CLASSIC}
-    print(json.dumps({"benchmark": "env_speed", "cpus": os.cpu_count(), "tasks": results}, indent=2))
+    figures = {"title": TITLE, "mode": "quick" if args.quick else "full", "steps": n, "vector_sizes": list(sizes),
+               "tasks": results, "target_limits": TARGETS,
+               "targets": {env_id: targets(r) for env_id, r in results.items()},
+               "wall_s": round(time.perf_counter() - start, 1)}  # fmt: skip
+    print(write_result("env_speed", figures, out=args.out).read_text(encoding="utf-8"), end="")
 
 
 if __name__ == "__main__":
