@@ -1,13 +1,15 @@
-"""GP-FQI benchmark: learning stability against NFQ, and exact GP vs LocalGP scaling; prints JSON.
+"""GP-FQI benchmark: learning stability against NFQ, and exact GP vs LocalGP scaling.
 
-(a) Stability (``"stability"``): GP-FQI (``LEARNERS["gp"]``, ``"gp-pendulum"`` on the pendulum) and NFQ (``LEARNERS["nfq"]``) on
-``brl/MountainCar-v0`` and ``brl/PendulumSwingup-v0``, the same seeds (at least 5) and budget, in the
-same run. The greedy policy is evaluated on the task's fixed start states after every FQI update
+(a) Stability (``"stability"``): GP-FQI (the ``gp`` learner file, its kernel's length scales the
+task's own) and NFQ (``nfq``) on ``brl/MountainCar-v0`` and ``brl/PendulumSwingup-v0``, the same
+learner files on both tasks (`brl_mujoco.config.load_learner`), the same seeds (at least 5) and
+budget, in the same run. The greedy policy is evaluated on the task's fixed start states after every FQI update
 (every episode); "policy degradation" is an update after which the mean test cost got worse than
 after the previous one. Reported per task and learner: the fraction of degrading updates (mean and
 per seed), the fraction that lost success rate, episodes to the first solving policy (median), the
-best and the final policy's mean test cost and success rate (medians), and wall seconds. Runs go to
-a spawn process pool (``--workers``), one BLAS thread each.
+best and the final policy's mean test cost and success rate (medians), and wall seconds; and each
+seed's figures and test-cost curve (``per_seed``). Runs go to a spawn process pool
+(``--workers``), one BLAS thread each.
 
 (b) Scaling (``"scaling"``): fit + predict time of the exact scikit-learn GP vs LocalGPRegressor
 as the batch grows. Data: a smooth 4-D function on [-3, 3]^4 with Gaussian noise (std 0.1); 2,000
@@ -26,7 +28,10 @@ LocalGP vs the exact GP's predictions, RMSE(local - exact) / std(exact), at most
 target checked on 10k vs 2k (the same 5x step). Full: 5 seeds x 15 episodes; 1k to 50k.
 ``--only stability`` or ``--only scaling`` runs one part.
 
-    python benchmarks/gp.py [--quick] [--only stability|scaling] [--workers 2] [--seeds 5] [--episodes N]
+The result goes to ``benchmarks/results/gp.json`` (``--out``: elsewhere) with its provenance
+(`brl_mujoco.results.write_result`), and to stdout.
+
+    python benchmarks/gp.py [--quick] [--only stability|scaling] [--workers 2] [--seeds 5] [--episodes N] [--out PATH]
 """
 
 from __future__ import annotations
@@ -48,12 +53,12 @@ from threadpoolctl import threadpool_info, threadpool_limits
 
 from brl_mujoco.learn.gp import LocalGPRegressor, parse_kernel
 from brl_mujoco.parallel import JobResult, run_in_processes
+from brl_mujoco.results import write_result
 from brl_mujoco.summary import median
 
+TITLE = "GP-FQI against NFQ (policy degradation per update), and exact GP against LocalGP (fit and predict time)"
 TASKS = ("brl/MountainCar-v0", "brl/PendulumSwingup-v0")
-STABILITY_LEARNERS = ("gp", "nfq")
-# GP-FQI's length scales are per task (see LEARNERS): "gp" means this entry on each task.
-GP_FOR_TASK = {"brl/MountainCar-v0": "gp", "brl/PendulumSwingup-v0": "gp-pendulum"}
+STABILITY_LEARNERS = ("gp", "nfq")  # learner files
 
 # --------------------------------------------------------------------------- (b) scaling
 
@@ -222,16 +227,13 @@ def degradation(cost: list[float], success: list[float]) -> dict[str, float]:
 
 
 def stability(args: argparse.Namespace) -> dict[str, Any]:
-    from brl_mujoco.experiment import LEARNERS, ExperimentConfig
+    from brl_mujoco.config import ExperimentConfig, load_learner
 
     episodes = args.episodes or (6 if args.quick else 15)
     seeds = list(range(args.seeds))
     jobs = [(task, name, seed) for task in TASKS for name in STABILITY_LEARNERS for seed in seeds]
-
-    def learner(task: str, name: str) -> str:
-        return GP_FOR_TASK[task] if name == "gp" else name
-
-    configs = [ExperimentConfig(task, LEARNERS[learner(task, name)], episodes=episodes, seed=seed).to_json()
+    learners = {name: load_learner(name) for name in STABILITY_LEARNERS}
+    configs = [ExperimentConfig(task, learners[name], episodes=episodes, seed=seed).to_json()
                for task, name, seed in jobs]  # fmt: skip
     start = time.perf_counter()
 
@@ -246,6 +248,7 @@ def stability(args: argparse.Namespace) -> dict[str, Any]:
         results[task] = {}
         for name in STABILITY_LEARNERS:
             runs = [c for (t, n, _), c in zip(jobs, curves, strict=True) if (t, n) == (task, name)]
+            run_seeds = [s for (t, n, s) in jobs if (t, n) == (task, name)]
             fractions = [degradation(r["cost"], r["success"]) for r in runs]
             median_solved = median(r["episodes_to_solve"] for r in runs)
             results[task][name] = {
@@ -258,12 +261,22 @@ def stability(args: argparse.Namespace) -> dict[str, Any]:
                 "final_mean_test_cost_median": median(r["cost"][-1] for r in runs),
                 "final_success_rate_median": median(r["success"][-1] for r in runs),
                 "wall_s_per_run_median": median(r["wall_s"] for r in runs),
-            }
+                "per_seed": {str(seed): {
+                    "episodes_to_solve": r["episodes_to_solve"], "degradation_fraction": f["cost_worse"],
+                    "success_lost_fraction": f["success_lost"], "best_mean_test_cost": min(r["cost"]),
+                    "final_mean_test_cost": r["cost"][-1], "final_success_rate": r["success"][-1],
+                    "wall_s": r["wall_s"], "mean_test_cost_curve": r["cost"], "success_rate_curve": r["success"]}
+                    for seed, r, f in zip(run_seeds, runs, fractions, strict=True)},
+            }  # fmt: skip
+    resolved = {n: {t: {"gamma": ExperimentConfig(t, learners[n]).gamma,
+                        "action_repeat": ExperimentConfig(t, learners[n]).action_repeat} for t in TASKS}
+                for n in STABILITY_LEARNERS}  # fmt: skip
     return {
         "config": {
             "episodes": episodes,
             "seeds": seeds,
-            "learners": {t: {n: learner(t, n) for n in STABILITY_LEARNERS} for t in TASKS},
+            "learners": {n: learners[n].to_dict() for n in STABILITY_LEARNERS},
+            "per_task": resolved,  # each learner's discount and decision period per control step
             "workers": args.workers,
         },
         "results": results,
@@ -285,8 +298,9 @@ def main() -> None:
     parser.add_argument("--exact-max-s", type=float, default=600.0, help="skip exact GP beyond this predicted time")
     parser.add_argument("--blas-threads", type=int, default=None, help="scaling: limit BLAS threads")
     parser.add_argument("--seed", type=int, default=0, help="scaling data seed")
+    parser.add_argument("--out", default=None, help="write the results file here instead of benchmarks/results/gp.json")
     args = parser.parse_args()
-    report: dict[str, Any] = {"benchmark": "gp", "quick": args.quick}
+    report: dict[str, Any] = {"title": TITLE, "quick": args.quick}
     if args.only in (None, "stability"):
         report["stability"] = stability(args)
     if args.only in (None, "scaling"):
@@ -295,7 +309,7 @@ def main() -> None:
         else:
             with threadpool_limits(limits=args.blas_threads, user_api="blas"):
                 report["scaling"] = scaling(args)
-    print(json.dumps(report, indent=2))
+    print(write_result("gp", report, out=args.out).read_text(encoding="utf-8"), end="")
 
 
 if __name__ == "__main__":
