@@ -1,11 +1,13 @@
 """Learning benchmark (issue 5): model learning and planning FQI vs the same learner without the model.
 
 For each task (``brl/MountainCar-v0``, ``brl/PendulumSwingup-v0``, ``brl/CartPoleSwingup-v0``) and
-seed, two growing-batch `Experiment` runs with the same learner config: ``model-based`` (the
-task's entry in `CONFIGS`, a `brl_mujoco.experiment.LEARNERS` name) and ``model-free`` (the same
-config with ``model={}``). The greedy policy is evaluated on the task's fixed start states after
-every episode (``--eval-every K``: after every K-th and the last, so the episode counts below are
-known to within K); a run stops once it is solved (X+ from every start) or at the episode budget.
+seed, two growing-batch `Experiment` runs with the same learner file: ``model-based`` (the task's
+learner in `LEARNER`: ``model-based-gp``, or on the cart-pole swing-up ``model-based-ensemble``,
+whose policies also plan at decision time) and ``model-free`` (the same learner with its
+``[model]`` section removed). The greedy policy is evaluated on the task's fixed start states
+after every episode (``--eval-every K``: after every K-th and the last, so the episode counts
+below are known to within K); a run stops once it is solved (X+ from every start) or at the
+episode budget.
 
 Per run: episodes and simulated interaction seconds (real transitions only) until the first
 evaluation reaching X+ from >= 95% of the starts (``episodes_95``) and from all of them
@@ -14,17 +16,20 @@ wall-clock time, and the success-rate curve (``[episode, success rate]`` per eva
 seeds: medians and IQRs (`brl_mujoco.summary`: an unreached figure counts as never, a median it
 decides is ``null``).
 
-Targets (printed with pass/fail): model-based needs fewer real episodes (median, to 95%) than
+Targets (judged in the JSON): model-based needs fewer real episodes (median, to 95%) than
 model-free on every task; cart-pole swing-up solved with at most 64 s of simulated interaction
-(PILCO's budget: 1 random + 15 trials of 4 s). The swing-up's model-based learner plans at decision
-time (its ``lookahead``), so each of its evaluations takes about 8 minutes on a free core (2.5 at
-the exploring plans' smaller search), not seconds, and nearly all of a run's time: a 15-episode run
-evaluated after every episode about 2 hours, with ``--eval-every 5`` about 30 minutes; the
-model-free one is its FQI alone, acting greedily on the fitted Q. Each evaluation prints a progress
-line to stderr, and each finished run its record as one JSON line.
+(PILCO's budget: 1 random + 15 trials of 4 s). The swing-up's model-based learner plans at
+decision time (its ``[model.lookahead]``), so each of its evaluations runs a search per start and
+decision and takes nearly all of a run's time (``--eval-every`` shortens a run); the model-free
+one is its FQI alone, acting greedily on the fitted Q. Each evaluation prints a progress line to
+stderr, and each finished run its record as one JSON line.
+
+The result goes to ``benchmarks/results/model_based.json`` (``--ceiling``:
+``model_based_ceiling.json``; ``--out``: elsewhere) with its provenance
+(`brl_mujoco.results.write_result`), and to stdout.
 
     python benchmarks/model_based.py --quick           # 5 seeds, small budgets, 2 processes
-    python benchmarks/model_based.py --seeds 10 --episodes 20 --jobs 2 --out result.json
+    python benchmarks/model_based.py --seeds 10 --episodes 20 --jobs 2
 
 ``--ceiling`` asks instead what FQI could learn on the cart-pole swing-up from a perfect model:
 each learner in `CEILING_LEARNERS` fits on a large batch from the true simulator (random held
@@ -33,16 +38,14 @@ plans), and its greedy policy is evaluated every 10 iterations from the task's s
 and from upright starts; the peer is a bang-bang LQR controller with the same actions and
 decision period, from the same upright starts.
 
-    python benchmarks/model_based.py --ceiling         # about 5 minutes on 2 processes
+    python benchmarks/model_based.py --ceiling
 """
 
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import json
 import os
-import platform
 import sys
 import time
 import warnings
@@ -51,11 +54,15 @@ from typing import Any
 import numpy as np
 
 from brl_mujoco.parallel import run_in_processes
+from brl_mujoco.results import write_result
 from brl_mujoco.summary import quartiles
 
+TITLE = "Model learning and planning FQI against the same learner without its model: real episodes to solve"
+CEILING_TITLE = "FQI on a large true-simulator batch of the cart-pole swing-up, against a bang-bang LQR controller"
 TASKS = ("brl/MountainCar-v0", "brl/PendulumSwingup-v0", "brl/CartPoleSwingup-v0")
-CONFIGS = {"brl/MountainCar-v0": "model-based", "brl/PendulumSwingup-v0": "model-based-pendulum",
-           "brl/CartPoleSwingup-v0": "model-based-cartpole"}  # fmt: skip
+#: The model-based learner file of each task; its model-free counterpart is the same file without ``[model]``.
+LEARNER = {"brl/MountainCar-v0": "model-based-gp", "brl/PendulumSwingup-v0": "model-based-gp",
+           "brl/CartPoleSwingup-v0": "model-based-ensemble"}  # fmt: skip
 PILCO_SECONDS = 64.0
 
 
@@ -63,30 +70,34 @@ def run(task: str, variant: str, seed: int, episodes: int, eval_every: int = 1) 
     """One growing-batch run of `variant` (``model-based`` or ``model-free``) on `task`, evaluated after
     every `eval_every`-th episode and the last."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
-    from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig
+    from brl_mujoco.config import ExperimentConfig, load_learner
+    from brl_mujoco.experiment import EpisodeMetrics, Experiment
 
-    learner = LEARNERS[CONFIGS[task]]
+    learner = load_learner(LEARNER[task])
     if variant == "model-free":
-        learner = dataclasses.replace(learner, model={})
-    exp = Experiment(ExperimentConfig(task, learner, episodes=episodes, seed=seed, eval_every=eval_every))
-    out: dict[str, Any] = {"task": task, "variant": variant, "seed": seed, "episodes_95": None, "seconds_95": None,
-                           "episodes_solved": None, "seconds_solved": None, "curve": []}  # fmt: skip
+        learner = learner.replace(model=None)
+    config = ExperimentConfig(task, learner, episodes=episodes, seed=seed, eval_every=eval_every, stop_when_solved=True)
+    exp = Experiment(config)
+    out: dict[str, Any] = {"task": task, "variant": variant, "learner": LEARNER[task], "seed": seed,
+                           "gamma": config.gamma, "action_repeat": config.action_repeat, "episodes_95": None,
+                           "seconds_95": None, "episodes_solved": None, "seconds_solved": None, "curve": []}  # fmt: skip
     start = time.perf_counter()
+
+    def record(m: EpisodeMetrics) -> None:
+        if np.isnan(m.success_rate):  # not an evaluated episode
+            return
+        out["curve"].append([m.episode, round(m.success_rate, 3)])
+        print(f"{task} {variant} seed {seed}: episode {m.episode}, {m.interaction_seconds:.1f} s, success "
+              f"{m.success_rate:.2f}, {time.perf_counter() - start:.0f} s wall", file=sys.stderr, flush=True)
+        if m.success_rate >= 0.95 and out["episodes_95"] is None:
+            out["episodes_95"], out["seconds_95"] = m.episode, m.interaction_seconds
+        if m.success_rate == 1.0 and out["episodes_solved"] is None:  # the run stops here (stop_when_solved)
+            out["episodes_solved"], out["seconds_solved"] = m.episode, m.interaction_seconds
+
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:
-            while exp.episode < episodes:
-                m = exp.run_episode()
-                if np.isnan(m.success_rate):  # not an evaluated episode
-                    continue
-                out["curve"].append([m.episode, round(m.success_rate, 3)])
-                print(f"{task} {variant} seed {seed}: episode {m.episode}, {m.interaction_seconds:.1f} s, success "
-                      f"{m.success_rate:.2f}, {time.perf_counter() - start:.0f} s wall", file=sys.stderr, flush=True)
-                if m.success_rate >= 0.95 and out["episodes_95"] is None:
-                    out["episodes_95"], out["seconds_95"] = m.episode, m.interaction_seconds
-                if exp.solved_at is not None:
-                    out["episodes_solved"], out["seconds_solved"] = m.episode, m.interaction_seconds
-                    break
+            exp.run(on_episode=record)
         finally:
             exp.close()
     best = exp.best
@@ -97,7 +108,7 @@ def run(task: str, variant: str, seed: int, episodes: int, eval_every: int = 1) 
     return out
 
 
-CEILING_LEARNERS = ("trees-cartpole", "nfq-qbatch-cartpole")
+CEILING_LEARNERS = ("trees", "nfq-qbatch")  # learner files
 
 
 def _upright_starts(n: int, rng: np.random.Generator) -> np.ndarray:
@@ -133,20 +144,22 @@ def lqr_bang_bang(deadband: float = 3.0) -> Any:
 
 def ceiling(name: str, n_episodes: int = 1000, length: int = 100, iterations: int = 60,
             seed: int = 0) -> dict[str, Any]:  # fmt: skip
-    """FQI with the `LEARNERS` entry `name` on a true-simulator batch of the cart-pole swing-up."""
+    """FQI with the learner file `name` on a true-simulator batch of the cart-pole swing-up."""
     os.environ.setdefault("OMP_NUM_THREADS", "1")
     import gymnasium as gym
     import torch
 
     from brl_mujoco.agents import GreedyPolicy
+    from brl_mujoco.config import ExperimentConfig, load_learner
     from brl_mujoco.data import collect_episodes
     from brl_mujoco.evaluate import Evaluator
-    from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig
+    from brl_mujoco.experiment import Experiment
 
     torch.set_num_threads(1)
     start = time.perf_counter()
-    task, learner = "brl/CartPoleSwingup-v0", LEARNERS[name]
-    k = learner.action_repeat
+    task = "brl/CartPoleSwingup-v0"
+    config = ExperimentConfig(task, load_learner(name), episodes=1, seed=seed)
+    k = config.action_repeat
     rng = np.random.default_rng(seed)
     starts = np.column_stack([rng.uniform(-np.pi, np.pi, n_episodes), rng.uniform(-8, 8, n_episodes),
                               rng.uniform(-2, 2, n_episodes), rng.uniform(-2, 2, n_episodes)])  # fmt: skip
@@ -159,14 +172,14 @@ def ceiling(name: str, n_episodes: int = 1000, length: int = 100, iterations: in
                                  initial_states=starts, action_repeat=k)  # fmt: skip
     finally:
         env.close()
-    exp = Experiment(ExperimentConfig(task, learner, episodes=1, seed=seed))  # its FQI and evaluator
+    exp = Experiment(config)  # its FQI and evaluator
     upright = Evaluator(task, start_states=_upright_starts(50, np.random.default_rng(seed + 1)), action_repeat=k)
-    out: dict[str, Any] = {"learner": name, "action_repeat": k, "gamma": learner.gamma, "transitions": len(batch),
+    out: dict[str, Any] = {"learner": name, "action_repeat": k, "gamma": config.gamma, "transitions": len(batch),
                            "curve": []}  # fmt: skip
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         try:
-            decisions = batch.decisions(k, learner.gamma)
+            decisions = batch.decisions(k, config.gamma)
             for done in range(10, iterations + 1, 10):
                 exp.fqi.update(decisions, n_iterations=10)
                 policy = GreedyPolicy(exp.fqi)
@@ -224,7 +237,8 @@ def main() -> None:
     parser.add_argument("--jobs", type=int, default=2)
     parser.add_argument("--eval-every", type=int, default=1,
                         help="evaluate after every K-th episode and the last (default 1, the protocol's)")
-    parser.add_argument("--out", default=None, help="also write the JSON here")
+    parser.add_argument("--out", default=None, help="write the results file here instead of "
+                        "benchmarks/results/model_based.json (--ceiling: model_based_ceiling.json)")  # fmt: skip
     parser.add_argument("--ceiling", action="store_true",
                         help="FQI on a true-simulator swing-up batch instead (module docstring)")
     args = parser.parse_args()
@@ -232,8 +246,8 @@ def main() -> None:
         start = time.perf_counter()
         # One thread per run, as `ceiling` sets for torch.
         runs = [r.get() for r in run_in_processes(ceiling, CEILING_LEARNERS, args.jobs, threads=1)]
-        _print({"benchmark": "model_based_ceiling", "task": "brl/CartPoleSwingup-v0", "runs": runs,
-                "wall_seconds": round(time.perf_counter() - start, 1)}, args.out)  # fmt: skip
+        _print("model_based_ceiling", {"title": CEILING_TITLE, "task": "brl/CartPoleSwingup-v0", "runs": runs,
+                                       "wall_seconds": round(time.perf_counter() - start, 1)}, args.out)  # fmt: skip
         return
     budgets = {"brl/MountainCar-v0": 6, "brl/PendulumSwingup-v0": 10, "brl/CartPoleSwingup-v0": 10}
     if not args.quick:
@@ -246,18 +260,19 @@ def main() -> None:
     # One thread per run: `run` asks for OMP_NUM_THREADS=1 before torch loads.
     runs = [r.get() for r in run_in_processes(run, jobs, args.jobs, unpack=True, threads=1)]
     runs.sort(key=lambda r: (r["task"], r["variant"], r["seed"]))
-    result = {"benchmark": "model_based", "machine": {"cpus": os.cpu_count(), "python": platform.python_version()},
-              "budgets": budgets, "eval_every": args.eval_every, "summary": summarise(runs), "runs": runs,
-              "wall_seconds": round(time.perf_counter() - start, 1)}  # fmt: skip
-    _print(result, args.out)
+    from brl_mujoco.config import load_learner
+
+    tasks = [t for t in TASKS if t in args.tasks]
+    result = {"title": TITLE, "mode": "quick" if args.quick else "full", "budgets": budgets,
+              "eval_every": args.eval_every, "learners": {t: LEARNER[t] for t in tasks},
+              "learner_configs": {name: load_learner(name).to_dict() for name in sorted({LEARNER[t] for t in tasks})},
+              "summary": summarise(runs), "runs": runs, "wall_seconds": round(time.perf_counter() - start, 1)}  # fmt: skip
+    _print("model_based", result, args.out)
 
 
-def _print(result: dict[str, Any], out: str | None) -> None:
-    text = json.dumps(result, indent=2)
-    print(text)
-    if out:
-        with open(out, "w") as f:
-            f.write(text + "\n")
+def _print(name: str, figures: dict[str, Any], out: str | None) -> None:
+    """Write `figures` as the results file `name` (or `out`) and print it."""
+    print(write_result(name, figures, out=out).read_text(encoding="utf-8"), end="")
 
 
 if __name__ == "__main__":
