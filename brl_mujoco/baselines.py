@@ -178,7 +178,7 @@ def evaluate_controller(task: str, controller=None, *, seed: int = 0, action_rep
 
     The learners' protocol: `brl_mujoco.evaluate.Evaluator` (one vector environment, every
     start until it terminates or the evaluation horizon ends, CLS2 test costs), with the
-    controller's decision period `action_repeat` (a learned policy's `LearnerConfig.action_repeat`).
+    controller's decision period `action_repeat` (a learned policy's `ExperimentConfig.action_repeat`).
     `start_states` (n, n_features) replaces the task's evaluation starts (a held-out set).
     """
     spec = get_spec(task)

@@ -10,7 +10,6 @@ result as an uninterrupted run. The run directory's layout is documented in `brl
 from __future__ import annotations
 
 import contextlib
-import dataclasses
 import json
 import math
 import signal
@@ -22,6 +21,7 @@ from typing import Annotated, Any, NoReturn
 
 import typer
 
+from brl_mujoco.config import DEFAULT_LEARNER
 from brl_mujoco.validation import is_integer
 
 app = typer.Typer(
@@ -34,7 +34,6 @@ app = typer.Typer(
     context_settings={"help_option_names": ["-h", "--help"]},
 )
 
-DEFAULT_LEARNER = "nfq-qbatch"
 DEFAULT_EPISODES = 20
 _TRAIN_DEFAULTS = {"episodes": DEFAULT_EPISODES, "seed": 0, "eval_every": 1}
 
@@ -47,17 +46,14 @@ def _fail(message: str) -> NoReturn:
     raise UserError(message)
 
 
-def _learners() -> dict[str, Any]:
-    from brl_mujoco.experiment import LEARNERS
+def _load_learner(learner: str) -> Any:
+    """The learner a name of `brl list` or a learner file's path names; bad files are one-line errors."""
+    from brl_mujoco.config import LearnerFileError, load_learner
 
-    return LEARNERS
-
-
-def _learner_names() -> str:
     try:
-        return ", ".join(_learners())
-    except Exception:  # noqa: BLE001  (help text must render even if the learners fail to import)
-        return "see `brl list`"
+        return load_learner(learner)
+    except LearnerFileError as e:
+        _fail(str(e))
 
 
 def _resolve_task(task: str) -> str:
@@ -103,7 +99,7 @@ def apply_settings(config: dict[str, Any], settings: list[str]) -> dict[str, Any
     for item in settings:
         key, sep, raw = item.partition("=")
         if not sep or not key:
-            _fail(f"--set {item!r}: expected KEY=VALUE, e.g. --set learner.regressor_params.n_epochs=20")
+            _fail(f"--set {item!r}: expected KEY=VALUE, e.g. --set learner.regressor.n_epochs=20")
         parts = key.split(".")
         if parts[0] == "task":
             _fail("--set task=...: the task is the TASK argument")
@@ -130,14 +126,11 @@ def apply_settings(config: dict[str, Any], settings: list[str]) -> dict[str, Any
 
 
 def _build_config(task: str, learner: str, episodes: int, seed: int, eval_every: int, settings: list[str]) -> Any:
-    from brl_mujoco.experiment import ExperimentConfig
+    from brl_mujoco.config import ExperimentConfig
 
-    learners = _learners()
-    if learner not in learners:
-        _fail(f"unknown learner {learner!r}; allowed: {', '.join(learners)}")
     raw = json.loads(
         ExperimentConfig(
-            task=task, learner=learners[learner], episodes=episodes, seed=seed, eval_every=eval_every
+            task=task, learner=_load_learner(learner), episodes=episodes, seed=seed, eval_every=eval_every
         ).to_json()
     )
     raw = apply_settings(raw, settings)
@@ -156,16 +149,14 @@ def _resume_conflicts(
     config: Any, task: str | None, learner: str | None, given: dict[str, int | None], settings: list[str]
 ) -> list[str]:
     """How the options given with ``--resume`` differ from the run's config (none: continue as saved)."""
-    from brl_mujoco.experiment import ExperimentConfig
+    from brl_mujoco.config import ExperimentConfig
 
     saved = json.loads(config.to_json())
     raw = json.loads(config.to_json())
     if task:
         raw["task"] = _resolve_task(task)
     if learner:
-        if learner not in _learners():
-            _fail(f"unknown learner {learner!r}; allowed: {', '.join(_learners())}")
-        raw["learner"] = dataclasses.asdict(_learners()[learner])
+        raw["learner"] = _load_learner(learner).to_dict()
     raw.update({k: v for k, v in given.items() if v is not None})
     try:
         want = json.loads(ExperimentConfig.from_json(json.dumps(apply_settings(raw, settings))).to_json())
@@ -272,10 +263,13 @@ def list_command(
         )
         if t.stochastic:
             entry["variants"].append(t.env_id)
+    from brl_mujoco.config import shipped_learners
+
     learners = {
-        name: {"regressor": lc.regressor, "update_rule": lc.update_rule, "action_encoding": lc.action_encoding}
-        for name, lc in _learners().items()
-    }
+        name: {"description": lc.description, "regressor": lc.regressor.type, "update_rule": lc.update_rule.type,
+               "model": lc.model.type if lc.model else None, "acceptance_gate": lc.acceptance is not None}
+        for name, lc in shipped_learners().items()
+    }  # fmt: skip
     if as_json:
         typer.echo(json.dumps({"tasks": list(tasks.values()), "learners": learners}, indent=2))
         return
@@ -284,13 +278,10 @@ def list_command(
     for e in tasks.values():
         variants = f"  [variant: {', '.join(e['variants'])}]" if e["variants"] else ""
         typer.echo(f"  {e['id']:<{width}}  {e['summary']}{variants}")
-    typer.echo("\nLearners (--learner):")
+    typer.echo("\nLearners (--learner; files in learners/, or give a .toml file's path):")
     width = max(map(len, learners))
     for name, lc in learners.items():
-        typer.echo(
-            f"  {name:<{width}}  {lc['regressor']} regressor, {lc['update_rule']} update, "
-            f"actions as {lc['action_encoding']}"
-        )
+        typer.echo(f"  {name:<{width}}  {lc['description']}")
 
 
 @app.command()
@@ -306,7 +297,10 @@ def train(
     learner: Annotated[
         str | None,
         typer.Option(
-            "--learner", "-l", help=f"Learner: {_learner_names()}. (default: {DEFAULT_LEARNER})", show_default=False
+            "--learner",
+            "-l",
+            help=f"A learner of `brl list`, or a learner file (.toml). (default: {DEFAULT_LEARNER})",
+            show_default=False,
         ),
     ] = None,
     episodes: Annotated[
@@ -364,7 +358,7 @@ def train(
             metavar="KEY=VALUE",
             show_default=False,
             help="Override a config value (repeatable; JSON values), e.g. "
-            "learner.regressor_params.n_epochs=20, learner.epsilon=0.1, "
+            "learner.regressor.n_epochs=20, learner.exploration.epsilon=0.2, "
             "stop_when_solved=true.",
         ),
     ] = None,
@@ -468,9 +462,6 @@ def _train_loop(run: Any, exp: Any, record_every: int, quiet: bool) -> dict[str,
         if not result["matches"]:
             _echo_err(f"warning: the replay of episode {k} differs from the saved episode ({path})", quiet)
 
-    def finished() -> bool:
-        return exp.episode >= config.episodes or (config.stop_when_solved and exp.solved_at is not None)
-
     try:
         with interrupts.installed():
             if record_every:  # recordings a kill may have cut short, for episodes already done
@@ -486,17 +477,21 @@ def _train_loop(run: Any, exp: Any, record_every: int, quiet: bool) -> dict[str,
                 disable=quiet,
                 dynamic_ncols=True,
             ) as bar:
-                while not finished():
+                fqi_bar: list[Any] = []  # the running episode's fitted-Q bar
+
+                def before_episode(exp: Any) -> Any:
                     fits = getattr(exp.fqi, "fits_per_update", lambda n_episodes: 1)(exp.batch.n_episodes + 1)
-                    iterations = config.learner.iterations_per_episode * fits
-                    with tqdm(total=iterations, desc="  fitted-Q", unit="iter", leave=False, disable=quiet,
-                              dynamic_ncols=True) as fqi_bar:  # fmt: skip
+                    fqi_bar[:] = [tqdm(total=config.learner.iterations_per_episode * fits, desc="  fitted-Q",
+                                       unit="iter", leave=False, disable=quiet, dynamic_ncols=True)]  # fmt: skip
 
-                        def iteration_done(i: int, loss: float, bar=fqi_bar) -> None:
-                            bar.update(1)
-                            bar.set_postfix(loss=f"{loss:.3g}")
+                    def iteration_done(i: int, loss: float) -> None:
+                        fqi_bar[0].update(1)
+                        fqi_bar[0].set_postfix(loss=f"{loss:.3g}")
 
-                        m = exp.run_episode(snapshot=snapshot_regressors, on_iteration=iteration_done)
+                    return iteration_done
+
+                def episode_done(m: Any) -> None:
+                    fqi_bar.pop().close()
                     with interrupts.deferred():
                         run.save_episode(exp, options)
                         if record_every and m.episode % record_every == 0:
@@ -504,6 +499,12 @@ def _train_loop(run: Any, exp: Any, record_every: int, quiet: bool) -> dict[str,
                     bar.update(1)
                     best = exp.best.mean_test_cost if exp.best else float("nan")
                     bar.set_postfix(cost=f"{m.episode_cost:.3g}", test=f"{m.mean_test_cost:.4g}", best=f"{best:.4g}")
+
+                try:
+                    exp.run(episode_done, snapshot=snapshot_regressors, before_episode=before_episode)
+                finally:
+                    for b in fqi_bar:  # interrupted inside an episode
+                        b.close()
             with interrupts.deferred():
                 if exp.best is not None:
                     q = best_q_function(exp)
@@ -594,7 +595,7 @@ def evaluate(
         _fail(f"--starts {starts}: {config.task} has {len(all_starts)} evaluation start states")
     chosen = all_starts if starts is None else all_starts[:starts]
     evaluator = Evaluator(config.task, start_states=chosen, seed=config.seed,
-                          action_repeat=config.learner.action_repeat)  # fmt: skip
+                          action_repeat=config.action_repeat)  # fmt: skip
     try:
         result = evaluator(GreedyPolicy(exp.fqi))
     finally:
@@ -768,19 +769,17 @@ def reproduce(
             "--progress/--no-progress", show_default=False, help="Progress bar. (default: when stderr is a terminal)"
         ),
     ] = None,
-    readme: Annotated[
+    results: Annotated[
         Path | None,
         typer.Option(
-            "--readme",
+            "--results",
             dir_okay=False,
-            exists=True,
             show_default=False,
-            help="Also write the command, commit and table into this README, between its "
-            "'<!-- brl reproduce: begin/end -->' markers.",
+            help="The results file to write. (default: benchmarks/results/reproduce-SWEEP.json; then `brl docs`)",
         ),
     ] = None,
 ) -> None:
-    """Reproduce the results table (brl_mujoco.sweep.reproduce): the benchmark sweep, table, plots, results.md."""
+    """Run the results sweep (brl_mujoco.sweep.reproduce): its table, plots, results.md and results file."""
     from tqdm import tqdm
 
     from brl_mujoco import sweep
@@ -794,13 +793,32 @@ def reproduce(
 
         try:
             report = sweep.reproduce(quick, out, ray_address=ray_address, workers=workers, sweep_file=sweep_file,
-                                     plots=plots, progress=on_progress, readme=readme)  # fmt: skip
-        except ValueError as e:  # a bad sweep file (SweepFileError) or README
+                                     plots=plots, progress=on_progress, results=results)  # fmt: skip
+        except ValueError as e:  # a bad sweep file (SweepFileError)
             _fail(str(e))
-    fields = ("out", "ran", "skipped", "failed", "table_csv", "table_md", "results_md", "wall_seconds")
+    fields = ("out", "ran", "skipped", "failed", "table_csv", "table_md", "results_md", "results_file", "wall_seconds")
     summary = {k: getattr(report, k) for k in fields}
     typer.echo(json.dumps(summary, indent=2, default=str))
     if summary.get("failed"):
+        raise typer.Exit(1)
+
+
+@app.command()
+def docs(
+    check: Annotated[
+        bool, typer.Option("--check", help="Write nothing; exit 1 if a generated block is out of date.")
+    ] = False,
+) -> None:
+    """Regenerate the README's tables and docs/results.md from tasks/, learners/ and benchmarks/results/."""
+    from brl_mujoco.report import generate
+
+    try:
+        changed = generate(check=check)
+    except ValueError as e:  # a README without its markers, a malformed results file
+        _fail(str(e))
+    for path in changed:
+        typer.echo(f"{'out of date' if check else 'updated'}: {path}")
+    if check and changed:
         raise typer.Exit(1)
 
 

@@ -12,7 +12,7 @@ nothing is pickled but strings and numbers.
 A spec is a `GridSpec`, or the same fields as a dict or a TOML file::
 
     task = "brl/MountainCar-v0"
-    learner = "gp"                  # the LEARNERS entry whose other settings every point keeps
+    learner = "gp"                  # the GP learner (learners/) whose other settings every point keeps
     length_scales = [0.05, 0.1, 0.2]
     signals = [1.0]
     noises = [0.01, 0.03, 0.1]
@@ -56,12 +56,13 @@ class GridSpec:
     Attributes:
         task: The task id, e.g. ``"brl/MountainCar-v0"``.
         length_scales: Length-scale axis; each value one number for all inputs or a tuple of one
-            per input, in the base learner's ``length_scale_units`` (``"range"``: fractions of each
-            input's range; ``"input"``: the inputs' own units).
+            per input, in the base learner's ``length_scale_units`` (``"task"``: multiples of the
+            task's length scales; ``"range"``: fractions of each input's range; ``"input"``: the
+            inputs' own units).
         signals: Signal standard deviations (the kernel's ``ConstantKernel`` is its square).
         noises: Noise standard deviations (the kernel's ``WhiteKernel`` is its square). With the
             base learner's ``normalize_y=True`` both are relative to the std of the targets.
-        learner: Name of the `LEARNERS` entry (a GP learner) whose other settings every point keeps.
+        learner: A GP learner (a name of `brl list` or a learner file) whose other settings every point keeps.
         episodes: Growing-batch episodes per run.
         seeds: Seeds; every point runs once per seed.
         nu: Matern smoothness (2.5: CLS2's Matern-5/2).
@@ -81,7 +82,7 @@ class GridSpec:
     stop_when_solved: bool = False
 
     def __post_init__(self) -> None:
-        from brl_mujoco.experiment import LEARNERS
+        from brl_mujoco.config import LearnerFileError, load_learner
 
         def tupled(value: Any) -> Any:
             return tuple(tupled(v) for v in value) if isinstance(value, list | tuple) else value
@@ -98,9 +99,13 @@ class GridSpec:
                     raise ValueError(f"grid axis {name!r}: values must be positive finite numbers, got {value!r}")
         if not self.seeds or not all(is_integer(s, 0) for s in self.seeds):
             raise ValueError(f"seeds must be a non-empty list of non-negative integers, got {self.seeds!r}")
-        if self.learner not in LEARNERS or LEARNERS[self.learner].regressor not in ("gp", "local_gp"):
-            gp_names = sorted(k for k, v in LEARNERS.items() if v.regressor in ("gp", "local_gp"))
-            raise ValueError(f"learner must name a GP learner of LEARNERS, one of {gp_names}; got {self.learner!r}")
+        try:
+            regressor = load_learner(self.learner).regressor.type
+        except LearnerFileError as e:
+            raise ValueError(f"learner: {e}") from None
+        if regressor not in ("gp", "local_gp"):
+            raise ValueError(f"learner must be a GP learner (regressor 'gp' or 'local_gp'), got {self.learner!r} "
+                             f"({regressor!r})")  # fmt: skip
         for name in ("episodes", "eval_every"):
             check_integer(getattr(self, name), name)
         if not _positive(self.nu):
@@ -134,14 +139,14 @@ class GridSpec:
 
     def config(self, length_scale: float | tuple[float, ...], signal: float, noise: float, seed: int) -> Any:
         """The `ExperimentConfig` of one grid point and seed: the base learner with that fixed kernel."""
-        from brl_mujoco.experiment import LEARNERS, ExperimentConfig
+        from brl_mujoco.config import ExperimentConfig, load_learner
         from brl_mujoco.learn.gp import matern_kernel_spec
 
-        base = LEARNERS[self.learner]
+        base = load_learner(self.learner)
         ell = list(length_scale) if isinstance(length_scale, tuple) else length_scale
-        params = {**base.regressor_params, "kernel": matern_kernel_spec(ell, signal, noise, self.nu),
+        params = {**base.regressor.params, "kernel": matern_kernel_spec(ell, signal, noise, self.nu),
                   "hyperparameters": "fixed"}  # fmt: skip
-        learner = dataclasses.replace(base, regressor_params=params)
+        learner = dataclasses.replace(base, regressor=dataclasses.replace(base.regressor, params=params))
         return ExperimentConfig(self.task, learner, episodes=self.episodes, seed=seed, eval_every=self.eval_every,
                                 stop_when_solved=self.stop_when_solved)  # fmt: skip
 
@@ -188,7 +193,8 @@ def run_point(config_json: str) -> str:
     """
     from threadpoolctl import threadpool_limits
 
-    from brl_mujoco.experiment import Experiment, ExperimentConfig
+    from brl_mujoco.config import ExperimentConfig
+    from brl_mujoco.experiment import Experiment
 
     # One BLAS thread per process: the pool already fills the cores, and GP solves are small.
     with threadpool_limits(limits=1, user_api="blas"):

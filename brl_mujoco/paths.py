@@ -1,4 +1,4 @@
-"""Where the shipped data lives: MJCF models (`assets/`) and task specs (`tasks/`).
+"""Where the shipped data lives: MJCF models (`assets/`), task specs (`tasks/`) and learners (`learners/`).
 
 In a checkout (or an editable install) they are the top-level folders of the repository; in
 an installed wheel they are force-included under `brl_mujoco/_data/`. This module is the one
@@ -33,6 +33,11 @@ def assets_dir() -> Path:
 def tasks_dir() -> Path:
     """The folder holding the task specs (`*.toml`) and their data files."""
     return _data_root() / "tasks"
+
+
+def learners_dir() -> Path:
+    """The folder holding the learner files (`*.toml`, `brl_mujoco.config`)."""
+    return _data_root() / "learners"
 
 
 def asset_path(name: str) -> Path:

@@ -14,9 +14,9 @@ from typing import Any
 
 import numpy as np
 
+from brl_mujoco.config import ExperimentConfig
 from brl_mujoco.data import Batch
 from brl_mujoco.data.atomic import atomic_path
-from brl_mujoco.experiment import ExperimentConfig
 from brl_mujoco.rundir import RunDir, RunDirError
 
 __all__ = ["episode_recording_path", "record_policy", "record_training_episode"]
@@ -92,7 +92,7 @@ def record_policy(config: ExperimentConfig, fqi: Any, path: str | os.PathLike[st
     if not 0 <= start < len(starts):
         raise RunDirError(f"no evaluation start {start}: {config.task} has starts 0..{len(starts) - 1}")
     env = gym.make(config.task, horizon=spec.evaluation.horizon)
-    period, held = config.learner.action_repeat, {"step": 0, "action": 0}
+    period, held = config.action_repeat, {"step": 0, "action": 0}
 
     def greedy(obs: np.ndarray) -> int:  # chooses every `period` steps, as in evaluation
         if held["step"] % period == 0:

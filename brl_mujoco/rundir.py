@@ -47,9 +47,10 @@ from typing import Any
 
 import numpy as np
 
+from brl_mujoco.config import ExperimentConfig
 from brl_mujoco.data import Batch, BatchFileError, load_batch, save_batch
 from brl_mujoco.data.atomic import TMP_PREFIX, atomic_path, atomic_write_bytes, atomic_write_text
-from brl_mujoco.experiment import EpisodeMetrics, Experiment, ExperimentConfig
+from brl_mujoco.experiment import EpisodeMetrics, Experiment
 from brl_mujoco.learn.fqi import FittedQIteration
 from brl_mujoco.metrics_file import METRIC_COLUMNS, format_metrics_csv
 

@@ -18,7 +18,7 @@ directory of its own::
 Workers receive and return plain JSON-able values (the config as JSON text, metrics as dicts);
 the driver writes every file atomically as results arrive, so a remote Ray cluster needs no
 shared filesystem (only brl_mujoco installed on its nodes). A run is a pure function of its
-config (see `brl_mujoco.experiment`), and every worker runs single-threaded, so the local pool
+config (see `brl_mujoco.build`), and every worker runs single-threaded, so the local pool
 and Ray give the same metrics for the same cells.
 
 Resume: a cell is finished when its ``result.json`` says "ok" and records the hash of the
@@ -35,23 +35,22 @@ The sweep file::
     eval_every = 1                              # optional, as episodes
     stop_when_solved = false                    # optional
 
-    [learners.nfq]                              # a name of brl_mujoco.experiment.LEARNERS ...
-    iterations_per_episode = 5                  # ... with LearnerConfig fields overridden
-    regressor_params = {n_epochs = 100}         # merged into the preset's regressor_params
-    grid = {epsilon = [0.1, 0.3], "regressor_params.n_epochs" = [50, 100]}  # cartesian product
+    [learners.nfq]                              # a learner of `brl list` (learners/*.toml) ...
+    iterations_per_episode = 5                  # ... with its keys overridden, as a child file would
+    regressor = {n_epochs = 100}                # merged into the learner's [regressor] table
+    grid = {"exploration.epsilon" = [0.1, 0.3], "regressor.n_epochs" = [50, 100]}  # cartesian product
 
     [learners.trees-small]
-    base = "trees"                              # a custom label over a preset, or per task:
-    [learners.nfq-qbatch]                       # {default = name, <Task> = name}, like episodes
-    base = {default = "nfq-qbatch", CartPoleBalance = "nfq-qbatch-cartpole"}
+    base = "trees"                              # a custom label over a learner (or a .toml file's path)
     [learners.model-based]
-    if_available = true                         # skipped (and noted) where LEARNERS lacks it
+    if_available = true                         # skipped (and noted) where no such learner exists
 
 Ray is imported only here, and only when asked for.
 """
 
 from __future__ import annotations
 
+import copy
 import csv
 import dataclasses
 import hashlib
@@ -62,7 +61,6 @@ import math
 import os
 import re
 import shlex
-import subprocess
 import sys
 import time
 import tomllib
@@ -74,11 +72,19 @@ from typing import Any
 
 import numpy as np
 
+from brl_mujoco.config import (
+    ExperimentConfig,
+    LearnerConfig,
+    LearnerFileError,
+    learner_names,
+    load_learner,
+    merge_tables,
+)
 from brl_mujoco.data.atomic import atomic_path, atomic_write_text
 from brl_mujoco.envs.registry import get_spec
-from brl_mujoco.experiment import LEARNERS, ExperimentConfig, LearnerConfig
 from brl_mujoco.metrics_file import format_metrics_csv, read_metrics_csv
 from brl_mujoco.parallel import run_in_processes
+from brl_mujoco.results import git_commit, results_dir, write_result
 from brl_mujoco.summary import finite_or_none, quartiles
 from brl_mujoco.validation import check_integer, is_integer
 
@@ -94,8 +100,6 @@ SUMMARY_METRICS: dict[str, str] = {
     "best_mean_test_cost": "best mean test cost",
     "best_success_rate": "success rate",
 }
-_LEARNER_FIELDS = {f.name for f in dataclasses.fields(LearnerConfig)}
-_DICT_FIELDS = ("regressor_params", "update_params")
 _TOP_KEYS = {"description", "tasks", "variants", "seeds", "episodes", "eval_every", "stop_when_solved", "learners"}
 _LEARNER_KEYS = {"base", "if_available", "grid"}
 _SAFE = re.compile(r"[^A-Za-z0-9._=+-]+")
@@ -134,7 +138,7 @@ class Cell:
 
 @dataclass(frozen=True)
 class Sweep:
-    """A parsed sweep file: the cells, and the learners left out because LEARNERS lacks them."""
+    """A parsed sweep file: the cells, and the learners left out because no such learner exists."""
 
     cells: tuple[Cell, ...]
     source: str  # the TOML text
@@ -186,69 +190,53 @@ def _per_task(name: str, key: str, table: dict[str, Any], tasks: Sequence[str], 
     return {task: table.get(task, table.get("default")) for task in tasks}
 
 
-def _bases(name: str, label: str, table: Any, tasks: Sequence[str]) -> dict[str, str]:
-    """Task -> the LEARNERS preset of one ``[learners.<label>]`` table (``base``: a name, or a table
-    ``{default = name, <Task> = name}``; default: the label itself)."""
+def _learner_points(name: str, label: str, table: Any) -> list[tuple[str, LearnerConfig]] | None:
+    """The (label, config) grid points of one ``[learners.<label>]`` table; None if its learner is unavailable.
+
+    ``base`` (default: the label) names a learner of `brl list` or a learner file; the table's
+    other keys override it as a child learner file would (`brl_mujoco.config.merge_tables`), and
+    ``grid`` maps dotted keys (``"exploration.epsilon"``, ``"regressor.n_epochs"``) to lists.
+    """
     key = f"learners.{label}"
     if not isinstance(table, dict):
         raise _err(name, key, f"expected a table, got {table!r}")
     base = table.get("base", label)
-    if isinstance(base, str):
-        return dict.fromkeys(tasks, base)
-    if not isinstance(base, dict) or not all(isinstance(v, str) for v in base.values()):
-        raise _err(name, f"{key}.base", f"expected a learner name or a table of them, got {base!r}")
-    return _per_task(name, f"{key}.base", base, tasks, lambda _, v: v, "learner", "NAME")
-
-
-def _learner_points(name: str, label: str, table: dict[str, Any], base: str) -> list[tuple[str, LearnerConfig]] | None:
-    """The (label, config) grid points of one ``[learners.<label>]`` table over preset `base`; None if unavailable."""
-    key = f"learners.{label}"
-    unknown = sorted(set(table) - _LEARNER_KEYS - _LEARNER_FIELDS)
-    if unknown:
-        raise _err(name, f"{key}.{unknown[0]}", f"unknown key; allowed: {sorted(_LEARNER_KEYS | _LEARNER_FIELDS)}")
+    if not isinstance(base, str) or not base:
+        raise _err(name, f"{key}.base", f"expected a learner name or a learner file's path, got {base!r}")
     available = table.get("if_available", False)
     if not isinstance(available, bool):
         raise _err(name, f"{key}.if_available", f"expected true or false, got {available!r}")
-    if base not in LEARNERS:
-        if available:
+    try:
+        preset = load_learner(base)
+    except LearnerFileError as e:
+        if available and e.key in ("learner", "file"):
             return None
-        raise _err(name, f"{key}.base" if "base" in table else key,
-                   f"unknown learner {base!r}; allowed: {sorted(LEARNERS)} (or set base = one of them)")  # fmt: skip
-    preset = LEARNERS[base]
-    fields = {k: v for k, v in table.items() if k in _LEARNER_FIELDS}
-    for k in _DICT_FIELDS:
-        if k in fields:
-            if not isinstance(fields[k], dict):
-                raise _err(name, f"{key}.{k}", f"expected a table, got {fields[k]!r}")
-            fields[k] = {**getattr(preset, k), **fields[k]}
+        raise _err(name, f"{key}.base" if "base" in table else key, str(e)) from None
+    merged = merge_tables(preset.to_dict(), {k: v for k, v in table.items() if k not in _LEARNER_KEYS})
+    merged["name"] = label
     grid = table.get("grid", {})
     if not isinstance(grid, dict):
         raise _err(name, f"{key}.grid", f"expected a table of lists, got {grid!r}")
-    axes: list[tuple[str, list[Any]]] = []
     for gk, values in grid.items():
-        head, _, sub = gk.partition(".")
-        ok = (head in _LEARNER_FIELDS and not sub and head not in _DICT_FIELDS) or (head in _DICT_FIELDS and sub)
-        if not ok:
-            raise _err(name, f"{key}.grid.{gk}", "expected a LearnerConfig field or regressor_params.<name> / "
-                       f"update_params.<name>; fields: {sorted(_LEARNER_FIELDS - set(_DICT_FIELDS))}")  # fmt: skip
         if not isinstance(values, list) or not values:
             raise _err(name, f"{key}.grid.{gk}", f"expected a non-empty list of values, got {values!r}")
-        axes.append((gk, values))
     points = []
-    for combo in itertools.product(*(values for _, values in axes)):
-        f = {k: (dict(v) if isinstance(v, dict) else v) for k, v in fields.items()}
+    for combo in itertools.product(*grid.values()):
+        learner = copy.deepcopy(merged)
         parts = []
-        for (gk, _), value in zip(axes, combo):
-            head, _, sub = gk.partition(".")
-            if sub:
-                f[head] = {**f.get(head, getattr(preset, head)), sub: value}
-            else:
-                f[head] = value
-            parts.append(f"{sub or head}={json.dumps(value, separators=(',', ':'))}")
+        for gk, value in zip(grid, combo):
+            *heads, last = gk.split(".")
+            target = learner
+            for head in heads:
+                target = target.setdefault(head, {})
+                if not isinstance(target, dict):
+                    raise _err(name, f"{key}.grid.{gk}", f"{head!r} is not a table of the learner")
+            target[last] = value
+            parts.append(f"{last}={json.dumps(value, separators=(',', ':'))}")
         try:
-            config = dataclasses.replace(preset, **f)
-        except TypeError as e:
-            raise _err(name, key, str(e)) from None
+            config = LearnerConfig.from_dict(learner, source=f"{name} [{key}]")
+        except LearnerFileError as e:
+            raise SweepFileError(str(e)) from None
         points.append((f"{label}[{','.join(parts)}]" if parts else label, config))
     return points
 
@@ -301,18 +289,16 @@ def parse_sweep(text: str, name: str = "<string>", overrides: Mapping[str, Any] 
     if not isinstance(learners, dict) or not learners:
         raise _err(name, "learners", "expected a non-empty table of [learners.<name>] tables")
 
-    points: dict[str, list[tuple[str, LearnerConfig]]] = {task: [] for task in tasks}  # per task
+    points: list[tuple[str, LearnerConfig]] = []
     unavailable = []
     for label, table in learners.items():
-        bases = _bases(name, label, table, tasks)
-        per_base = {base: _learner_points(name, label, table, base) for base in sorted(set(bases.values()))}
-        if any(p is None for p in per_base.values()):
+        found = _learner_points(name, label, table)
+        if found is None:
             unavailable.append(label)
-            continue
-        for task in tasks:
-            points[task].extend(per_base[bases[task]])
-    if not any(points.values()):
-        raise _err(name, "learners", f"none available (unavailable: {unavailable}); known: {sorted(LEARNERS)}")
+        else:
+            points.extend(found)
+    if not points:
+        raise _err(name, "learners", f"none available (unavailable: {unavailable}); known: {learner_names()}")
     cells = []
     for task in tasks:
         try:
@@ -323,7 +309,7 @@ def parse_sweep(text: str, name: str = "<string>", overrides: Mapping[str, Any] 
             stochastic = variant == "stochastic"
             if stochastic and spec.noise is None:
                 raise _err(name, "variants", f"task {task!r} has no stochastic variant")
-            for label, learner in points[task]:
+            for label, learner in points:
                 for seed in seeds:
                     config = ExperimentConfig(spec.env_id(stochastic), learner, episodes[task], seed, eval_every, stop)
                     # Normalise through JSON (TOML lists vs the presets' tuples), as workers see it.
@@ -496,7 +482,7 @@ class SweepReport:
         out: the sweep folder. ran, skipped, failed: cell counts (failed is among ran).
         table_csv, table_md: the aggregated table. plots: the learning-curve figures.
         results: every cell's ``result.json`` content. wall_seconds: the sweep's wall time.
-        results_md: ``results.md`` of `reproduce` (None for a plain sweep).
+        results_md, results_file: ``results.md`` and the results file of `reproduce` (None for a plain sweep).
     """
 
     out: Path
@@ -509,6 +495,7 @@ class SweepReport:
     results: list[dict[str, Any]] = field(default_factory=list)
     wall_seconds: float = 0.0
     results_md: Path | None = None
+    results_file: Path | None = None
 
 
 def run_sweep(sweep: Sweep | str | os.PathLike[str], out: str | os.PathLike[str], *, ray_address: str | None = None,
@@ -649,6 +636,24 @@ def aggregate(out: str | os.PathLike[str], sweep: Sweep, *, plots: bool = True) 
     return csv_path, md_path, pngs
 
 
+def _table_rows(path: Path) -> list[dict[str, Any]]:
+    """table.csv's rows as dicts, numbers as numbers (infinities as None: strict JSON)."""
+    with open(path, newline="", encoding="utf-8") as f:
+        rows = list(csv.DictReader(f))
+    out = []
+    for row in rows:
+        parsed: dict[str, Any] = {}
+        for key, value in row.items():
+            try:
+                number = float(value)
+            except ValueError:
+                parsed[key] = value
+                continue
+            parsed[key] = int(number) if number.is_integer() and "." not in value else finite_or_none(number)
+        out.append(parsed)
+    return out
+
+
 def _band(runs: list[list[dict[str, float]]], key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """x grid, and median, q25, q75 of mean test cost over runs (last evaluation at or before x)."""
     evals = [[(r[key], r["mean_test_cost"]) for r in run if not math.isnan(r["mean_test_cost"])] for run in runs]
@@ -698,31 +703,16 @@ def _plot_curves(path: Path, title: str, by_learner: Mapping[str, list[list[dict
 
 
 # -- the benchmark ------------------------------------------------------------------------------
-def _git_commit() -> tuple[str, bool]:
-    """The checkout's HEAD and whether its tree has changes; ``("unknown", False)`` outside one."""
-    root = Path(__file__).resolve().parent.parent
-    try:
-        head = subprocess.run(["git", "rev-parse", "HEAD"], cwd=root, capture_output=True, text=True, timeout=10,
-                              check=False)  # fmt: skip
-        if head.returncode != 0:
-            return "unknown", False
-        status = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=root,
-                                capture_output=True, text=True, timeout=10, check=False)  # fmt: skip
-        return head.stdout.strip(), bool(status.stdout.strip())
-    except (OSError, subprocess.SubprocessError):
-        return "unknown", False
-
-
 def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None = None, workers: int | None = None,
               *, sweep_file: str | os.PathLike[str] | None = None, overrides: Mapping[str, Any] | None = None,
               command: str | None = None, plots: bool = True,
               progress: Callable[[int, int, dict[str, Any]], None] | None = None,
-              readme: str | os.PathLike[str] | None = None) -> SweepReport:  # fmt: skip
-    """Regenerate the project's results table: the benchmark sweep, its table, plots and ``results.md``.
+              results: str | os.PathLike[str] | None = None) -> SweepReport:  # fmt: skip
+    """Regenerate the project's results table: the benchmark sweep, its table, plots, ``results.md`` and results file.
 
     The full sweep (``benchmarks/sweeps/full.toml``): MountainCar, PendulumSwingup,
-    CartPoleBalance and CartPoleSwingup, deterministic and stochastic, every published learner
-    present in `LEARNERS`, 10 seeds. The quick one (``quick.toml``) is a small version for a
+    CartPoleBalance and CartPoleSwingup, deterministic and stochastic, the shipped learner
+    families (`learners/`), 10 seeds. The quick one (``quick.toml``) is a small version for a
     laptop (2 cores, well under 15 minutes).
 
     Args:
@@ -735,8 +725,9 @@ def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None 
         command: the command line to record in ``results.md`` (default: the ``brl reproduce`` equivalent).
         plots: draw the learning curves.
         progress: as `run_sweep`.
-        readme: a README whose block between `README_BEGIN` and `README_END` receives the
-            command, commit and table (`update_readme`); checked before the sweep starts.
+        results: where the results file goes (`brl_mujoco.results.write_result`; default
+            ``benchmarks/results/reproduce-<sweep file's stem>.json``), from which ``brl docs``
+            generates the README's results block and ``docs/results.md``.
 
     Returns:
         The `SweepReport`; ``results_md`` is ``OUT/results.md`` (the command, the git commit,
@@ -744,16 +735,14 @@ def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None 
     """
     path = Path(sweep_file) if sweep_file is not None else sweeps_dir() / ("quick.toml" if quick else "full.toml")
     sweep = load_sweep(path, overrides)
-    if readme is not None:
-        _readme_parts(Path(readme))  # a README without the markers fails now, not after hours of runs
     out = Path(out)
     report = run_sweep(sweep, out, ray_address=ray_address, workers=workers, plots=plots, progress=progress)
-    commit, dirty = _git_commit()
+    commit, dirty = git_commit()
     if command is None:
         parts = ["brl", "reproduce"] + (["--quick"] if quick else []) + ["--out", str(out)]
         parts += ["--ray-address", ray_address] if ray_address else []
         parts += ["--workers", str(workers)] if workers else []
-        parts += ["--readme", str(readme)] if readme is not None else []
+        parts += ["--results", str(results)] if results is not None else []
         command = shlex.join(parts)
         if sweep_file is not None or overrides:
             command += f"  # sweep file {path}" + (f", overrides {json.dumps(dict(overrides))}" if overrides else "")
@@ -771,40 +760,19 @@ def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None 
         f"- wall time this invocation: {report.wall_seconds:.0f} s",
     ]  # fmt: skip
     if sweep.unavailable:
-        provenance.append(f"- not in this build's LEARNERS, skipped: {', '.join(sweep.unavailable)}")
+        provenance.append(f"- no such learner in this build, skipped: {', '.join(sweep.unavailable)}")
     if sweep.description:
         provenance += ["", sweep.description.strip()]
     lines = [f"# brl_mujoco benchmark results{' (quick)' if quick else ''}", "", *provenance,
              "", "## Results", "", table, "## Learning curves", "", plots_md, ""]  # fmt: skip
     report.results_md = out / "results.md"
     _atomic_write(report.results_md, "\n".join(lines))
-    if readme is not None:  # the provenance and table; the plots stay with the sweep
-        update_readme(readme, "\n".join([*provenance, "", table]))
+    figures = {"title": f"Results sweep ({path.stem})", "description": sweep.description.strip(),
+               "sweep": path.name, "sweep_sha256": hashlib.sha256(sweep.source.encode()).hexdigest(),
+               "cells": len(sweep.cells), "ran": report.ran, "skipped": report.skipped, "failed": report.failed,
+               "unavailable_learners": list(sweep.unavailable), "wall_seconds": report.wall_seconds,
+               "runner": "local processes" if ray_address is None else f"Ray ({ray_address})",
+               "rows": _table_rows(report.table_csv) if report.table_csv else [], "table_md": table}  # fmt: skip
+    report.results_file = write_result("reproduce", figures, command=command,
+                                  out=results if results is not None else results_dir() / f"reproduce-{path.stem}.json")
     return report
-
-
-README_BEGIN = "<!-- brl reproduce: begin -->"
-README_END = "<!-- brl reproduce: end -->"
-
-
-def update_readme(readme: str | os.PathLike[str], block: str) -> None:
-    """Replace the text between the `README_BEGIN` and `README_END` markers of `readme` with `block`.
-
-    Everything outside the markers is kept; the file is rewritten atomically.
-
-    Raises:
-        ValueError: the file lacks the markers, or has them out of order or more than once.
-    """
-    path = Path(readme)
-    head, tail = _readme_parts(path)
-    _atomic_write(path, f"{head}{README_BEGIN}\n{block.strip()}\n{README_END}{tail}")
-
-
-def _readme_parts(path: Path) -> tuple[str, str]:
-    """The text before the begin marker and after the end marker (see `update_readme`)."""
-    text = path.read_text(encoding="utf-8")
-    begin, end = text.find(README_BEGIN), text.find(README_END)
-    if text.count(README_BEGIN) != 1 or text.count(README_END) != 1 or begin > end:
-        raise ValueError(f"{path}: needs one {README_BEGIN!r} line followed by one {README_END!r} line "
-                         f"around the results block")  # fmt: skip
-    return text[:begin], text[end + len(README_END) :]

@@ -2,24 +2,30 @@
 
 from __future__ import annotations
 
-import dataclasses
-
 import gymnasium as gym
 import numpy as np
 import pytest
 from sklearn.base import BaseEstimator
 from sklearn.ensemble import ExtraTreesRegressor
 
+from brl_mujoco.build import build_learner
+from brl_mujoco.config import ExperimentConfig, shipped_learners
 from brl_mujoco.data import Batch
 from brl_mujoco.envs.registry import get_spec
 from brl_mujoco.evaluate import Evaluator
-from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig
+from brl_mujoco.experiment import Experiment
 from brl_mujoco.learn.acceptance import AcceptanceGatedFQI, rollout_cost
 from brl_mujoco.learn.fqi import FittedQIteration
 from brl_mujoco.learn.model_based import ModelBasedFQI
 from brl_mujoco.learn.planners import lookahead_q
 
 MOUNTAIN_CAR = "brl/MountainCar-v0"
+LEARNERS = shipped_learners()
+
+
+def gate_of(learner, task: str = MOUNTAIN_CAR) -> AcceptanceGatedFQI:
+    """The acceptance gate the builder puts around `learner`'s FQI on `task` (unfitted)."""
+    return build_learner(ExperimentConfig(task, learner), get_spec(task)).fqi
 
 
 class ChainModel(BaseEstimator):
@@ -92,17 +98,13 @@ class SimulatorModel(BaseEstimator):
 
 def test_rollout_cost_in_the_simulator_matches_the_evaluator() -> None:
     """The same policy scored in a model that is the task's own dynamics gets the Evaluator's test costs."""
-    from brl_mujoco.experiment import _acceptance_gated
-
     spec = get_spec(MOUNTAIN_CAR)
     starts = spec.evaluation.start_states[:40]
 
     def pump(obs):  # push along the velocity: reaches X+ from most starts, fails from some
         return (obs[:, 1] >= 0).astype(np.int64)
 
-    learner = dataclasses.replace(LEARNERS["trees"], acceptance={"n_starts": 1})
-    fqi = FittedQIteration(ExtraTreesRegressor(n_estimators=2), 2, objective="cost")
-    gate = _acceptance_gated(fqi, learner, spec, seed=0)
+    gate = gate_of(LEARNERS["trees"].replace(acceptance={"n_starts": 1}))
     ours = rollout_cost(SimulatorModel(), starts, pump, gate.outcome, horizon=gate.horizon,
                         failure_cost=gate.failure_cost, low=gate.observation_low, high=gate.observation_high)  # fmt: skip
     evaluator = Evaluator(MOUNTAIN_CAR, start_states=starts)
@@ -116,11 +118,8 @@ def test_rollout_cost_in_the_simulator_matches_the_evaluator() -> None:
 def test_validation_starts_come_from_the_chosen_distribution(source) -> None:
     """"visited": half in the start box, half at visited states; "evaluation": uniform in the box the
     evaluation starts span, fresh draws, none of them an evaluation start."""
-    from brl_mujoco.experiment import _acceptance_gated
-
     spec = get_spec(MOUNTAIN_CAR)
-    learner = dataclasses.replace(LEARNERS["trees"], acceptance={"n_starts": 400, "starts": source})
-    gate = _acceptance_gated(FittedQIteration(ExtraTreesRegressor(), 2, objective="cost"), learner, spec, seed=0)
+    gate = gate_of(LEARNERS["trees"].replace(acceptance={"n_starts": 400, "starts": source}))
     visited = np.array([[-0.5, 0.0], [-0.9, 0.9], [0.3, 2.0]])  # the last outside the evaluation box
     batch = Batch.from_episode(np.concatenate([visited, [[0.8, 2.5]]]), np.zeros(3, np.int64), np.zeros(3))
     starts = gate.starts(batch, np.random.default_rng(0))
@@ -247,18 +246,19 @@ def test_a_quorum_rejects_a_policy_that_one_members_score_carries(quorum, accept
 
 
 @pytest.mark.parametrize(
-    ("acceptance", "error", "match"),
-    [({"modle": "gp"}, ValueError, "keys from"), ({"model": "tree"}, ValueError, "unknown transition model"),
-     ({"n_starts": 0}, ValueError, "n_starts"), ({"params": 3}, TypeError, "params must be a dict"),
-     ({"params": {"max_exactt": 10}}, ValueError, "acceptance params: .*max_exactt"),
-     ({"starts": "test"}, ValueError, r"acceptance starts must be one of \['visited', 'evaluation'\], got 'test'"),
-     ({"quorum": 0.6}, ValueError, "quorum needs an ensemble model"),
-     ({"model": "ensemble", "quorum": 1.5}, ValueError, r"quorum must be a fraction of the members in \(0, 1\]")],
+    ("acceptance", "match"),
+    [({"modle": "gp"}, r"\[acceptance.modle\] unknown key; allowed: \["),
+     ({"model": "tree"}, r"\[acceptance.model\] expected one of \['gp', 'ensemble'\], got 'tree'"),
+     ({"n_starts": 0}, r"\[acceptance.n_starts\] expected an integer >= 1"),
+     ({"params": 3}, r"\[acceptance.params\] expected a table"),
+     ({"params": {"max_exactt": 10}}, "acceptance params: .*max_exactt"),
+     ({"starts": "test"}, r"\[acceptance.starts\] expected one of \['visited', 'evaluation'\], got 'test'"),
+     ({"quorum": 0.6}, r"\[acceptance.quorum\] a quorum of members needs model = 'ensemble'"),
+     ({"model": "ensemble", "quorum": 1.5}, r"\[acceptance.quorum\] expected a finite number > 0 and <= 1")],
 )  # fmt: skip
-def test_bad_acceptance_config_names_what_is_allowed(acceptance, error, match) -> None:
-    learner = dataclasses.replace(LEARNERS["trees"], acceptance=acceptance)
-    with pytest.raises(error, match=match):
-        Experiment(ExperimentConfig(task=MOUNTAIN_CAR, learner=learner))
+def test_bad_acceptance_config_names_what_is_allowed(acceptance, match) -> None:
+    with pytest.raises(ValueError, match=match):  # the schema's checks, then the model's own when built
+        Experiment(ExperimentConfig(task=MOUNTAIN_CAR, learner=LEARNERS["trees"].replace(acceptance=acceptance)))
 
 
 def chain_plan_outcome(states):
@@ -328,19 +328,27 @@ def test_an_imagining_learner_behind_the_gate_is_vetted_once_an_update_on_its_fi
     np.testing.assert_array_equal(gate.q_values(states), fqi.q_values(states))
 
 
-def test_an_acceptance_gated_experiment_gates_inside_its_model_but_not_with_a_decision_period() -> None:
-    learner = dataclasses.replace(LEARNERS["nfq-qbatch-lookahead"], acceptance={"n_starts": 10})
+def test_an_acceptance_gated_experiment_gates_inside_its_model() -> None:
+    learner = LEARNERS["nfq-qbatch-lookahead"].replace(acceptance={"n_starts": 10})
     exp = Experiment(ExperimentConfig(task=MOUNTAIN_CAR, learner=learner))
     assert isinstance(exp.fqi, ModelBasedFQI) and isinstance(exp.fqi.fqi, AcceptanceGatedFQI)
     assert exp.fqi.greedy_plans
-    learner = dataclasses.replace(LEARNERS["trees"], acceptance={"model": "gp"}, action_repeat=2)
-    with pytest.raises(ValueError, match="acceptance is not implemented with action_repeat > 1"):
-        Experiment(ExperimentConfig(task=MOUNTAIN_CAR, learner=learner))
+    exp.close()
+
+
+def test_with_a_decision_period_the_gate_scores_decisions_in_control_steps() -> None:
+    """Held 2 control steps (0.1 s on the mountain car), a model step is a decision: the evaluation's 300
+    steps are 150 decisions, and a decision outside the goal costs 2 steps of the test cost."""
+    gate = gate_of(LEARNERS["trees"].replace(acceptance={"model": "gp"}, decision_period=0.1))
+    assert gate.horizon == 150
+    cost, terminal, failed = gate.outcome(np.array([[-0.5, 0.0], [0.8, 0.0], [-1.3, 0.0]]))
+    np.testing.assert_array_equal(cost[:2], [2.0, 0.0])
+    assert terminal.tolist() == [False, True, True] and failed.tolist() == [False, False, True]
 
 
 def test_gated_experiment_explores_with_the_learner_and_evaluates_the_accepted_policy() -> None:
     # 5 trees, 10 starts from each source: the rollouts predict Q once a step (300 steps where they never arrive).
-    learner = dataclasses.replace(LEARNERS["trees"], regressor_params={"n_estimators": 5}, acceptance={"n_starts": 10})
+    learner = LEARNERS["trees"].replace(regressor={"type": "extra_trees", "n_estimators": 5}, acceptance={"n_starts": 10})
     config = ExperimentConfig(task=MOUNTAIN_CAR, learner=learner, episodes=2, seed=1)
     assert ExperimentConfig.from_json(config.to_json()) == config
     exp = Experiment(config)

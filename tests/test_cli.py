@@ -19,7 +19,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig, LearnerConfig
+from brl_mujoco.config import ExperimentConfig, LearnerConfig, RegressorConfig, UpdateRuleConfig, shipped_learners
+from brl_mujoco.experiment import Experiment
 from brl_mujoco.metrics_file import METRIC_COLUMNS, read_metrics_csv
 from brl_mujoco.rundir import RunDir, atomic_write_text, best_q_function, snapshot_regressors
 
@@ -36,7 +37,7 @@ TINY = [
     "--record-every",
     "2",
     "--set",
-    "learner.regressor_params.n_epochs=20",
+    "learner.regressor.n_epochs=20",
 ]
 ENV = {**os.environ, "MUJOCO_GL": os.environ.get("MUJOCO_GL", "egl")}
 
@@ -99,8 +100,8 @@ def test_train_writes_a_complete_run_directory(runs):
     text = (ref / "config.json").read_text()
     config = ExperimentConfig.from_json(text)
     assert config.to_json() == text.strip() and ExperimentConfig.from_json(config.to_json()) == config
-    assert config.task == TASK and config.episodes == 3 and config.learner.regressor_params["n_epochs"] == 20
-    assert config.learner.update_rule == LEARNERS["nfq"].update_rule
+    assert config.task == TASK and config.episodes == 3 and config.learner.regressor.params["n_epochs"] == 20
+    assert config.learner.update_rule == shipped_learners()["nfq"].update_rule
 
     header = (ref / "metrics.csv").read_text().splitlines()[0].split(",")
     assert (
@@ -201,7 +202,7 @@ def test_a_decision_period_carries_into_evaluate_and_the_best_policy_recording(t
 
     run = tmp_path / "held"
     done = brl("train", TASK, "--learner", "nfq", "--episodes", "2", "--seed", "0", "--set",
-               "learner.regressor_params.n_epochs=20", "--set", "learner.action_repeat=3", "--out", run)  # fmt: skip
+               "learner.regressor.n_epochs=20", "--set", "learner.decision_period=0.3", "--out", run)  # fmt: skip
     assert done.returncode == 0, done.stderr
     evaluated = brl("evaluate", run)
     assert evaluated.returncode == 0, evaluated.stderr
@@ -262,9 +263,10 @@ def test_bad_input_fails_with_exit_2_and_touches_nothing(runs, tmp_path):
         "task": (["train", "brl/NoSuchTask-v0"], ["unknown task", "brl/MountainCar-v0"]),
         "learner": (["train", TASK, "--learner", "sarsa"], ["unknown learner", "nfq-qbatch"]),
         "episodes": (["train", TASK, "--episodes", "0"], ["--episodes", "greater than or equal to 1"]),
-        "set-key": (["train", TASK, "--set", "learner.epsilonn=0.1"], ["epsilonn", "allowed", "epsilon"]),
-        "set-type": (["train", TASK, "--set", "learner.gamma=high"], ["learner.gamma", "0.95"]),
-        "set-param": (["train", TASK, "--set", "learner.regressor_params.n_epochs=-3"], ["n_epochs"]),
+        "set-key": (["train", TASK, "--set", "learner.epsilonn=0.1"], ["epsilonn", "allowed", "exploration"]),
+        "set-type": (["train", TASK, "--set", "learner.discount_horizon=high"], ["learner.discount_horizon", "1.0"]),
+        "set-param": (["train", TASK, "--set", "learner.regressor.n_epochs=-3"], ["n_epochs"]),
+        "set-section": (["train", TASK, "--set", "learner.regressor.n_epoch=3"], ["[regressor.n_epoch]", "n_epochs"]),
         "exists": (["train", *TINY, "--out", str(ref)], ["already exists", "--resume"]),
         "not-a-run": (["train", "--resume", str(not_a_run)], ["not a run directory", "config.json"]),
         "corrupt": (["train", "--resume", str(corrupt)], ["corrupt checkpoint", "state.json"]),
@@ -291,17 +293,12 @@ def test_bad_input_fails_with_exit_2_and_touches_nothing(runs, tmp_path):
     assert not (tmp_path / "runs").exists() and list(not_a_run.iterdir()) == []
 
 
-def test_reproduce_rejects_a_bad_sweep_file_or_readme(tmp_path):
+def test_reproduce_rejects_a_bad_sweep_file(tmp_path):
     bad = tmp_path / "bad.toml"
     bad.write_text("tasks = 3\n")
     done = brl("reproduce", "--sweep-file", bad, "--out", tmp_path / "out")
     assert done.returncode == 2 and done.stderr.startswith("brl reproduce: error: ") and "bad.toml" in done.stderr
-    # A README without the markers fails before any run, and is left as it was.
-    readme = tmp_path / "README.md"
-    readme.write_text("# project\n\nno markers here\n")
-    done = brl("reproduce", "--quick", "--readme", readme, "--out", tmp_path / "out")
-    assert done.returncode == 2 and "brl reproduce: begin" in done.stderr, done.stderr
-    assert readme.read_text() == "# project\n\nno markers here\n" and not (tmp_path / "out").exists()
+    assert not (tmp_path / "out").exists()
 
 
 def test_list_names_tasks_variants_and_learners():
@@ -310,15 +307,19 @@ def test_list_names_tasks_variants_and_learners():
     listing = json.loads(done.stdout)
     ids = {t["id"]: t for t in listing["tasks"]}
     assert "brl/MountainCar-v0" in ids and "brl/MountainCarStochastic-v0" in ids["brl/MountainCar-v0"]["variants"]
-    assert set(LEARNERS) == set(listing["learners"])
+    learners = listing["learners"]
+    assert set(shipped_learners()) == set(learners) and "nfq-qbatch" in learners
+    tasks = [t["id"].split("/")[1].rsplit("-v", 1)[0] for t in listing["tasks"]]
+    assert not [(n, t) for n in learners for t in tasks if t.lower() in n.replace("-", "").lower()]  # none names a task
+    descriptions = [v["description"] for v in learners.values()]
+    assert all(descriptions) and len(set(descriptions)) == len(descriptions)  # each its own line
 
 
 def test_trees_resume_by_replaying_fqi_is_exact(tmp_path):
     """Regressors without pickle-free state resume by replaying the FQI updates over the saved batch."""
     learner = LearnerConfig(
-        "extra_trees",
-        {"n_estimators": 5, "min_samples_leaf": 2},
-        "q_learning",
+        regressor=RegressorConfig("extra_trees", {"n_estimators": 5, "min_samples_leaf": 2}),
+        update_rule=UpdateRuleConfig("q_learning"),
         action_encoding="per_action",
         iterations_per_episode=2,
     )
@@ -354,7 +355,7 @@ def test_trees_resume_by_replaying_fqi_is_exact(tmp_path):
 
 def test_averaged_nfq_saves_every_averaged_fit_and_loads_the_same_q(tmp_path):
     """With averaged_fits the policy is several networks; the weights file holds them all."""
-    learner = LearnerConfig("neural", {"hidden_layer_sizes": (5,), "n_epochs": 5, "n_threads": 1},
+    learner = LearnerConfig(regressor=RegressorConfig("neural", {"hidden_layer_sizes": (5,), "n_epochs": 5, "n_threads": 1}),
                             iterations_per_episode=2, averaged_fits=3)  # fmt: skip
     config = ExperimentConfig(TASK, learner, episodes=2, seed=0, eval_every=1)
     run, exp = RunDir.create(tmp_path / "run", config), Experiment(config)
@@ -391,15 +392,16 @@ def test_settings_overrides_are_checked():
     out = apply_settings(
         raw,
         [
-            "learner.regressor_params.n_epochs=20",
-            "learner.epsilon=0.1",
+            "learner.regressor.n_epochs=20",
+            "learner.exploration.epsilon=0.2",
             "stop_when_solved=true",
-            "learner.update_params.lam=0.5",
+            "learner.update_rule.type=watkins_q_lambda",
+            "learner.update_rule.lam=0.5",
         ],
     )
     config = ExperimentConfig.from_json(json.dumps(out))
-    assert config.learner.regressor_params["n_epochs"] == 20 and config.learner.epsilon == 0.1
-    assert config.stop_when_solved is True and config.learner.update_params == {"lam": 0.5}
-    for bad in ("learner.epsilon=yes", "nope=1", "learner.regressor_params=3", "episodes=2.5", "novalue", "task=x"):
+    assert config.learner.regressor.params["n_epochs"] == 20 and config.learner.exploration.params["epsilon"] == 0.2
+    assert config.stop_when_solved is True and config.learner.update_rule == UpdateRuleConfig("watkins_q_lambda", {"lam": 0.5})
+    for bad in ("learner.epsilon=yes", "nope=1", "learner.exploration=3", "episodes=2.5", "novalue", "task=x"):
         with pytest.raises(UserError):
             apply_settings(json.loads(ExperimentConfig(TASK).to_json()), [bad])

@@ -18,8 +18,10 @@ from sklearn.exceptions import ConvergenceWarning
 from threadpoolctl import threadpool_limits
 
 from brl_mujoco.agents import GPOptimismPolicy, StateActionCounts
+from brl_mujoco.build import make_regressor
+from brl_mujoco.config import ExperimentConfig, LearnerConfig, LearnerFileError, RegressorConfig, shipped_learners
 from brl_mujoco.data import Batch
-from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig, LearnerConfig, make_regressor
+from brl_mujoco.experiment import Experiment
 from brl_mujoco.grid_search import GridResult, GridSpec, markdown_table, rank, run_grid, write_csv
 from brl_mujoco.learn.fqi import FittedQIteration
 from brl_mujoco.learn.gp import LocalGPRegressor, gp_regressor_params, set_hyperparameter_bounds
@@ -50,15 +52,15 @@ def train_then_evaluate(task: str, learner: LearnerConfig, episodes: int, seed: 
 # (learner, task, episodes): the stated budget of each seeded learning test.
 LEARNING_CASES = [
     ("gp", MC, 8),
-    ("gp-pendulum", PENDULUM, 12),
+    ("gp", PENDULUM, 12),
     ("local-gp", MC, 8),
-    ("local-gp-pendulum", PENDULUM, 12),
+    ("local-gp", PENDULUM, 12),
 ]
 
 
 @pytest.mark.parametrize(("name", "task", "episodes"), LEARNING_CASES)
 def test_gp_fqi_solves(name, task, episodes):
-    _, success = train_then_evaluate(task, LEARNERS[name], episodes)
+    _, success = train_then_evaluate(task, shipped_learners()[name], episodes)
     assert success >= 0.95
 
 
@@ -67,9 +69,9 @@ def test_gp_fqi_solves(name, task, episodes):
 
 def test_fixed_and_marginal_likelihood_modes_are_selectable():
     params = {"kernel": "C(1.0) * Matern(length_scale=0.5, nu=2.5) + WhiteKernel(0.01)"}
-    fixed = make_regressor(LearnerConfig("gp", {**params, "hyperparameters": "fixed"}), 0, 2)
+    fixed = make_regressor(RegressorConfig("gp", {**params, "hyperparameters": "fixed"}), 0, 2)
     assert fixed.optimizer is None and all(h.fixed for h in fixed.kernel.hyperparameters)
-    ml = make_regressor(LearnerConfig("gp", {**params, "hyperparameters": "marginal_likelihood"}), 0, 2)
+    ml = make_regressor(RegressorConfig("gp", {**params, "hyperparameters": "marginal_likelihood"}), 0, 2)
     assert ml.optimizer == "fmin_l_bfgs_b" and not any(h.fixed for h in ml.kernel.hyperparameters)
     # A spec that fixes its bounds still gets them freed for the marginal likelihood...
     freed = set_hyperparameter_bounds(fixed.kernel, "marginal_likelihood")
@@ -90,8 +92,9 @@ def test_range_units_scale_length_scales_per_input():
     )
     assert np.allclose(params["kernel"].length_scale, [0.2, 1.0])
     # The experiment feeds the observation box (and the action range with input encoding).
-    ranged = {**LEARNERS["gp"].regressor_params, "kernel": "Matern(0.1)", "length_scale_units": "range"}
-    learner = dataclasses.replace(LEARNERS["gp"], regressor_params=ranged, action_encoding="input")
+    gp = shipped_learners()["gp"]
+    ranged = {"kernel": "Matern(0.1)", "length_scale_units": "range"}
+    learner = gp.replace(regressor={**gp.to_dict()["regressor"], **ranged}, action_encoding="input")
     experiment = Experiment(ExperimentConfig(MC, learner, episodes=1))
     try:
         scales = experiment.fqi.regressor.kernel.length_scale
@@ -100,11 +103,21 @@ def test_range_units_scale_length_scales_per_input():
         experiment.close()
 
 
+@pytest.mark.parametrize(("task", "scales"), [(MC, [0.3, 1.0]), ("brl/CartPoleBalance-v0", [0.628, 2.0, 0.48, 2.0])])
+def test_task_units_take_the_tasks_length_scales(task, scales):
+    """"task" units: the mountain car's [learning] length scales; elsewhere a tenth of each feature's range."""
+    experiment = Experiment(ExperimentConfig(task, shipped_learners()["gp"], episodes=1))
+    try:
+        assert np.allclose(experiment.fqi.regressor.kernel.k1.k2.length_scale, scales, atol=1e-3)
+    finally:
+        experiment.close()
+
+
 # ------------------------------------------------------------------ exploration
 
 
 def test_gp_optimism_exploration_uses_counts_and_std():
-    learner = dataclasses.replace(LEARNERS["gp"], exploration="gp_optimism", exploration_params={"c": 0.5})
+    learner = shipped_learners()["gp"].replace(exploration={"type": "gp_optimism", "c": 0.5})
     experiment = Experiment(ExperimentConfig(MC, learner, episodes=3))
     try:
         assert isinstance(experiment.exploration, GPOptimismPolicy)
@@ -125,7 +138,7 @@ def test_gp_optimism_exploration_uses_counts_and_std():
 
 @pytest.mark.parametrize("name", ["boltzmann", "ucb1"])
 def test_other_explorations_run(name):
-    learner = dataclasses.replace(LEARNERS["gp"], exploration=name)
+    learner = shipped_learners()["gp"].replace(exploration={"type": name})
     experiment = Experiment(ExperimentConfig(PENDULUM, learner, episodes=2))
     try:
         experiment.run_episode(evaluate=False)
@@ -136,7 +149,7 @@ def test_other_explorations_run(name):
 
 
 def test_exploration_config_round_trips_through_json():
-    learner = dataclasses.replace(LEARNERS["gp"], exploration="gp_optimism", exploration_params={"c": 0.2})
+    learner = shipped_learners()["gp-optimism"]
     config = ExperimentConfig(MC, learner)
     assert ExperimentConfig.from_json(config.to_json()) == config
 
@@ -144,14 +157,16 @@ def test_exploration_config_round_trips_through_json():
 @pytest.mark.parametrize(
     ("changes", "match"),
     [
-        ({"exploration": "curiosity"}, "unknown exploration 'curiosity'"),
-        ({"exploration": "gp_optimism", "exploration_params": {"temperature": 1.0}}, "unknown exploration_params"),
-        ({"regressor": "extra_trees", "regressor_params": {}, "exploration": "gp_optimism"}, "needs a GP regressor"),
+        ({"exploration": {"type": "curiosity"}}, r"\[exploration.type\] expected one of \['boltzmann'"),
+        ({"exploration": {"type": "gp_optimism", "temperature": 1.0}},
+         r"\[exploration.temperature\] not a parameter of exploration 'gp_optimism'; allowed: \['bins', 'c'\]"),
+        ({"exploration": {"type": "epsilon_greedy", "epsilon": 2}}, r"\[exploration.epsilon\] expected a finite number"),
+        ({"regressor": {"type": "extra_trees"}, "exploration": {"type": "gp_optimism"}}, "needs a GP regressor"),
     ],
 )
 def test_bad_exploration_is_a_clear_error(changes, match):
-    with pytest.raises(ValueError, match=match):
-        Experiment(ExperimentConfig(MC, dataclasses.replace(LEARNERS["gp"], **changes)))
+    with pytest.raises(LearnerFileError, match=match):
+        shipped_learners()["gp"].replace(**changes)
 
 
 # ------------------------------------------------------------------ bad input
@@ -170,7 +185,7 @@ def test_bad_exploration_is_a_clear_error(changes, match):
 )
 def test_bad_gp_params_are_clear_errors(params, match):
     with pytest.raises(ValueError, match=match):
-        make_regressor(LearnerConfig("gp", params), 0, 2)
+        make_regressor(RegressorConfig("gp", params), 0, 2)
 
 
 def _tiny_batch(actions: list[int]) -> Batch:
@@ -182,7 +197,7 @@ def _tiny_batch(actions: list[int]) -> Batch:
 
 
 def test_batch_too_small_for_a_gp_is_a_clear_error():
-    regressor = make_regressor(LEARNERS["gp"], 0, 2)
+    regressor = make_regressor(shipped_learners()["gp"].regressor, 0, 2, np.array([0.3, 1.0]))
     fqi = FittedQIteration(regressor, 2, objective="cost", action_encoding="per_action")
     with pytest.raises(ValueError, match="action 1 occurs 1 times in the batch"):
         fqi.fit(_tiny_batch([0, 0, 0, 1]))
@@ -214,7 +229,7 @@ def test_grid_point_config_has_fixed_hyperparameters():
     spec = GridSpec(MC, length_scales=(0.2,), signals=(2.0,), noises=(0.1,), episodes=3, seeds=(4,))
     config = spec.config(0.2, 2.0, 0.1, seed=4)
     assert config.seed == 4 and config.episodes == 3
-    regressor = make_regressor(config.learner, 0, 2, np.array([1.0, 1.0]))
+    regressor = make_regressor(config.learner.regressor, 0, 2, np.array([1.0, 1.0]))
     assert regressor.optimizer is None
     assert regressor.kernel.get_params()["k1__k1__constant_value"] == pytest.approx(4.0)
     assert regressor.kernel.get_params()["k2__noise_level"] == pytest.approx(0.01)

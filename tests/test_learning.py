@@ -11,16 +11,21 @@ import gymnasium
 import numpy as np
 import pytest
 
+from brl_mujoco.config import ExperimentConfig, LearnerFileError, shipped_learners
 from brl_mujoco.data import collect_episodes
 from brl_mujoco.envs.registry import get_spec
-from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig, cost_to_go_bounds, failure_hint_states
+from brl_mujoco.envs.task_maths import cost_to_go_bounds, curriculum_start, failure_hint_states
+from brl_mujoco.experiment import Experiment
+
+LEARNERS = shipped_learners()
 
 DETERMINISM = """
 import json, sys, numpy as np, dataclasses
-from brl_mujoco.experiment import Experiment, ExperimentConfig, LEARNERS
-learner = dataclasses.replace(LEARNERS[sys.argv[1]], iterations_per_episode=2)
-if learner.regressor == "neural":
-    learner = dataclasses.replace(learner, regressor_params={**learner.regressor_params, "n_epochs": 30})
+from brl_mujoco.config import ExperimentConfig, load_learner
+from brl_mujoco.experiment import Experiment
+learner = dataclasses.replace(load_learner(sys.argv[1]), iterations_per_episode=2)
+if learner.regressor.type == "neural":
+    learner = learner.replace(regressor={**learner.to_dict()["regressor"], "n_epochs": 30})
 exp = Experiment(ExperimentConfig("brl/MountainCar-v0", learner, episodes=2, seed=7, eval_every=100))
 for _ in range(2):
     exp.run_episode(evaluate=False)
@@ -39,6 +44,7 @@ def test_same_seed_gives_identical_batch_and_policy_across_processes(learner):
 
 
 def test_config_round_trips_through_json():
+    assert len(LEARNERS) >= 12
     for name, learner in LEARNERS.items():
         config = ExperimentConfig("brl/PendulumSwingup-v0", learner, episodes=3, seed=2)
         assert ExperimentConfig.from_json(config.to_json()) == config, name
@@ -62,24 +68,40 @@ def test_metrics_count_interaction_and_keep_the_best():
 
 
 def test_a_decision_period_holds_actions_and_learns_one_row_per_decision():
-    learner = dataclasses.replace(LEARNERS["trees"], iterations_per_episode=1, action_repeat=3)
+    learner = dataclasses.replace(LEARNERS["trees"], iterations_per_episode=1, decision_period=0.06)
     exp = Experiment(ExperimentConfig("brl/CartPoleBalance-v0", learner, episodes=2, seed=0))
+    assert exp.config.action_repeat == 3  # 60 ms in 20 ms control steps
     metrics = exp.run()
-    decisions = exp.batch.decisions(3, learner.gamma)  # raises if an action changed inside a hold
+    decisions = exp.batch.decisions(3, exp.config.gamma)  # raises if an action changed inside a hold
     assert len(exp.batch) > 2 * len(decisions)  # the batch keeps every control step...
     assert metrics[-1].interaction_seconds == pytest.approx(len(exp.batch) * 0.02)
     fitted_rows = sum(int(r.estimators_[0].tree_.n_node_samples[0]) for r in exp.fqi.regressors_)
     assert fitted_rows == len(decisions)  # ...and the FQI fits one row per decision (one tree set per action)
-    assert exp.fqi.gamma == pytest.approx(learner.gamma**3) and exp.evaluator.action_repeat == 3
-    assert ExperimentConfig.from_json(exp.config.to_json()).learner.action_repeat == 3
+    assert exp.fqi.gamma == pytest.approx(exp.config.gamma**3) and exp.evaluator.action_repeat == 3
+    assert ExperimentConfig.from_json(exp.config.to_json()).action_repeat == 3
+
+
+@pytest.mark.parametrize(("task", "gamma", "repeat"), [("brl/MountainCar-v0", 0.95, 1), ("brl/CartPoleBalance-v0", 0.98, 3),
+                                                       ("brl/PendulumSwingup-v0", 0.9, 1)])  # fmt: skip
+def test_one_learner_file_resolves_its_seconds_with_each_tasks_control_period(task, gamma, repeat):
+    """discount_horizon 1 s and decision_period 0.06 s: gamma = 1 - dt / 1 s, decisions in whole steps."""
+    config = ExperimentConfig(task, LEARNERS["nfq-qbatch"])
+    assert config.gamma == pytest.approx(gamma) and config.action_repeat == repeat
+    assert config.decisions(0.6) == round(0.6 / (config.control_period * repeat))
 
 
 def test_hint_to_goal_states_are_goal_states_inside_the_working_set():
-    exp = Experiment(ExperimentConfig("brl/RobotDribble-v0", LEARNERS["nfq-qbatch-dribble"], episodes=1))
+    exp = Experiment(ExperimentConfig("brl/RobotDribble-v0", LEARNERS["nfq-qbatch"], episodes=1))
     try:
         hints, spec = exp.fqi.hint_states, exp.spec
-        assert len(hints) == 50
+        assert len(hints) == LEARNERS["nfq-qbatch"].hint_to_goal == 100
         assert spec.goal.contains(hints).all() and spec.working.contains(hints).all()  # not ball-lost states
+    finally:
+        exp.close()
+    # CartPoleBalance's goal does not end the episode: no hints (they would include states about to fail).
+    exp = Experiment(ExperimentConfig("brl/CartPoleBalance-v0", LEARNERS["nfq-qbatch"], episodes=1))
+    try:
+        assert exp.fqi.hint_states is None
     finally:
         exp.close()
 
@@ -111,8 +133,8 @@ def test_hint_to_failure_labels_failure_hints_with_the_failure_cost_and_the_fit_
         assert np.abs(q - spec.failure_cost).mean() < 0.15  # learned from the hints alone
     finally:
         exp.close()
-    with pytest.raises(ValueError, match="hint_to_failure"):
-        Experiment(ExperimentConfig("brl/MountainCar-v0", dataclasses.replace(learner, hint_to_failure=-1)))
+    with pytest.raises(LearnerFileError, match=r"\[hint_to_failure\] expected an integer >= 0, got -1"):
+        learner.replace(hint_to_failure=-1)
 
 
 @pytest.mark.parametrize("task", ["brl/MountainCar-v0", "brl/CartPoleBalance-v0"])
@@ -120,7 +142,7 @@ def test_cost_to_go_bounds_hold_every_observed_return_and_reach_the_learner(task
     """Every discounted return observed from a state of random episodes lies in the bounds (on the
     mountain car [0, 0.01 / 0.05 + 1]: step costs forever, then a failure), and bounded_values
     hands them to the FQI."""
-    spec, gamma = get_spec(task), 0.95
+    spec, gamma = get_spec(task), ExperimentConfig(task, LEARNERS["nfq-qbatch"]).gamma
     low, high = cost_to_go_bounds(spec, gamma)
     if task == "brl/MountainCar-v0":
         assert (low, high) == (0.0, pytest.approx(0.01 / 0.05 + 1.0))
@@ -150,30 +172,31 @@ def test_cost_to_go_bounds_hold_every_observed_return_and_reach_the_learner(task
 
 
 def test_start_curriculum_widens_the_training_starts_from_the_goal_to_the_task_start_box():
+    """RobotDribble's task file asks for a 20-episode reverse curriculum; every learner follows it."""
     from brl_mujoco.experiment import episode_seed
 
     # Random actions in every episode (random_episodes=5): no Q-function queries while collecting.
-    learner = dataclasses.replace(LEARNERS["trees"], iterations_per_episode=1, start_curriculum=4, random_episodes=5,
-                                  regressor_params={"n_estimators": 5})  # fmt: skip
-    config = ExperimentConfig("brl/RobotDribble-v0", learner, episodes=5, seed=3)
+    learner = LEARNERS["trees"].replace(iterations_per_episode=1, random_episodes=5, action_encoding="input",
+                                        regressor={"type": "extra_trees", "n_estimators": 5})  # fmt: skip
+    config = ExperimentConfig("brl/RobotDribble-v0", learner, episodes=4, seed=3)
     exp = Experiment(config)
     try:
-        for _ in range(5):
+        for _ in range(4):
             exp.run_episode(evaluate=False)
         spec, starts = exp.spec, exp.batch.obs[exp.batch.episode_bounds()[0]]
+        n = spec.start_curriculum
+        assert n == 20
         centre = np.zeros(spec.n_features)
         centre[spec.features.index("ball_x")] = 0.35  # the goal box within the working set: ball held, at target
         for k in range(4):
             x = np.random.default_rng([episode_seed(3, k), 1]).uniform(spec.start.low, spec.start.high)
-            np.testing.assert_allclose(starts[k], centre + (k + 1) / 4 * (x - centre), atol=1e-6)
+            np.testing.assert_allclose(starts[k], centre + (k + 1) / n * (x - centre), atol=1e-6)
         target = np.abs(starts[:4, [spec.features.index("target_x"), spec.features.index("target_y")]])
-        assert np.all(target.max(axis=1) <= 3.0 * np.arange(1, 5) / 4 + 1e-6)  # within (k + 1) / 4 of the 3 m box
-        env = exp.env.unwrapped
-        assert np.array_equal(starts[4], env.reset(seed=episode_seed(3, 4))[0])  # then the task's own reset
+        assert np.all(target.max(axis=1) <= 3.0 * np.arange(1, 5) / n + 1e-6)  # within (k + 1) / n of the 3 m box
     finally:
         exp.close()
-    with pytest.raises(ValueError, match="start_curriculum must be an integer >= 0"):
-        Experiment(dataclasses.replace(config, learner=dataclasses.replace(learner, start_curriculum=-1)))
+    assert curriculum_start(spec, n, np.random.default_rng(0)) is None  # then the task's own reset
+    assert curriculum_start(get_spec("brl/MountainCar-v0"), 0, np.random.default_rng(0)) is None  # no curriculum
 
 
 def first_solved(fqi, batch, evaluator, n_episodes) -> int | None:
@@ -221,13 +244,13 @@ def test_nfq_qbatch_lookahead_solves_mountain_car_from_the_random_episode_alone(
     try:
         exp.run_episode(evaluate=False)
         particles = evaluator(GreedyPolicy(exp.fqi))
-        exp.fqi.lookahead = {**learner.model["lookahead"], "particles": False}
+        exp.fqi.lookahead = {**exp.fqi.lookahead, "particles": False}
         mean = evaluator(GreedyPolicy(exp.fqi))
         fitted = evaluator(GreedyPolicy(exp.fqi.fqi))
     finally:
         exp.close()
         evaluator.close()
-    assert learner.model["lookahead"]["particles"] is True
+    assert learner.model.lookahead.particles is True
     assert particles.success_rate == 1.0, particles.summary()
     assert mean.success_rate < 1.0, mean.summary()
     assert fitted.success_rate <= 0.8, fitted.summary()

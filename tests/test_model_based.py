@@ -8,8 +8,12 @@ import warnings
 import numpy as np
 import pytest
 
+from brl_mujoco.build import make_exploration
+from brl_mujoco.config import ExperimentConfig, ExplorationConfig, LearnerConfig, shipped_learners
 from brl_mujoco.data import Batch
-from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig, make_exploration
+from brl_mujoco.experiment import Experiment
+
+LEARNERS = shipped_learners()
 from brl_mujoco.learn.acceptance import AcceptanceGatedFQI
 from brl_mujoco.learn.fqi import FittedQIteration
 from brl_mujoco.learn.model_based import ModelBasedFQI
@@ -255,7 +259,7 @@ def test_a_lookahead_learner_acts_on_plans_in_its_model() -> None:
     np.testing.assert_allclose(mb.q_values(obs), expected)
     np.testing.assert_allclose(mb.exploring_q_values(obs), explore)
     assert (explore.argmin(axis=1) != expected.argmin(axis=1)).any()  # so the policy check below tells them apart
-    exploring, _ = make_exploration(dataclasses.replace(LEARNERS["trees"], epsilon=0.0), mb, spec=None)
+    exploring, _ = make_exploration(ExplorationConfig("epsilon_greedy", {"epsilon": 0.0}), mb, spec=None)
     np.testing.assert_array_equal(exploring(obs, np.random.default_rng(0)), explore.argmin(axis=1))
     with pytest.raises(ValueError, match="lookahead optimism must be a number >= 0, got -1"):
         _wrapped_trees(lookahead={"optimism": -1})
@@ -410,13 +414,12 @@ def test_bad_imagination_names_what_is_allowed(imagination, extra, error, match)
         _wrapped_trees(imagination=imagination, **{**BOUNDED, **extra})
 
 
-@pytest.mark.parametrize("preset", ["nfq-qbatch-imagined", "nfq-qbatch-imagined-gated", "nfq-qbatch-imagined-then-real"])
-def test_the_imagined_preset_imagines_from_the_tasks_start_box_and_acts_on_its_fitted_q(preset) -> None:
-    base = LEARNERS[preset]
-    model = {**base.model, "imagination": {**base.model["imagination"], "n_episodes": 4, "horizon": 20}}
-    learner = dataclasses.replace(base, model=model, iterations_per_episode=1,
-                                  regressor_params={**base.regressor_params, "n_epochs": 20},
-                                  acceptance=base.acceptance and {**base.acceptance, "n_starts": 5})  # fmt: skip
+def test_the_imagined_learner_imagines_from_the_tasks_start_box_and_acts_on_its_fitted_q() -> None:
+    base = LEARNERS["nfq-qbatch-imagined"]
+    table = base.to_dict()
+    table["model"]["imagination"].update(n_episodes=4, horizon=1.0)  # 20 steps of the mountain car's 50 ms
+    table["regressor"]["n_epochs"], table["iterations_per_episode"], table["acceptance"]["n_starts"] = 20, 1, 5
+    learner = LearnerConfig.from_dict(table)
     exp = Experiment(ExperimentConfig("brl/MountainCar-v0", learner, episodes=1, seed=0))
     try:
         m = exp.run_episode(evaluate=False)
@@ -424,7 +427,7 @@ def test_the_imagined_preset_imagines_from_the_tasks_start_box_and_acts_on_its_f
         exp.close()
     mb, spec = exp.fqi, exp.spec
     assert isinstance(mb, ModelBasedFQI) and mb.fits_per_update(1) == 2 and not mb.greedy_plans
-    assert mb.fits_per_update(5) == (1 if preset.endswith("then-real") else 2)  # then-real: 4 imagining updates
+    assert mb.fits_per_update(4) == 2 and mb.fits_per_update(5) == 1  # it imagines at its first 4 updates only
     imagined = mb.synthetic_
     starts = imagined.obs[imagined.step == 0][:4]  # the paths come first, then the one-step branches
     assert np.all((starts[:2] >= spec.start.low) & (starts[:2] <= spec.start.high))
@@ -436,7 +439,7 @@ def test_the_imagined_preset_imagines_from_the_tasks_start_box_and_acts_on_its_f
     if base.acceptance:  # the gate's ensemble is the imagination's: the same config, seed and real batch
         gate = mb.fqi
         assert isinstance(gate, AcceptanceGatedFQI) and gate.accepted_ == [True]
-        assert gate.quorum == (0.6 if preset.endswith("then-real") else None)  # then-real: a majority of 5 members
+        assert gate.quorum == 0.6  # a majority of 5 members
         actions = exp.batch.action[:10]
         np.testing.assert_array_equal(gate.model_.predict(obs, actions)[0], mb.model_.predict(obs, actions)[0])
 
@@ -462,11 +465,12 @@ def test_wrapper_plans_on_real_transitions_only() -> None:
 
 
 def test_with_a_decision_period_the_model_learns_and_costs_whole_decisions() -> None:
-    gamma = LEARNERS["model-based"].gamma
-    model = {**LEARNERS["model-based"].model, "synthetic_ratio": 1, "horizon": 5}
-    learner = dataclasses.replace(LEARNERS["model-based"], action_repeat=3, iterations_per_episode=1, model=model,
-                                  regressor_params={"n_estimators": 5})  # fmt: skip
-    exp = Experiment(ExperimentConfig("brl/MountainCar-v0", learner, episodes=1, seed=0))
+    table = LEARNERS["model-based-gp"].to_dict()
+    table["model"].update(synthetic_ratio=1, horizon=0.75)  # 5 decisions of 0.15 s
+    table.update(decision_period=0.15, iterations_per_episode=1, regressor={"type": "extra_trees", "n_estimators": 5})
+    exp = Experiment(ExperimentConfig("brl/MountainCar-v0", LearnerConfig.from_dict(table), episodes=1, seed=0))
+    gamma = exp.config.gamma
+    assert exp.config.action_repeat == 3 and exp.fqi.horizon == 5
     try:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore")
@@ -510,11 +514,11 @@ def _episodes_to(config: ExperimentConfig, rate: float, max_episodes: int) -> tu
 
 @pytest.mark.slow
 def test_model_based_solves_mountain_car_with_fewer_real_episodes() -> None:
-    learner = LEARNERS["model-based"]
+    learner = LEARNERS["model-based-gp"]
     config = ExperimentConfig("brl/MountainCar-v0", learner, seed=0)
     solved_at, rates = _episodes_to(config, 0.95, 4)
     assert solved_at is not None, f"model-based success rates per episode: {rates}"
     # Model-free, same learner and seed: not solved within the same number of real episodes.
-    free = ExperimentConfig("brl/MountainCar-v0", dataclasses.replace(learner, model={}), seed=0)
+    free = ExperimentConfig("brl/MountainCar-v0", dataclasses.replace(learner, model=None), seed=0)
     free_at, free_rates = _episodes_to(free, 0.95, solved_at)
     assert free_at is None, f"model-free reached 95% at episode {free_at} ({free_rates}); model-based at {solved_at}"

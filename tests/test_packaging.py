@@ -1,4 +1,4 @@
-"""assets/ and tasks/ ship inside the wheel and resolve from an installed package."""
+"""assets/, tasks/ and learners/ ship inside the wheel and resolve from an installed package."""
 
 from __future__ import annotations
 
@@ -35,9 +35,11 @@ def test_wheel_installs_and_makes_an_environment(tmp_path):
     code = (
         "import brl_mujoco, gymnasium as gym; from brl_mujoco import paths;"
         "print(brl_mujoco.__file__); print(paths.assets_dir());"
-        "e = gym.make('brl/MountainCar-v0'); print(e.reset(seed=0)[0].shape)"
+        "e = gym.make('brl/MountainCar-v0'); print(e.reset(seed=0)[0].shape);"
+        "from brl_mujoco.config import load_learner; print(paths.learners_dir(), load_learner('nfq-qbatch').name)"
     )
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     out = subprocess.run([python, "-c", code], check=True, capture_output=True, text=True, cwd=tmp_path, env=env)
-    module, assets, shape = out.stdout.strip().splitlines()
+    module, assets, shape, learners = out.stdout.strip().splitlines()
     assert module.startswith(str(venv)) and "_data" in assets and shape == "(2,)", out.stdout
+    assert "_data" in learners and learners.endswith(" nfq-qbatch"), out.stdout

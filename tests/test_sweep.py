@@ -9,11 +9,11 @@ from pathlib import Path
 
 import pytest
 
-from brl_mujoco.experiment import LEARNERS, ExperimentConfig
+from brl_mujoco.config import ExperimentConfig, shipped_learners
 from brl_mujoco.metrics_file import METRIC_COLUMNS, read_metrics_csv
+from brl_mujoco.report import results_section
+from brl_mujoco.results import read_results
 from brl_mujoco.sweep import (
-    README_BEGIN,
-    README_END,
     SweepFileError,
     config_hash,
     load_sweep,
@@ -32,8 +32,8 @@ episodes = 2
 
 [learners.trees]
 iterations_per_episode = 2
-regressor_params = { n_estimators = 5 }
-grid = { "regressor_params.min_samples_leaf" = [2, -1] }
+regressor = { n_estimators = 5 }
+grid = { "regressor.min_samples_leaf" = [2, -1] }
 """
 OK_LABEL, BAD_LABEL = "trees[min_samples_leaf=2]", "trees[min_samples_leaf=-1]"
 
@@ -59,9 +59,9 @@ def test_parse_expands_the_grid_into_independent_cells():
     assert sorted({c.learner for c in sweep.cells}) == sorted([OK_LABEL, BAD_LABEL])
     cell = next(c for c in sweep.cells if c.learner == OK_LABEL and c.seed == 1)
     assert cell.config.task == "brl/CartPoleBalance-v0" and cell.config.episodes == 2 and cell.config.seed == 1
-    assert cell.config.learner.regressor_params == {"n_estimators": 5, "min_samples_leaf": 2}
+    assert cell.config.learner.regressor.params == {"n_estimators": 5, "min_samples_leaf": 2}
     assert cell.config.learner.iterations_per_episode == 2
-    assert cell.config.learner.update_rule == LEARNERS["trees"].update_rule  # the preset's other fields stay
+    assert cell.config.learner.update_rule == shipped_learners()["trees"].update_rule  # the preset's other keys stay
     assert len({c.path for c in sweep.cells}) == 4 and len({c.hash for c in sweep.cells}) == 4
 
 
@@ -72,7 +72,7 @@ def test_parse_variants_episodes_table_and_optional_learners():
     seeds = 3
     episodes = { default = 4, PendulumSwingup = 7 }
     [learners.nfq]
-    grid = { epsilon = [0.1, 0.5] }
+    grid = { "exploration.epsilon" = [0.1, 0.5] }
     [learners.later]
     base = "not-yet-a-learner"
     if_available = true
@@ -85,7 +85,7 @@ def test_parse_variants_episodes_table_and_optional_learners():
                      "brl/PendulumSwingupStochastic-v0"}  # fmt: skip
     assert {c.config.episodes for c in sweep.cells if c.task == "PendulumSwingup"} == {7}
     assert {c.config.episodes for c in sweep.cells if c.task == "CartPoleBalance"} == {4}
-    assert {c.config.learner.epsilon for c in sweep.cells} == {0.1, 0.5}
+    assert {c.config.learner.exploration.params["epsilon"] for c in sweep.cells} == {0.1, 0.5}
     # The TOML list and the preset's tuple are one run: same hash, same config after JSON.
     c = sweep.cells[0]
     assert c.hash == config_hash(ExperimentConfig.from_json(c.config.to_json()))
@@ -101,15 +101,14 @@ GOOD = {"tasks": '["PendulumSwingup"]', "seeds": "2", "episodes": "2"}
     ({"episodes": '"many"'}, "", "'episodes'", "integer >= 1"),
     ({"episodes": "{ CartPoleBalance = 3 }"}, "", "'episodes.CartPoleBalance'", "allowed: ['default'"),
     ({"colour": '"blue"'}, "", "'colour'", "allowed: ["),
-    ({}, "[learners.nosuch]", "'learners.nosuch'", "allowed: ['gp'"),
-    ({}, "[learners.trees]\ngrid = { wings = [1, 2] }", "'learners.trees.grid.wings'", "fields: ["),
+    ({}, "[learners.nosuch]", "'learners.nosuch'", "shipped: ['gp'"),
+    ({}, "[learners.trees]\ngrid = { wings = [1, 2] }", "[learners.trees]: [wings]", "allowed: ["),
     ({}, "[learners.trees]\ngrid = { epsilon = 0.1 }", "'learners.trees.grid.epsilon'", "non-empty list"),
-    ({}, "[learners.trees]\ncolour = 1", "'learners.trees.colour'", "allowed: ["),
-    ({}, "[learners.trees]\nregressor_params = 3", "'learners.trees.regressor_params'", "expected a table"),
-    ({}, '[learners.t]\nbase = { CartPoleBalance = "trees" }', "'learners.t.base.CartPoleBalance'",
-     "allowed: ['default', 'PendulumSwingup']"),
-    ({}, '[learners.t]\nbase = { PendulumSwingup = "nosuch" }', "'learners.t.base'", "allowed: ['gp'"),
-    ({}, "[learners.t]\nbase = 3", "'learners.t.base'", "a learner name or a table of them"),
+    ({}, "[learners.trees]\ncolour = 1", "[learners.trees]: [colour]", "allowed: ["),
+    ({}, "[learners.trees]\nregressor = 3", "[learners.trees]: [regressor]", "expected a table"),
+    ({}, "[learners.trees]\nregressor = { n_trees = 3 }", "[learners.trees]: [regressor.n_trees]", "n_estimators"),
+    ({}, '[learners.t]\nbase = "nosuch"', "'learners.t.base'", "shipped: ['gp'"),
+    ({}, "[learners.t]\nbase = 3", "'learners.t.base'", "a learner name or a learner file"),
 ])  # fmt: skip
 def test_parse_errors_name_the_file_the_key_and_what_is_allowed(top, learner, key, allowed):
     lines = [f"{k} = {v}" for k, v in {**GOOD, **top}.items()]
@@ -117,25 +116,23 @@ def test_parse_errors_name_the_file_the_key_and_what_is_allowed(top, learner, ke
     with pytest.raises(SweepFileError) as e:
         parse_sweep(text, "bad.toml")
     msg = str(e.value)
-    assert msg.startswith("bad.toml: key ") and key in msg and allowed in msg, msg
+    assert msg.startswith("bad.toml") and key in msg and allowed in msg, msg
 
 
-def test_parse_picks_each_tasks_base_preset():
+def test_one_learner_serves_every_task_of_a_sweep():
     text = """
     tasks = ["CartPoleBalance", "PendulumSwingup"]
     seeds = 1
     [learners.nfq-qbatch]
-    base = { default = "nfq-qbatch", CartPoleBalance = "nfq-qbatch-cartpole" }
-    regressor_params = { n_epochs = 30 }
+    regressor = { n_epochs = 30 }
     """
-    cells = {c.task: c for c in parse_sweep(text, "bases.toml").cells}
+    cells = {c.task: c for c in parse_sweep(text, "one.toml").cells}
     assert {c.learner for c in cells.values()} == {"nfq-qbatch"}  # one label, one row of the table
-    cart, pendulum = cells["CartPoleBalance"].config.learner, cells["PendulumSwingup"].config.learner
-    assert cart.action_repeat == LEARNERS["nfq-qbatch-cartpole"].action_repeat == 3 and cart.gamma == 0.98
-    assert pendulum.action_repeat == 1 and pendulum.gamma == LEARNERS["nfq-qbatch"].gamma
-    assert cart.regressor_params["n_epochs"] == pendulum.regressor_params["n_epochs"] == 30  # fields apply to every base
-    with pytest.raises(SweepFileError, match=r"'learners.nfq-qbatch.base': no learner for \['PendulumSwingup'\]"):
-        parse_sweep(text.replace('default = "nfq-qbatch", ', ""), "bases.toml")
+    cart, pendulum = cells["CartPoleBalance"].config, cells["PendulumSwingup"].config
+    assert cart.learner == pendulum.learner and cart.learner.regressor.params["n_epochs"] == 30
+    # Its seconds resolve with each task's control period (20 ms and 100 ms).
+    assert (cart.action_repeat, cart.gamma) == (3, pytest.approx(0.98))
+    assert (pendulum.action_repeat, pendulum.gamma) == (1, pytest.approx(0.9))
 
 
 def test_bad_toml_and_missing_file():
@@ -149,9 +146,8 @@ def test_bad_toml_and_missing_file():
 
 def test_shipped_sweeps_parse():
     full = load_sweep(sweeps_dir() / "full.toml")
-    present = [k for k in ("nfq", "nfq-qbatch", "nfq-watkins", "trees", "gp", "local-gp", "model-based")
-               if k in LEARNERS]  # fmt: skip
-    assert sorted({c.learner for c in full.cells}) == sorted(present)
+    families = {shipped_learners()[c.learner].regressor.type for c in full.cells}
+    assert families == {"neural", "extra_trees", "gp", "local_gp"}
     assert {c.task for c in full.cells} == {"MountainCar", "PendulumSwingup", "CartPoleBalance", "CartPoleSwingup"}
     assert {c.variant for c in full.cells} == {"deterministic", "stochastic"}
     assert {c.seed for c in full.cells} == set(range(10))
@@ -236,11 +232,9 @@ def test_table_and_plots(tiny):
 
 def test_reproduce_quick_with_a_tiny_budget(tmp_path):
     tiny = {"tasks": ["CartPoleBalance"], "variants": ["deterministic"], "seeds": [0], "episodes": 2,
-            "learners": {"trees": {"iterations_per_episode": 2, "regressor_params": {"n_estimators": 5}}}}  # fmt: skip
-    readme = tmp_path / "README.md"
-    readme.write_text(f"# title\n\nbefore\n{README_BEGIN}\nold table\n{README_END}\nafter\n")
-    out = tmp_path / "sweep"
-    report = reproduce(True, out, workers=1, overrides=tiny, readme=readme)
+            "learners": {"trees": {"iterations_per_episode": 2, "regressor": {"n_estimators": 5}}}}  # fmt: skip
+    out, results = tmp_path / "sweep", tmp_path / "results" / "reproduce-quick.json"
+    report = reproduce(True, out, workers=1, overrides=tiny, results=results)
     assert (report.ran, report.failed) == (1, 0)
     for name in ("results.md", "table.csv", "table.md", "curves/CartPoleBalance-deterministic.png"):
         assert (out / name).is_file(), name
@@ -250,11 +244,14 @@ def test_reproduce_quick_with_a_tiny_budget(tmp_path):
     assert f"git commit: `{head}`" in text
     assert "brl reproduce --quick --out" in text and "quick.toml" in text
     assert "| CartPoleBalance | deterministic | trees | 1/1 |" in text
-    # The README's block between the markers now holds the provenance and table; the rest is kept.
-    text = readme.read_text()
-    assert text.startswith(f"# title\n\nbefore\n{README_BEGIN}\n- command: `brl reproduce --quick --out")
-    assert text.endswith(f"{README_END}\nafter\n") and "old table" not in text
-    assert f"git commit: `{head}`" in text and "| CartPoleBalance | deterministic | trees | 1/1 |" in text
+    # The results file: what `brl docs` renders into the README and docs/results.md.
+    record = read_results(results.parent)["reproduce-quick"]
+    assert report.results_file == results and record["benchmark"] == "reproduce" and record["git_commit"] == head
+    assert record["command"].startswith("brl reproduce --quick --out") and record["sweep"] == "quick.toml"
+    assert "| CartPoleBalance | deterministic | trees | 1/1 |" in record["table_md"]
+    (row,) = record["rows"]
+    assert (row["task"], row["learner"], row["seeds"], row["ok"]) == ("CartPoleBalance", "trees", 1, 1)
+    assert "| CartPoleBalance | deterministic | trees | 1/1 |" in results_section({"q": record})
     again = reproduce(True, out, workers=1, overrides=tiny)  # resumed: nothing to run
     assert (again.ran, again.skipped) == (0, 1)
 

@@ -41,6 +41,10 @@ Layout of a spec (every key is documented in the shipped files under `tasks/`)::
     action_noise = 1.0            # uniform in [-a, a] added to each command
     state_noise = { position = 0.01 }  # Gaussian std added to the next state
     observation_noise = { position = 0.01 }  # Gaussian std on what is observed only
+    [learning]                    # optional: what every learner reads from this task
+    length_scales = { position = 0.3, velocity = 1.0 }  # per feature, in its units (default: a tenth
+                                  # of its observation range); kernels in "task" units scale by them
+    start_curriculum = 0          # episodes of a reverse curriculum from the goal (0: off)
 """
 
 from __future__ import annotations
@@ -143,6 +147,15 @@ class TaskSpec:
     start: Box
     evaluation: EvaluationSpec
     noise: NoiseSpec | None = field(default=None)
+    length_scales: np.ndarray | None = field(default=None)  # per feature; None: a tenth of the observation range
+    start_curriculum: int = 0  # episodes of `brl_mujoco.build`'s reverse curriculum (0: off)
+
+    @property
+    def feature_scales(self) -> np.ndarray:
+        """How far apart two states must be in each feature to differ much (`length_scales`)."""
+        if self.length_scales is not None:
+            return self.length_scales
+        return (self.observation_high - self.observation_low) / 10.0
 
     @property
     def n_features(self) -> int:
@@ -159,7 +172,7 @@ class TaskSpec:
 
 _TOP_KEYS = {
     "name", "version", "history", "domain", "summary", "control_period", "horizon", "observation",
-    "actions", "goal", "working", "costs", "start", "evaluation", "stochastic",
+    "actions", "goal", "working", "costs", "start", "evaluation", "stochastic", "learning",
 }  # fmt: skip
 
 
@@ -342,6 +355,20 @@ def load_spec(path: str | Path) -> TaskSpec:
             raise r.fail("stochastic", "noise levels must be >= 0 and not all zero")
         noise = NoiseSpec(np.full(domain.ACTION_DIM, a), stds["state_noise"], stds["observation_noise"])
 
+    learning = r.table(data, "learning", required=False)
+    r.known_keys(learning, ["length_scales", "start_curriculum"], "learning")
+    length_scales = None
+    if "length_scales" in learning:
+        scales = r.table(learning, "length_scales")
+        missing = [f for f in features if f not in scales]
+        r.known_keys(scales, features, "learning.length_scales")
+        if missing:
+            raise r.fail("learning.length_scales", f"needs every feature; missing: {missing}")
+        length_scales = np.array([r.number(scales, f, f"learning.length_scales.{f}", positive=True) for f in features])
+    start_curriculum = 0
+    if "start_curriculum" in learning:
+        start_curriculum = r.integer(learning, "start_curriculum", "learning.start_curriculum", minimum=0)
+
     version = r.integer(data, "version", "version", minimum=0)
     history = data.get("history", ["v0: first release"] if version == 0 else None)
     if not (isinstance(history, list) and len(history) == version + 1
@@ -356,7 +383,7 @@ def load_spec(path: str | Path) -> TaskSpec:
         observation_low=obs_low, observation_high=obs_high, actions=actions,
         action_labels=tuple(labels), heading=heading, goal=goal, goal_terminal=goal_terminal, working=working,
         failure_edges=failure_edges, step_cost=step_cost, goal_cost=goal_cost, failure_cost=failure_cost, start=start,
-        evaluation=evaluation, noise=noise,
+        evaluation=evaluation, noise=noise, length_scales=length_scales, start_curriculum=start_curriculum,
     )  # fmt: skip
 
 
