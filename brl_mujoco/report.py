@@ -1,0 +1,157 @@
+"""Generated documentation: the README's tables and ``docs/results.md``, from the files they describe.
+
+The tasks table comes from ``tasks/*.toml``, the learners table from ``learners/*.toml``, and
+the results from ``benchmarks/results/*.json`` (`brl_mujoco.results`). Each generated block sits
+between ``<!-- generated: NAME -->`` and ``<!-- end generated: NAME -->`` lines; `generate`
+rewrites them (``brl docs``), and ``generate(check=True)`` (``brl docs --check``, and a test)
+lists the blocks that no longer match their sources without writing anything.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+from collections.abc import Callable, Mapping
+from pathlib import Path
+from typing import Any
+
+from brl_mujoco.data.atomic import atomic_write_text
+
+__all__ = ["begin_marker", "end_marker", "generate", "learners_table", "render_blocks", "tasks_table"]
+
+_ROOT = Path(__file__).resolve().parent.parent
+
+
+def begin_marker(name: str) -> str:
+    return f"<!-- generated: {name} -->"
+
+
+def end_marker(name: str) -> str:
+    return f"<!-- end generated: {name} -->"
+
+
+def tasks_table() -> str:
+    """The shipped tasks: ids, summary, state features, actions, timing, evaluation starts."""
+    from brl_mujoco.envs.spec import shipped_specs
+
+    header = "| ids (deterministic / stochastic twin) | task | state features | actions | control period x horizon |"
+    lines = [header + " evaluation starts |", "|---|---|---|---|---|---|"]
+    for spec in shipped_specs():
+        ids = f"`{spec.env_id()}`" + (f" / `{spec.env_id(True)}`" if spec.noise is not None else "")
+        starts = len(spec.evaluation.start_states)
+        source = "a shipped file" if "=" not in spec.evaluation.source else f"seed {spec.evaluation.source.split()[0][5:]}"
+        lines.append(f"| {ids} | {spec.summary} | {', '.join(spec.features)} | {spec.n_actions} | "
+                     f"{spec.control_period:g} s x {spec.horizon} | {starts} ({source}) |")  # fmt: skip
+    return "\n".join(lines)
+
+
+def learners_table() -> str:
+    """The shipped learners: name, what they are, and their regressor, update rule, model and gate."""
+    from brl_mujoco.config import shipped_learners
+
+    lines = ["| learner | what it is | regressor | update rule | model | gate |", "|---|---|---|---|---|---|"]
+    for name, lc in shipped_learners().items():
+        model = lc.model.type if lc.model is not None else ""
+        if lc.model is not None and lc.model.imagination is not None:
+            model += " (imagination)"
+        elif lc.model is not None and lc.model.lookahead is not None:
+            model += " (lookahead)"
+        gate = lc.acceptance.model if lc.acceptance is not None else ""
+        lines.append(f"| `{name}` | {lc.description} | {lc.regressor.type} | {lc.update_rule.type} | {model} | {gate} |")
+    return "\n".join(lines)
+
+
+def _fmt(value: Any, digits: int = 2) -> str:
+    if value is None or (isinstance(value, float) and math.isnan(value)):
+        return "n/a"
+    if isinstance(value, float) and math.isinf(value):
+        return "unsolved"
+    return f"{value:.{digits}f}" if isinstance(value, float) else str(value)
+
+
+def _provenance(record: Mapping[str, Any]) -> list[str]:
+    machine = record.get("machine", {})
+    dirty = " (with uncommitted changes)" if record.get("git_dirty") else ""
+    where = f"{machine.get('cpus')} CPUs, {machine.get('platform')}, Python {machine.get('python')}"
+    return [f"- command: `{record['command']}`", f"- git commit: `{record['git_commit']}`{dirty}",
+            f"- machine: {where}; {record['date']}"]  # fmt: skip
+
+
+def _sweep_section(record: Mapping[str, Any]) -> list[str]:
+    """A `brl reproduce` result: its description and per-(task, variant, learner) table."""
+    lines = [*_provenance(record), f"- wall time: {_fmt(record.get('wall_seconds'), 0)} s", ""]
+    if record.get("description"):
+        lines += [record["description"].strip(), ""]
+    return [*lines, record["table_md"].strip()]
+
+
+#: How each kind of results file is shown; a results file of another kind is listed with its provenance.
+RENDERERS: dict[str, Callable[[Mapping[str, Any]], list[str]]] = {"reproduce": _sweep_section}
+
+
+def results_section(results: Mapping[str, Mapping[str, Any]], heading: str = "###") -> str:
+    """Every results file as a section: a rendered table where its kind has a renderer, else its provenance."""
+    if not results:
+        return "No benchmark results are committed yet: run a benchmark (`brl bench NAME`), then `brl docs`."
+    out: list[str] = []
+    for name, record in results.items():
+        render = RENDERERS.get(record.get("kind", record["benchmark"]), _provenance)
+        out += [f"{heading} {record.get('title', name)}", "", *render(record), ""]
+    return "\n".join(out).strip()
+
+
+def render_blocks(results_dir: str | os.PathLike[str] | None = None) -> dict[str, str]:
+    """Every generated block's text by name, from the shipped files and `results_dir`'s results."""
+    from brl_mujoco.results import read_results
+
+    results = read_results(results_dir)
+    sweeps = {name: r for name, r in results.items() if r["benchmark"] == "reproduce"}
+    return {"tasks": tasks_table(), "learners": learners_table(), "results": results_section(results),
+            "sweep-results": results_section(sweeps)}  # fmt: skip
+
+
+def _replace_blocks(text: str, blocks: Mapping[str, str], path: Path) -> str:
+    for name, block in blocks.items():
+        begin, end = begin_marker(name), end_marker(name)
+        if text.count(begin) != 1 or text.count(end) != 1 or text.index(begin) > text.index(end):
+            raise ValueError(f"{path}: needs one {begin!r} line and one {end!r} line after it")
+        head, rest = text.split(begin, 1)
+        _, tail = rest.split(end, 1)
+        text = f"{head}{begin}\n{block.strip()}\n{end}{tail}"
+    return text
+
+
+def _results_page(blocks: Mapping[str, str]) -> str:
+    intro = ("Generated by `brl docs` from `benchmarks/results/*.json`; each section names the command, commit "
+             "and machine that produced it.")
+    return "\n".join(["# Benchmark results", "", intro, "", begin_marker("results"), blocks["results"],
+                      end_marker("results"), ""])  # fmt: skip
+
+
+def generate(root: str | os.PathLike[str] | None = None, *, check: bool = False) -> list[Path]:
+    """Rewrite the generated blocks of ``README.md`` and ``docs/results.md`` under `root` (default: the checkout).
+
+    Args:
+        root: the repository folder holding ``README.md``, ``docs/`` and ``benchmarks/results/``.
+        check: write nothing; return the files whose generated blocks differ from their sources.
+
+    Returns:
+        The files changed (or, with `check`, that would change).
+
+    Raises:
+        ValueError: the README lacks a block's markers, or a results file is malformed.
+    """
+    root = Path(root) if root is not None else _ROOT
+    blocks = render_blocks(root / "benchmarks" / "results")
+    readme = root / "README.md"
+    in_readme = {k: v for k, v in blocks.items() if k != "results"}
+    targets = {readme: _replace_blocks(readme.read_text(encoding="utf-8"), in_readme, readme),
+               root / "docs" / "results.md": _results_page(blocks)}  # fmt: skip
+    changed = []
+    for path, text in targets.items():
+        if not path.is_file() or path.read_text(encoding="utf-8") != text:
+            changed.append(path)
+            if not check:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                atomic_write_text(path, text)
+    return changed

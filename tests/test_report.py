@@ -1,0 +1,76 @@
+"""Generated documentation: the README's blocks and docs/results.md match their sources."""
+
+from __future__ import annotations
+
+import shutil
+from pathlib import Path
+
+import pytest
+
+from brl_mujoco.report import begin_marker, end_marker, generate, render_blocks
+from brl_mujoco.results import read_results, write_result
+
+ROOT = Path(__file__).resolve().parents[1]
+
+
+def test_the_committed_readme_and_results_page_match_their_sources():
+    """`brl docs --check`: regenerating from tasks/, learners/ and benchmarks/results/ changes nothing."""
+    assert generate(ROOT, check=True) == []
+
+
+def test_readme_stays_short_and_links_only_inside_the_repository():
+    text = (ROOT / "README.md").read_text()
+    assert len(text.splitlines()) <= 160
+    assert "../" not in text and "shared/" not in text
+    for target in ("docs/adding-a-task.md", "docs/adding-a-learner.md", "docs/evaluation.md", "docs/file-formats.md",
+                   "docs/results.md", "docs/images/tasks.png", "LICENSE"):  # fmt: skip
+        assert f"({target})" in text and (ROOT / target).exists(), target
+
+
+@pytest.fixture()
+def copy_root(tmp_path) -> Path:
+    for name in ("README.md",):
+        shutil.copy(ROOT / name, tmp_path / name)
+    (tmp_path / "docs").mkdir()
+    shutil.copy(ROOT / "docs" / "results.md", tmp_path / "docs" / "results.md")
+    shutil.copytree(ROOT / "benchmarks" / "results", tmp_path / "benchmarks" / "results")
+    return tmp_path
+
+
+def test_a_stale_block_is_found_and_regenerated(copy_root):
+    readme = copy_root / "README.md"
+    readme.write_text(readme.read_text().replace("| `nfq-qbatch` |", "| `nfq-qbatch-old` |"))
+    assert generate(copy_root, check=True) == [readme]
+    assert "nfq-qbatch-old" in readme.read_text()  # check mode writes nothing
+    assert generate(copy_root) == [readme] and generate(copy_root, check=True) == []
+    assert readme.read_text() == (ROOT / "README.md").read_text()
+
+
+def test_a_new_results_file_appears_on_the_results_page_with_its_provenance(copy_root):
+    results = copy_root / "benchmarks" / "results"
+    write_result("toy", {"figures": {"ratio": 1.5}}, command="python benchmarks/toy.py", out=results / "toy.json")
+    record = read_results(results)["toy"]
+    assert record["command"] == "python benchmarks/toy.py" and len(record["git_commit"]) >= 7
+    page = copy_root / "docs" / "results.md"
+    assert generate(copy_root, check=True) == [page]  # the README shows sweeps only
+    generate(copy_root)
+    assert "### toy" in page.read_text() and "`python benchmarks/toy.py`" in page.read_text()
+
+
+def test_missing_markers_and_malformed_results_are_named(copy_root):
+    readme = copy_root / "README.md"
+    readme.write_text(readme.read_text().replace(end_marker("learners"), ""))
+    with pytest.raises(ValueError, match=f"README.md: needs one '{begin_marker('learners')}'"):
+        generate(copy_root)
+    bad = copy_root / "benchmarks" / "results" / "broken.json"
+    bad.write_text('{"benchmark": "x"}')
+    with pytest.raises(ValueError, match=r"broken.json: a results file needs the provenance keys \['command'"):
+        render_blocks(bad.parent)
+
+
+def test_write_result_refuses_provenance_keys_and_writes_strict_json(tmp_path):
+    with pytest.raises(ValueError, match="provenance keys"):
+        write_result("x", {"date": 1}, out=tmp_path / "x.json")
+    path = write_result("x", {"values": [1.0, float("nan"), float("inf")]}, out=tmp_path / "x.json")
+    assert read_results(tmp_path)["x"]["values"] == [1.0, None, None]
+    assert "NaN" not in path.read_text()
