@@ -79,8 +79,9 @@ def run(task: str, variant: str, seed: int, episodes: int, eval_every: int = 1) 
     config = ExperimentConfig(task, learner, episodes=episodes, seed=seed, eval_every=eval_every, stop_when_solved=True)
     exp = Experiment(config)
     out: dict[str, Any] = {"task": task, "variant": variant, "learner": LEARNER[task], "seed": seed,
-                           "gamma": config.gamma, "action_repeat": config.action_repeat, "episodes_95": None,
-                           "seconds_95": None, "episodes_solved": None, "seconds_solved": None, "curve": []}  # fmt: skip
+                           "gamma": config.gamma, "action_repeat": config.action_repeat,
+                           "episodes_95": None, "seconds_95": None, "episodes_solved": None, "seconds_solved": None,
+                           "curve": []}  # fmt: skip
     start = time.perf_counter()
 
     def record(m: EpisodeMetrics) -> None:

@@ -1,12 +1,13 @@
-"""Soccer-robot benchmark: learned (NFQ + Q-Batch) versus hand-coded controllers, printed as JSON.
+"""Soccer-robot benchmark: learned (NFQ + Q-Batch) versus hand-coded controllers.
 
 For each robot task and twin (deterministic, stochastic):
 
 * ``hand_coded``: the task's controller from `brl_mujoco.baselines`, run by
   `brl_mujoco.baselines.evaluate_controller` on the task's fixed evaluation start states:
   success rate (X+ reached), failure rate and mean time to goal (over the successful starts).
-* ``learned``: one growing-batch `Experiment` per seed with the task's learner config from
-  `brl_mujoco.experiment.LEARNERS` (`LEARNER` below), evaluated after every episode; each seed's
+* ``learned``: one growing-batch `Experiment` per seed with the ``nfq-qbatch`` learner file
+  (`LEARNER`, ``--learner``: another file; one file serves every task, its seconds resolved with
+  the task's control period), evaluated after every episode; each seed's
   best policy (highest success rate, then lowest mean test cost) is then run through the same
   `evaluate_controller` as the hand-coded row, so both rows are the same protocol and metrics
   (in a stochastic twin the re-run draws the hand-coded row's noise, seed 0, not the noise the
@@ -22,10 +23,11 @@ For each robot task and twin (deterministic, stochastic):
 
 Then the time of one 20 ms control step through the Gymnasium API on one core. Each episode prints
 a progress line to stderr, and each finished seed its figures as one JSON line there, so a run cut
-short still leaves them.
+short still leaves them. The result goes to ``benchmarks/results/robot.json`` (``--out``:
+elsewhere) with its provenance (`brl_mujoco.results.write_result`), and to stdout.
 
     python benchmarks/robot.py --quick                    # 2 seeds, a few episodes, deterministic only
-    python benchmarks/robot.py --seeds 5 --out robot.json # the full table (single core: long)
+    python benchmarks/robot.py --seeds 5                  # the full table (single core: long)
     python benchmarks/robot.py --tasks RobotDribble --twins stochastic --jobs 2
 """
 
@@ -49,16 +51,16 @@ import brl_mujoco  # noqa: F401  (registers the ids)
 from brl_mujoco.baselines import Evaluation, evaluate_controller
 from brl_mujoco.envs.registry import get_spec
 from brl_mujoco.parallel import run_in_processes
+from brl_mujoco.results import write_result
 from brl_mujoco.summary import median
 
+TITLE = "Soccer robot: NFQ + Q-Batch's best policy against the hand-coded controller, per task and twin"
 TASKS = ("RobotRotate", "RobotDribble", "RobotReceivePass")
 TWINS = {"deterministic": False, "stochastic": True}  # --twins name: whether it is the stochastic twin
-#: The LEARNERS entry and episode budget of each task (see the entries' comments in experiment.py).
-#: Dribble's learner needs its 20-episode start curriculum and then about 25 more episodes (tuning
-#: runs: best success >= 90% from episodes 45-55). ReceivePass: 20 episodes peaked at 44-86%; given
-#: 150, every seed passed 90% (first at episodes 23-77) and its best policy came at episodes 65-121.
-LEARNER = {"RobotRotate": "nfq-qbatch-rotate", "RobotDribble": "nfq-qbatch-dribble",
-           "RobotReceivePass": "nfq-qbatch-receive"}  # fmt: skip
+#: The learner file every robot task runs (``--learner``: another).
+LEARNER = "nfq-qbatch"
+#: Each task's episode budget (``--episodes``: one for every task). Dribble's start curriculum
+#: (``tasks/robot_dribble.toml``'s ``[learning] start_curriculum``) takes the first 20 episodes.
 EPISODES = {"RobotRotate": 25, "RobotDribble": 60, "RobotReceivePass": 150}
 QUICK_EPISODES = 4
 #: Seed of the held-out starts (the tasks' evaluation starts are drawn with seed 2015).
@@ -87,7 +89,7 @@ def held_out_starts(env_id: str) -> np.ndarray:
 
 
 def train_and_evaluate(env_id: str, learner: str, seed: int, episodes: int) -> dict[str, Any]:
-    """One growing-batch run; its best policy evaluated like the hand-coded controller.
+    """One growing-batch run of the learner file `learner`; its best policy evaluated like the hand-coded controller.
 
     Returns the seed's `Evaluation` fields (on the task's evaluation starts) and ``held_out`` (on
     `held_out_starts`), plus the best episode, the training wall-clock and the learning curve's
@@ -97,26 +99,30 @@ def train_and_evaluate(env_id: str, learner: str, seed: int, episodes: int) -> d
 
     torch.set_num_threads(1)  # one core per run: the machine is shared
     from brl_mujoco.agents import GreedyPolicy
-    from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig
+    from brl_mujoco.config import ExperimentConfig, load_learner
+    from brl_mujoco.experiment import EpisodeMetrics, Experiment
 
     start = time.perf_counter()
-    exp = Experiment(ExperimentConfig(env_id, LEARNERS[learner], episodes=episodes, seed=seed))
-    best_key, best_fqi, best_episode = None, None, 0
+    config = ExperimentConfig(env_id, load_learner(learner), episodes=episodes, seed=seed)
+    exp = Experiment(config)
+    best: dict[str, Any] = {"key": None, "fqi": None, "episode": 0}
+
+    def keep_best(m: EpisodeMetrics) -> None:
+        print(f"{env_id} seed {seed}: episode {m.episode}/{episodes}, success {m.success_rate:.2f}, "
+              f"{time.perf_counter() - start:.0f} s wall", file=sys.stderr, flush=True)
+        # The best policy by this benchmark's own criterion: success first, then (at equal
+        # success) the test cost, i.e. the steps to the goal. Experiment.best ranks by test cost
+        # alone, where a timed-out start costs only the horizon, so a faster policy missing a
+        # few of the starts would outrank one reaching all of them.
+        key = (-m.success_rate, m.mean_test_cost)
+        if best["key"] is None or key < best["key"]:
+            best.update(key=key, fqi=copy.deepcopy(exp.fqi), episode=m.episode)
+
     try:
-        while exp.episode < episodes:
-            m = exp.run_episode()
-            print(f"{env_id} seed {seed}: episode {m.episode}/{episodes}, success {m.success_rate:.2f}, "
-                  f"{time.perf_counter() - start:.0f} s wall", file=sys.stderr, flush=True)
-            # The best policy by this benchmark's own criterion: success first, then (at equal
-            # success) the test cost, i.e. the steps to the goal. Experiment.best ranks by test cost
-            # alone, where a timed-out start costs only the horizon (150 steps in Rotate), so a
-            # faster policy missing 2% of the starts would outrank one reaching all of them.
-            key = (-m.success_rate, m.mean_test_cost)
-            if best_key is None or key < best_key:
-                best_key, best_fqi, best_episode = key, copy.deepcopy(exp.fqi), m.episode
+        exp.run(on_episode=keep_best)
     finally:
         exp.close()
-    repeat = LEARNERS[learner].action_repeat
+    best_fqi, best_episode, repeat = best["fqi"], best["episode"], config.action_repeat
     e = evaluate_controller(env_id, GreedyPolicy(best_fqi), action_repeat=repeat)
     held = evaluate_controller(env_id, GreedyPolicy(best_fqi), action_repeat=repeat, start_states=held_out_starts(env_id))
     out = {"seed": seed, **_rounded(e), "held_out": _rounded(held), "best_episode": best_episode,
@@ -179,8 +185,13 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     parser.add_argument("--tasks", nargs="+", default=list(TASKS), choices=TASKS)
     parser.add_argument("--twins", nargs="+", default=list(TWINS), choices=TWINS,
                         help="which twins of each task to run (--quick: deterministic only)")
-    parser.add_argument("--out", default=None, help="also write the JSON here")
+    parser.add_argument("--learner", default=LEARNER, help=f"the learner file's name or path (default {LEARNER})")
+    parser.add_argument("--out", default=None, help="write the results file here instead of "
+                        "benchmarks/results/robot.json")  # fmt: skip
     args = parser.parse_args(argv)
+    from brl_mujoco.config import ExperimentConfig, load_learner
+
+    learner = load_learner(args.learner)  # a bad name fails here, before any run
     seeds = list(range(2 if args.quick else args.seeds))
     twins = ("deterministic",) if args.quick else tuple(dict.fromkeys(args.twins))
     t0 = time.perf_counter()
@@ -190,7 +201,7 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
                      "held_out": _rounded(evaluate_controller(env_id, start_states=held_out_starts(env_id)))}
             for *_, env_id in ids}  # fmt: skip
     budget = {name: QUICK_EPISODES if args.quick else (args.episodes or EPISODES[name]) for name in args.tasks}
-    jobs = [(env_id, LEARNER[name], seed, budget[name]) for name, _, env_id in ids for seed in seeds]
+    jobs = [(env_id, args.learner, seed, budget[name]) for name, _, env_id in ids for seed in seeds]
     if args.jobs > 1:  # one thread per run, as in this process (OMP_NUM_THREADS above, torch in the run)
         runs = [r.get() for r in run_in_processes(train_and_evaluate, jobs, args.jobs, unpack=True, threads=1)]
     else:
@@ -199,8 +210,9 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
     learned, comparison = [], []
     for name, _, env_id in ids:
         per_seed = [r for (task, *_), r in zip(jobs, runs, strict=True) if task == env_id]
-        row = {"task": env_id, "controller": LEARNER[name], "episodes": budget[name],
-               "seeds": len(per_seed),
+        resolved = ExperimentConfig(env_id, learner)
+        row = {"task": env_id, "controller": args.learner, "episodes": budget[name],
+               "gamma": resolved.gamma, "action_repeat": resolved.action_repeat, "seeds": len(per_seed),
                "success_rate": _median([r["success_rate"] for r in per_seed]),
                "mean_time_to_goal": _median([r["mean_time_to_goal"] for r in per_seed]),
                "failure_rate": _median([r["failure_rate"] for r in per_seed]),
@@ -217,17 +229,16 @@ def main(argv: list[str] | None = None) -> dict[str, Any]:
         target[twin] = {"tasks_beaten": won, "target_met": len(won) >= 2,
                         "held_out_tasks_beaten": [c["task"] for c in rows if c["held_out"]["learned_beats_hand_coded"]]}
     result = {
+        "title": TITLE, "mode": "quick" if args.quick else "full", "learner": args.learner,
+        "learner_config": learner.to_dict(),
         "seeds": seeds, "hand_coded": list(hand.values()), "learned": learned, "comparison": comparison,
         "target_met": {**target, "all_twins": all(t["target_met"] for t in target.values())},
         "control_step_speed": {i: step_speed(i) for i in (get_spec(name).env_id() for name in args.tasks)},
         "wall_seconds": round(time.perf_counter() - t0, 1),
     }  # fmt: skip
-    text = json.dumps(result, indent=2)
-    print(text)
-    if args.out:
-        with open(args.out, "w") as f:
-            f.write(text + "\n")
-    return result
+    text = write_result("robot", result, out=args.out).read_text(encoding="utf-8")
+    print(text, end="")
+    return json.loads(text)
 
 
 if __name__ == "__main__":

@@ -1,8 +1,9 @@
-"""How far is each hand-coded robot controller from what its task's action set allows? Prints JSON.
+"""How far is each hand-coded robot controller from what its task's action set allows?
 
 For every evaluation start of a deterministic robot task, the one-step rollout of the hand-coded
 controller (Bertsekas' rollout algorithm) on the true simulator: at each decision (every
-``--action-repeat`` control steps, the learner's period) it tries every action, holds it for one
+``--action-repeat`` control steps; default the decision period of `benchmarks/robot.py`'s learner
+file on the task) it tries every action, holds it for one
 decision and then follows the hand-coded controller to the end; it keeps the action that reaches
 the goal soonest. It is a policy over the task's action set at the learner's decision period,
 so its time to goal bounds the best such policy's from above: a learned policy has at least that
@@ -12,8 +13,10 @@ candidates.) The robot's state includes the command layer's
 rate-limited memory, which a vector environment cannot set, so each decision replays the chosen
 prefix from the start (deterministic twins only; the cost is quadratic in the episode length).
 
-Printed per task: the controller's and the rollout's success and mean time to goal, over the
-starts both reach, their ratio, and on how many starts the rollout is faster.
+Per task: the controller's and the rollout's success and mean time to goal, over the starts both
+reach, their ratio, and on how many starts the rollout is faster. The result goes to
+``benchmarks/results/robot_bound.json`` (``--out``: elsewhere) with its provenance
+(`brl_mujoco.results.write_result`), and to stdout.
 
     python benchmarks/robot_bound.py                                   # Dribble and ReceivePass, 100 starts
     python benchmarks/robot_bound.py --tasks RobotReceivePass --starts 10  # a quick look
@@ -22,10 +25,8 @@ starts both reach, their ratio, and on how many starts the rollout is faster.
 from __future__ import annotations
 
 import argparse
-import json
 import os
 import time
-from pathlib import Path
 from typing import Any
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
@@ -36,10 +37,13 @@ from robot import LEARNER
 
 import brl_mujoco  # noqa: F401  (registers the ids)
 from brl_mujoco.baselines import CONTROLLERS, controller_for
+from brl_mujoco.config import ExperimentConfig, load_learner
 from brl_mujoco.envs.registry import get_spec
 from brl_mujoco.envs.task import GOAL
 from brl_mujoco.evaluate import Evaluator
-from brl_mujoco.experiment import LEARNERS
+from brl_mujoco.results import write_result
+
+TITLE = "Hand-coded robot controllers against their one-step rollout at the learner's decision period"
 
 
 class _Rollouts:
@@ -125,18 +129,22 @@ def main() -> None:
     parser.add_argument("--tasks", nargs="+", default=["RobotDribble", "RobotReceivePass"], choices=sorted(CONTROLLERS))
     parser.add_argument("--starts", type=int, default=100, help="the first N evaluation starts of each task")
     parser.add_argument("--action-repeat", type=int, default=None,
-                        help="control steps per decision (default: that of the task's learner in robot.py)")  # fmt: skip
-    parser.add_argument("--out", default=None, help="also write the JSON here")
+                        help="control steps per decision (default: that of robot.py's learner on the task)")  # fmt: skip
+    parser.add_argument("--out", default=None, help="write the results file here instead of "
+                        "benchmarks/results/robot_bound.json")  # fmt: skip
     args = parser.parse_args()
     for name in ("starts", "action_repeat"):
         value = getattr(args, name)
         if value is not None and value < 1:
             parser.error(f"--{name.replace('_', '-')} must be at least 1, got {value}")
-    results = [run(t, args.starts, args.action_repeat or LEARNERS[LEARNER[t]].action_repeat) for t in args.tasks]
-    text = json.dumps({"benchmark": "robot_bound", "results": results}, indent=2)
-    if args.out:
-        Path(args.out).write_text(text + "\n")
-    print(text)
+    learner = load_learner(LEARNER)
+
+    def repeat(task_name: str) -> int:
+        return args.action_repeat or ExperimentConfig(get_spec(task_name).env_id(), learner).action_repeat
+
+    results = [run(t, args.starts, repeat(t)) for t in args.tasks]
+    figures = {"title": TITLE, "learner": LEARNER, "starts": args.starts, "results": results}
+    print(write_result("robot_bound", figures, out=args.out).read_text(encoding="utf-8"), end="")
 
 
 if __name__ == "__main__":

@@ -1,17 +1,20 @@
-"""Robot diagnostic (issue 6): can NFQ + Q-Batch learn Dribble and ReceivePass from good data? Prints JSON.
+"""Robot diagnostic (issue 6): can NFQ + Q-Batch learn Dribble and ReceivePass from good data?
 
-The growing-batch runs of `benchmarks/robot.py` never learn these two tasks. This script asks whether
-exploration is to blame, by taking it out: for each task it collects a fixed batch of episodes of the
-hand-coded controller (`brl_mujoco.baselines.controller_for`) in which each 20 ms command is replaced by a
-uniformly random action with probability ``--random-fraction``, so the batch holds many goal-reaching
-episodes and every action is tried. The task's learner (`LEARNER` in `benchmarks/robot.py`) then runs
-fitted-Q iterations offline on that batch, and after every ``--iterations`` iterations its greedy policy
-is evaluated on the task's fixed start states. Also printed, after the last round, on the batch's
-states: how often the greedy action equals the hand-coded one, and the mean of Q(s, greedy) and of
-Q(s, hand-coded) (the action gap the Q-function resolves). Q starts at 0, below every return, so
-the value of reaching the goal travels one control step back per iteration (Q-Batch's observed
-returns only take over where Q is above them): give ``--rounds`` x ``--iterations`` at least the
-task's steps to the goal (the hand-coded controller: about 90 on ReceivePass, 136 on Dribble).
+Where the growing-batch runs of `benchmarks/robot.py` learn a task slowly or not at all, this
+script asks whether exploration is to blame, by taking it out: for each task it collects a fixed
+batch of episodes of the hand-coded controller (`brl_mujoco.baselines.controller_for`) in which
+each decision's command is replaced by a uniformly random action with probability
+``--random-fraction``, so the batch holds many goal-reaching episodes and every action is tried.
+The learner file of `benchmarks/robot.py` (`LEARNER` there) then runs fitted-Q iterations offline
+on that batch, and after every ``--iterations`` iterations its greedy policy is evaluated on the
+task's fixed start states. Also reported, after the last round, on the batch's states: how often
+the greedy action equals the hand-coded one, and the mean of Q(s, greedy) and of Q(s, hand-coded)
+(the action gap the Q-function resolves). Q starts at 0, below every return, so the value of
+reaching the goal travels one decision back per iteration (Q-Batch's observed returns only take
+over where Q is above them): give ``--rounds`` x ``--iterations`` at least the task's decisions to
+the goal (the hand-coded controller's steps to the goal, ``hand_coded``'s ``mean_steps_to_goal``,
+over the learner's ``action_repeat``). The result goes to ``benchmarks/results/robot_offline.json``
+(``--out``: elsewhere) with its provenance (`brl_mujoco.results.write_result`), and to stdout.
 
     python benchmarks/robot_offline.py                              # Dribble and ReceivePass, 150 iterations
     python benchmarks/robot_offline.py --tasks RobotReceivePass --rounds 2 --iterations 5  # a quick look
@@ -23,12 +26,15 @@ import argparse
 import json
 import os
 import time
-from pathlib import Path
 from typing import Any
 
 os.environ.setdefault("OMP_NUM_THREADS", "1")
 
 import numpy as np
+
+from brl_mujoco.results import write_result
+
+TITLE = "NFQ + Q-Batch fitted offline on perturbed hand-coded robot episodes: success after each round"
 
 DEFAULT_EPISODES = {"RobotDribble": 30, "RobotReceivePass": 60}
 
@@ -42,13 +48,14 @@ def run(task_name: str, episodes: int, random_fraction: float, rounds: int, iter
 
     from brl_mujoco.agents import GreedyPolicy
     from brl_mujoco.baselines import controller_for
+    from brl_mujoco.config import ExperimentConfig, load_learner
     from brl_mujoco.data import collect_episodes
     from brl_mujoco.envs.registry import get_spec
-    from brl_mujoco.experiment import LEARNERS, Experiment, ExperimentConfig
+    from brl_mujoco.experiment import Experiment
 
     task = get_spec(task_name).env_id()
-    learner = LEARNERS[LEARNER[task_name]]
-    exp = Experiment(ExperimentConfig(task, learner, episodes=1, seed=seed))
+    config = ExperimentConfig(task, load_learner(LEARNER), episodes=1, seed=seed)
+    exp = Experiment(config)
     controller, n_actions = controller_for(task), exp.spec.n_actions
 
     def perturbed(obs: np.ndarray, rng: np.random.Generator) -> np.ndarray:
@@ -56,14 +63,15 @@ def run(task_name: str, episodes: int, random_fraction: float, rounds: int, iter
         return np.where(rng.random(len(actions)) < random_fraction, rng.integers(0, n_actions, len(actions)), actions)
 
     # The experiment's own environment, deciding as the learner does (its FQI learns on decisions).
-    batch = collect_episodes(exp.env, perturbed, episodes, seed=seed, action_repeat=learner.action_repeat)
+    batch = collect_episodes(exp.env, perturbed, episodes, seed=seed, action_repeat=config.action_repeat)
     ends = batch.episode_bounds()[1] - 1
     goal_episodes = int(np.sum(batch.terminal[ends] & (batch.cost[ends] == exp.spec.goal_cost)))
-    out: dict[str, Any] = {"task": task, "learner": LEARNER[task_name], "episodes": episodes,
-                           "transitions": len(batch), "goal_reaching_episodes": goal_episodes, "rounds": []}  # fmt: skip
+    out: dict[str, Any] = {"task": task, "learner": LEARNER, "gamma": config.gamma,
+                           "action_repeat": config.action_repeat, "episodes": episodes, "transitions": len(batch), "goal_reaching_episodes": goal_episodes,
+                           "rounds": []}  # fmt: skip
     start = time.perf_counter()
     for r in range(rounds):
-        exp.fqi.update(batch.decisions(learner.action_repeat, learner.gamma), n_iterations=iterations)
+        exp.fqi.update(batch.decisions(config.action_repeat, config.gamma), n_iterations=iterations)
         res = exp.evaluator(GreedyPolicy(exp.fqi))
         row = {"iterations": (r + 1) * iterations, "success_rate": res.success_rate, "failure_rate": res.failure_rate,
                "mean_test_cost": round(res.mean_test_cost, 2), "fqi_loss": exp.fqi.losses_[-1]}  # fmt: skip
@@ -88,7 +96,8 @@ def main() -> None:
     parser.add_argument("--rounds", type=int, default=6, help="evaluations, one after every --iterations")
     parser.add_argument("--iterations", type=int, default=25, help="fitted-Q iterations per round")
     parser.add_argument("--seed", type=int, default=1)
-    parser.add_argument("--out", default=None, help="also write the JSON here")
+    parser.add_argument("--out", default=None, help="write the results file here instead of "
+                        "benchmarks/results/robot_offline.json")  # fmt: skip
     args = parser.parse_args()
     if not 0.0 <= args.random_fraction <= 1.0:
         parser.error(f"--random-fraction must lie in [0, 1], got {args.random_fraction}")
@@ -101,11 +110,10 @@ def main() -> None:
     results = [run(t, args.episodes or DEFAULT_EPISODES[t], args.random_fraction, args.rounds, args.iterations,
                    args.seed) for t in args.tasks]  # fmt: skip
     hand = {t: evaluate_controller(t).as_dict() for t in args.tasks}
-    text = json.dumps({"benchmark": "robot_offline", "random_fraction": args.random_fraction, "seed": args.seed,
-                       "results": results, "hand_coded": hand}, indent=2, default=float)  # fmt: skip
-    if args.out:
-        Path(args.out).write_text(text)
-    print(text)
+    figures = {"title": TITLE, "random_fraction": args.random_fraction, "seed": args.seed, "rounds": args.rounds,
+               "iterations": args.iterations, "results": results, "hand_coded": hand}  # fmt: skip
+    figures = json.loads(json.dumps(figures, default=float))  # numpy scalars as plain numbers
+    print(write_result("robot_offline", figures, out=args.out).read_text(encoding="utf-8"), end="")
 
 
 if __name__ == "__main__":
