@@ -252,7 +252,7 @@ def test_reproduce_quick_with_a_tiny_budget(tmp_path):
     (row,) = record["rows"]
     assert (row["task"], row["learner"], row["seeds"], row["ok"]) == ("CartPoleBalance", "trees", 1, 1)
     assert "| CartPoleBalance | deterministic | trees | 1/1 |" in results_section({"q": record})
-    again = reproduce(True, out, workers=1, overrides=tiny)  # resumed: nothing to run
+    again = reproduce(True, out, workers=1, overrides=tiny, results=results)  # resumed: nothing to run
     assert (again.ran, again.skipped) == (0, 1)
 
 
