@@ -11,7 +11,7 @@ directory of its own::
         config.json           the ExperimentConfig (ExperimentConfig.from_json round-trips it)
         metrics.csv           one row per episode (EpisodeMetrics fields; floats as repr: exact)
         result.json           status ("ok" or "failed", with the error), config hash, summary
-      table.csv, table.md     per task, variant and learner: median [IQR] over seeds
+      table.csv, table.md     per task, variant and learner: median [IQR] over seeds (`brl_mujoco.sweep_report`)
       results.md              (`reproduce` only) the command, the git commit, the table, the plots
       curves/<Task>-<variant>.png  learning curves, median and IQR band per learner
 
@@ -51,13 +51,10 @@ Ray is imported only here, and only when asked for.
 from __future__ import annotations
 
 import copy
-import csv
 import dataclasses
 import hashlib
-import io
 import itertools
 import json
-import math
 import os
 import re
 import shlex
@@ -65,12 +62,10 @@ import sys
 import time
 import tomllib
 import traceback
-from collections.abc import Callable, Iterable, Mapping, Sequence
+from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
-
-import numpy as np
 
 from brl_mujoco.config import (
     ExperimentConfig,
@@ -80,26 +75,19 @@ from brl_mujoco.config import (
     load_learner,
     merge_tables,
 )
-from brl_mujoco.data.atomic import atomic_path, atomic_write_text
+from brl_mujoco.data.atomic import atomic_write_text
 from brl_mujoco.envs.registry import get_spec
-from brl_mujoco.metrics_file import format_metrics_csv, read_metrics_csv
+from brl_mujoco.metrics_file import format_metrics_csv
 from brl_mujoco.parallel import run_in_processes
 from brl_mujoco.results import git_commit, results_dir, write_result
-from brl_mujoco.summary import finite_or_none, quartiles
+from brl_mujoco.summary import finite_or_none
 from brl_mujoco.validation import check_integer, is_integer
 
-__all__ = ["SUMMARY_METRICS", "Cell", "Sweep", "SweepFileError", "SweepReport", "aggregate",
-           "config_hash", "load_sweep", "parse_sweep", "reproduce", "run_cell", "run_sweep", "sweeps_dir"]  # fmt: skip
+__all__ = ["Cell", "Sweep", "SweepFileError", "SweepReport", "config_hash", "load_sweep", "parse_sweep",
+           "read_cell_result", "reproduce", "run_cell", "run_sweep", "sweeps_dir"]  # fmt: skip
 
 VARIANTS = ("deterministic", "stochastic")
 RESULT_FORMAT, RESULT_VERSION = "brl_mujoco.sweep.cell", 1
-# Per-run numbers aggregated over seeds: result.json key -> column label.
-SUMMARY_METRICS: dict[str, str] = {
-    "episodes_to_solve": "episodes to solve",
-    "seconds_to_solve": "interaction s to solve",
-    "best_mean_test_cost": "best mean test cost",
-    "best_success_rate": "success rate",
-}
 _TOP_KEYS = {"description", "tasks", "variants", "seeds", "episodes", "eval_every", "stop_when_solved", "learners"}
 _LEARNER_KEYS = {"base", "if_available", "grid"}
 _SAFE = re.compile(r"[^A-Za-z0-9._=+-]+")
@@ -406,7 +394,8 @@ def _json(obj: Any) -> str:
     return json.dumps(obj, indent=2, sort_keys=True, allow_nan=False) + "\n"
 
 
-def _read_result(path: Path) -> dict[str, Any] | None:
+def read_cell_result(path: Path) -> dict[str, Any] | None:
+    """A cell's ``result.json``, or None where it is missing, unreadable or not a cell result."""
     try:
         data = json.loads(path.read_text(encoding="utf-8"))
     except (OSError, ValueError):
@@ -415,7 +404,7 @@ def _read_result(path: Path) -> dict[str, Any] | None:
 
 
 def _is_finished(cell_dir: Path, cell: Cell) -> bool:
-    result = _read_result(cell_dir / "result.json")
+    result = read_cell_result(cell_dir / "result.json")
     return (result is not None and result.get("status") == "ok" and result.get("config_hash") == cell.hash
             and (cell_dir / "metrics.csv").is_file())  # fmt: skip
 
@@ -554,154 +543,15 @@ def run_sweep(sweep: Sweep | str | os.PathLike[str], out: str | os.PathLike[str]
                              lambda r: on_done(r.index, r.value if r.ok else _failure(r.error)))  # fmt: skip
         else:
             _run_ray(jobs, ray_address, workers, on_done)
-    report.results = [r for c in sweep.cells if (r := _read_result(runs / c.path / "result.json")) is not None]
+    report.results = [r for c in sweep.cells if (r := read_cell_result(runs / c.path / "result.json")) is not None]
+    from brl_mujoco.sweep_report import aggregate  # reporting reads this module's cells and files
+
     report.table_csv, report.table_md, report.plots = aggregate(out, sweep, plots=plots)
     report.wall_seconds = time.perf_counter() - start
     return report
 
 
 # -- aggregation -------------------------------------------------------------------------------
-def _groups(cells: Iterable[Cell]) -> dict[tuple[str, str, str], list[Cell]]:
-    groups: dict[tuple[str, str, str], list[Cell]] = {}
-    for c in cells:
-        groups.setdefault((c.task, c.variant, c.learner), []).append(c)
-    return groups
-
-
-def _fmt(x: float, digits: int) -> str:
-    if math.isnan(x):
-        return "n/a"
-    if math.isinf(x):
-        return "unsolved"
-    return f"{x:.{digits}f}"
-
-
-def aggregate(out: str | os.PathLike[str], sweep: Sweep, *, plots: bool = True) -> tuple[Path, Path, list[Path]]:
-    """Tables (CSV and Markdown) and learning-curve plots from a sweep folder's cell results.
-
-    Per task, variant and learner over its seeds: median and interquartile range of the
-    episodes and interaction seconds until the first evaluation that reached X+ from every
-    start (an unsolved run counts as infinitely slow, so a median is "unsolved" unless more
-    than half the seeds solved), of the best policy's mean test cost, and of its success rate.
-    Failed and missing cells are counted, not aggregated.
-
-    Returns:
-        ``(table.csv, table.md, [curve PNGs])``.
-    """
-    out = Path(out)
-    runs = out / "runs"
-    header = ["task", "variant", "learner", "seeds", "ok", "failed", "solved"]
-    for key in SUMMARY_METRICS:
-        header += [f"{key}_median", f"{key}_q25", f"{key}_q75"]
-    rows, md = [], []
-    labels = "| task | variant | learner | runs | solved | " + " | ".join(SUMMARY_METRICS.values()) + " |"
-    md += [("Median [interquartile range] over seeds. *Solved*: the first greedy evaluation reaching X+ from every "
-            "evaluation start; *best mean test cost*: the best evaluated policy's mean test cost (steps outside X+, "
-            "failures at the task's penalty); *success rate*: that policy's."), "", labels,
-           "|" + "---|" * (5 + len(SUMMARY_METRICS))]  # fmt: skip
-    curves: dict[tuple[str, str], dict[str, list[list[dict[str, float]]]]] = {}
-    for (task, variant, learner), cells in _groups(sweep.cells).items():
-        results = [_read_result(runs / c.path / "result.json") for c in cells]
-        ok = [r for r in results if r is not None and r.get("status") == "ok"]
-        failed = sum(r is not None and r.get("status") != "ok" for r in results)
-        solved = sum(r.get("episodes_to_solve") is not None for r in ok)
-        row: list[Any] = [task, variant, learner, len(cells), len(ok), failed, solved]
-        cellmd = []
-        for key, digits in zip(SUMMARY_METRICS, (1, 1, 1, 2)):
-            vals = [r.get(key) for r in ok]
-            if key not in ("episodes_to_solve", "seconds_to_solve"):
-                vals = [math.nan if v is None else v for v in vals]
-            q = quartiles(vals)  # brl_mujoco.summary: None (unsolved) as +inf; no runs: NaN
-            med, q25, q75 = q.median, q.q25, q.q75
-            row += [med, q25, q75]
-            if not ok or (math.isinf(q25) and math.isinf(med)):
-                cellmd.append("n/a" if not ok else "unsolved")
-            else:
-                cellmd.append(f"{_fmt(med, digits)} [{_fmt(q25, digits)}, {_fmt(q75, digits)}]")
-        rows.append(row)
-        runs_note = f"{len(ok)}/{len(cells)}" + (f" ({failed} failed)" if failed else "")
-        md.append(f"| {task} | {variant} | {learner} | {runs_note} | {solved}/{len(ok)} | " + " | ".join(cellmd) + " |")
-        curve = [read_metrics_csv(runs / c.path / "metrics.csv") for c, r in zip(cells, results)
-                 if r is not None and r.get("status") == "ok" and (runs / c.path / "metrics.csv").is_file()]  # fmt: skip
-        curves.setdefault((task, variant), {})[learner] = curve
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(header)
-    writer.writerows([[repr(v) if isinstance(v, float) else v for v in row] for row in rows])
-    csv_path, md_path = out / "table.csv", out / "table.md"
-    _atomic_write(csv_path, buf.getvalue())
-    _atomic_write(md_path, "\n".join(md) + "\n")
-    pngs = [_plot_curves(out / "curves" / f"{task}-{variant}.png", f"{task} ({variant})", by_learner)
-            for (task, variant), by_learner in curves.items()] if plots else []  # fmt: skip
-    return csv_path, md_path, pngs
-
-
-def _table_rows(path: Path) -> list[dict[str, Any]]:
-    """table.csv's rows as dicts, numbers as numbers (infinities as None: strict JSON)."""
-    with open(path, newline="", encoding="utf-8") as f:
-        rows = list(csv.DictReader(f))
-    out = []
-    for row in rows:
-        parsed: dict[str, Any] = {}
-        for key, value in row.items():
-            try:
-                number = float(value)
-            except ValueError:
-                parsed[key] = value
-                continue
-            parsed[key] = int(number) if number.is_integer() and "." not in value else finite_or_none(number)
-        out.append(parsed)
-    return out
-
-
-def _band(runs: list[list[dict[str, float]]], key: str) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-    """x grid, and median, q25, q75 of mean test cost over runs (last evaluation at or before x)."""
-    evals = [[(r[key], r["mean_test_cost"]) for r in run if not math.isnan(r["mean_test_cost"])] for run in runs]
-    evals = [e for e in evals if e]
-    if not evals:
-        empty = np.zeros(0)
-        return empty, empty, empty, empty
-    if key == "episode":
-        grid = np.array(sorted({x for e in evals for x, _ in e}), dtype=float)
-    else:  # interaction time differs between seeds: a common grid, each run as a step function
-        grid = np.linspace(0.0, max(e[-1][0] for e in evals), 200)
-    ys = np.full((len(evals), len(grid)), np.nan)
-    for i, e in enumerate(evals):
-        xs, vs = np.array([x for x, _ in e]), np.array([v for _, v in e])
-        idx = np.searchsorted(xs, grid, side="right") - 1
-        ys[i] = np.where(idx >= 0, vs[np.clip(idx, 0, None)], np.nan)
-        if key != "episode":  # past its own end a run is not evidence
-            ys[i, grid > xs[-1]] = np.nan
-    keep = ~np.all(np.isnan(ys), axis=0)
-    grid, ys = grid[keep], ys[:, keep]
-    med, q25, q75 = np.nanpercentile(ys, [50, 25, 75], axis=0)
-    return grid, med, q25, q75
-
-
-def _plot_curves(path: Path, title: str, by_learner: Mapping[str, list[list[dict[str, float]]]]) -> Path:
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
-    from matplotlib.figure import Figure  # no pyplot: no global backend or figure state
-
-    fig = Figure(figsize=(11, 4.2), dpi=100, layout="constrained")
-    FigureCanvasAgg(fig)
-    axes = fig.subplots(1, 2, sharey=True)
-    for ax, key, xlabel in zip(axes, ("episode", "interaction_seconds"), ("episodes", "interaction time [s]")):
-        for learner, runs in by_learner.items():
-            x, med, q25, q75 = _band(runs, key)
-            if len(x) == 0:
-                continue
-            (line,) = ax.plot(x, med, label=f"{learner} (n={len(runs)})", lw=1.5)
-            ax.fill_between(x, q25, q75, color=line.get_color(), alpha=0.2, lw=0)
-        ax.set_xlabel(xlabel)
-        ax.grid(alpha=0.3)
-    axes[0].set_ylabel("mean test cost (median, IQR band)")
-    axes[0].legend(fontsize="small")
-    fig.suptitle(title)
-    with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png")
-    return path
-
-
 # -- the benchmark ------------------------------------------------------------------------------
 def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None = None, workers: int | None = None,
               *, sweep_file: str | os.PathLike[str] | None = None, overrides: Mapping[str, Any] | None = None,
@@ -747,6 +597,7 @@ def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None 
         if sweep_file is not None or overrides:
             command += f"  # sweep file {path}" + (f", overrides {json.dumps(dict(overrides))}" if overrides else "")
     from brl_mujoco import __version__
+    from brl_mujoco.sweep_report import table_rows
 
     table = report.table_md.read_text(encoding="utf-8") if report.table_md else ""
     plots_md = "\n".join(f"![{p.stem}]({p.relative_to(out).as_posix()})" for p in report.plots)
@@ -772,7 +623,7 @@ def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None 
                "cells": len(sweep.cells), "ran": report.ran, "skipped": report.skipped, "failed": report.failed,
                "unavailable_learners": list(sweep.unavailable), "wall_seconds": report.wall_seconds,
                "runner": "local processes" if ray_address is None else f"Ray ({ray_address})",
-               "rows": _table_rows(report.table_csv) if report.table_csv else [], "table_md": table}  # fmt: skip
+               "rows": table_rows(report.table_csv) if report.table_csv else [], "table_md": table}  # fmt: skip
     report.results_file = write_result("reproduce", figures, command=command,
                                   out=results if results is not None else results_dir() / f"reproduce-{path.stem}.json")
     return report
