@@ -85,17 +85,30 @@ def _sweep_section(record: Mapping[str, Any]) -> list[str]:
     return [*lines, record["table_md"].strip()]
 
 
+def _sweep_summary(record: Mapping[str, Any]) -> list[str]:
+    """A `brl reproduce` result in brief (the README's): where it came from in one line, then its table."""
+    dirty = " (with uncommitted changes)" if record.get("git_dirty") else ""
+    origin = (f"`{record['command']}` at `{record['git_commit'][:12]}`{dirty}, {record['machine'].get('cpus')} CPUs, "
+              f"{record['date'][:10]}, {_fmt(record.get('wall_seconds'), 0)} s")  # fmt: skip
+    table = record["table_md"].strip().split("\n\n", 1)[-1]  # the table without its legend paragraph
+    return [origin, "", table]
+
+
 #: How each kind of results file is shown; a results file of another kind is listed with its provenance.
 RENDERERS: dict[str, Callable[[Mapping[str, Any]], list[str]]] = {"reproduce": _sweep_section}
 
 
-def results_section(results: Mapping[str, Mapping[str, Any]], heading: str = "###") -> str:
-    """Every results file as a section: a rendered table where its kind has a renderer, else its provenance."""
+def results_section(results: Mapping[str, Mapping[str, Any]], heading: str = "###", *, brief: bool = False) -> str:
+    """Every results file as a section: a rendered table where its kind has a renderer, else its provenance.
+
+    `brief`: sweeps as one line of provenance and their table (the README's block).
+    """
     if not results:
         return "No benchmark results are committed yet: run a benchmark (`brl bench NAME`), then `brl docs`."
     out: list[str] = []
     for name, record in results.items():
-        render = RENDERERS.get(record.get("kind", record["benchmark"]), _provenance)
+        kind = record.get("kind", record["benchmark"])
+        render = _sweep_summary if brief and kind == "reproduce" else RENDERERS.get(kind, _provenance)
         out += [f"{heading} {record.get('title', name)}", "", *render(record), ""]
     return "\n".join(out).strip()
 
@@ -107,7 +120,7 @@ def render_blocks(results_dir: str | os.PathLike[str] | None = None) -> dict[str
     results = read_results(results_dir)
     sweeps = {name: r for name, r in results.items() if r["benchmark"] == "reproduce"}
     return {"tasks": tasks_table(), "learners": learners_table(), "results": results_section(results),
-            "sweep-results": results_section(sweeps)}  # fmt: skip
+            "sweep-results": results_section(sweeps, brief=True)}  # fmt: skip
 
 
 def _replace_blocks(text: str, blocks: Mapping[str, str], path: Path) -> str:

@@ -76,11 +76,12 @@ def _finite(value: Any) -> Any:
 
 
 def write_result(name: str, figures: Mapping[str, Any], *, command: str | Sequence[str] | None = None,
-                 out: str | os.PathLike[str] | None = None) -> Path:  # fmt: skip
+                 out: str | os.PathLike[str] | None = None, origin: Mapping[str, Any] | None = None) -> Path:  # fmt: skip
     """Write a benchmark's figures with their provenance to ``benchmarks/results/<name>.json`` (or `out`).
 
     The file is strict JSON (NaN and infinities become null) written atomically; `figures`'
-    keys may not shadow the provenance keys (`RESULT_KEYS`).
+    keys may not shadow the provenance keys (`RESULT_KEYS`). `origin` is a `provenance` taken
+    when the work started (a long run's commit is the one it started from); default: now.
 
     Returns:
         The path written.
@@ -90,7 +91,7 @@ def write_result(name: str, figures: Mapping[str, Any], *, command: str | Sequen
         raise ValueError(f"write_result: figures may not use the provenance keys {clash}")
     path = Path(out) if out is not None else results_dir() / f"{name}.json"
     path.parent.mkdir(parents=True, exist_ok=True)
-    record = {"benchmark": name, **provenance(command), **_finite(dict(figures))}
+    record = {"benchmark": name, **(dict(origin) if origin is not None else provenance(command)), **_finite(dict(figures))}
     atomic_write_text(path, json.dumps(record, indent=2, allow_nan=False) + "\n")
     return path
 

@@ -79,7 +79,8 @@ from brl_mujoco.data.atomic import atomic_write_text
 from brl_mujoco.envs.registry import get_spec
 from brl_mujoco.metrics_file import format_metrics_csv
 from brl_mujoco.parallel import run_in_processes
-from brl_mujoco.results import git_commit, results_dir, write_result
+from brl_mujoco.results import provenance as run_provenance
+from brl_mujoco.results import results_dir, write_result
 from brl_mujoco.summary import finite_or_none
 from brl_mujoco.validation import check_integer, is_integer
 
@@ -586,8 +587,6 @@ def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None 
     path = Path(sweep_file) if sweep_file is not None else sweeps_dir() / ("quick.toml" if quick else "full.toml")
     sweep = load_sweep(path, overrides)
     out = Path(out)
-    report = run_sweep(sweep, out, ray_address=ray_address, workers=workers, plots=plots, progress=progress)
-    commit, dirty = git_commit()
     if command is None:
         parts = ["brl", "reproduce"] + (["--quick"] if quick else []) + ["--out", str(out)]
         parts += ["--ray-address", ray_address] if ray_address else []
@@ -596,6 +595,9 @@ def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None 
         command = shlex.join(parts)
         if sweep_file is not None or overrides:
             command += f"  # sweep file {path}" + (f", overrides {json.dumps(dict(overrides))}" if overrides else "")
+    origin = run_provenance(command)  # the commit the sweep starts from, not one made while it ran
+    commit, dirty = origin["git_commit"], origin["git_dirty"]
+    report = run_sweep(sweep, out, ray_address=ray_address, workers=workers, plots=plots, progress=progress)
     from brl_mujoco import __version__
     from brl_mujoco.sweep_report import table_rows
 
@@ -624,6 +626,6 @@ def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None 
                "unavailable_learners": list(sweep.unavailable), "wall_seconds": report.wall_seconds,
                "runner": "local processes" if ray_address is None else f"Ray ({ray_address})",
                "rows": table_rows(report.table_csv) if report.table_csv else [], "table_md": table}  # fmt: skip
-    report.results_file = write_result("reproduce", figures, command=command,
+    report.results_file = write_result("reproduce", figures, origin=origin,
                                   out=results if results is not None else results_dir() / f"reproduce-{path.stem}.json")
     return report

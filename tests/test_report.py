@@ -20,7 +20,7 @@ def test_the_committed_readme_and_results_page_match_their_sources():
 
 def test_readme_stays_short_and_links_only_inside_the_repository():
     text = (ROOT / "README.md").read_text()
-    assert len(text.splitlines()) <= 160
+    assert len(text.splitlines()) <= 155
     assert "../" not in text and "shared/" not in text
     for target in ("docs/adding-a-task.md", "docs/adding-a-learner.md", "docs/evaluation.md", "docs/file-formats.md",
                    "docs/results.md", "docs/images/tasks.png", "LICENSE"):  # fmt: skip
