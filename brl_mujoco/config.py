@@ -391,30 +391,38 @@ def _key(where: str, key: str) -> str:
     return f"{where}.{key}" if where else key
 
 
+def _section_types(name: str) -> list[str]:
+    """The ``type`` values a typed section allows."""
+    if name == "regressor":
+        return list(REGRESSORS)
+    if name == "update_rule":
+        from brl_mujoco.learn.update_rules import UPDATE_RULES
+
+        return sorted(UPDATE_RULES)
+    return sorted(EXPLORATIONS)
+
+
+def _section_parameters(name: str, kind: str) -> set[str]:
+    """The parameters a typed section of `kind` takes besides ``type``."""
+    if name == "regressor":
+        return regressor_keys(kind)
+    if name == "update_rule":
+        from brl_mujoco.learn.update_rules import UPDATE_RULES
+
+        return _keywords(UPDATE_RULES[kind], ("batch", "next_q", "gamma", "minimize"))
+    return set(EXPLORATIONS[kind])
+
+
 def _typed_section(name: str, table: Any, source: str) -> Any:
     if not isinstance(table, dict):
         raise LearnerFileError(source, name, f"expected a table, got {table!r}")
     table = dict(table)
     cls = _TYPED[name]
     kind = table.pop("type", cls.type)
-    if name == "regressor":
-        allowed: Any = REGRESSORS
-    elif name == "update_rule":
-        from brl_mujoco.learn.update_rules import UPDATE_RULES
-
-        allowed = sorted(UPDATE_RULES)
-    else:
-        allowed = sorted(EXPLORATIONS)
+    allowed = _section_types(name)
     if kind not in allowed:
-        raise LearnerFileError(source, f"{name}.type", f"expected one of {list(allowed)}, got {kind!r}")
-    if name == "regressor":
-        keys = regressor_keys(kind)
-    elif name == "update_rule":
-        from brl_mujoco.learn.update_rules import UPDATE_RULES
-
-        keys = _keywords(UPDATE_RULES[kind], ("batch", "next_q", "gamma", "minimize"))
-    else:
-        keys = set(EXPLORATIONS[kind])
+        raise LearnerFileError(source, f"{name}.type", f"expected one of {allowed}, got {kind!r}")
+    keys = _section_parameters(name, kind)
     unknown = sorted(set(table) - keys)
     if unknown:
         raise LearnerFileError(source, f"{name}.{unknown[0]}", f"not a parameter of {name} {kind!r}; allowed: "
