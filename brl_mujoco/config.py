@@ -117,6 +117,16 @@ def _optional(default: Any, check: Check, doc: str) -> Any:
     return field(default=default, metadata=_spec(check, doc))
 
 
+def _keywords_table(doc: str) -> Any:
+    """A field holding another component's keyword arguments (checked by that component when built)."""
+    return field(default_factory=dict, metadata=_spec(_table, doc))
+
+
+def _subsection(section: type, doc: str) -> Any:
+    """An optional nested section (None: absent), validated as its own table."""
+    return field(default=None, metadata={"section": section, "doc": doc})
+
+
 # -- sections with a type and that type's free parameters ---------------------------------------------
 #: Exploration types and the parameters each takes (with defaults): `build.make_exploration`.
 EXPLORATIONS: dict[str, dict[str, Any]] = {
@@ -227,8 +237,7 @@ class LookaheadConfig(SearchConfig):
 
     optimism: float | None = _optional(None, _number(0), "exploring plans' bonus where the members disagree")
     policies: str | None = _optional(None, _choice("both", "greedy", "exploring"), "which policies plan")
-    greedy: SearchConfig | None = field(default=None, metadata={"section": SearchConfig,
-                                                                "doc": "the greedy plans' own search keys"})  # fmt: skip
+    greedy: SearchConfig | None = _subsection(SearchConfig, "the greedy plans' own search keys")
 
 
 @dataclass(frozen=True)
@@ -243,8 +252,7 @@ class ImaginationConfig:
     branch: bool | None = _optional(None, _boolean, "also the other actions' one-step branches")
     starts: str | None = _optional(None, _choice("visited", "visited_box"), "where half the imagined episodes start")
     max_real_episodes: int | None = _optional(None, _integer(0), "imagine only while the batch holds at most this many")
-    search: SearchConfig | None = field(default=None, metadata={"section": SearchConfig,
-                                                                "doc": "the plans' search keys"})  # fmt: skip
+    search: SearchConfig | None = _subsection(SearchConfig, "the plans' search keys")
 
 
 @dataclass(frozen=True)
@@ -252,17 +260,15 @@ class ModelConfig:
     """Model learning and planning around the FQI (thesis Alg. 10; `brl_mujoco.learn.model_based`)."""
 
     type: str = _optional("gp", _choice("gp", "ensemble"), "the transition model")
-    params: dict[str, Any] = field(default_factory=dict, metadata=_spec(_table, "the model's keyword arguments"))
+    params: dict[str, Any] = _keywords_table("the model's keyword arguments")
     planner: str = _optional("naive", _choice("naive", "shooting", "cem"), "how synthetic transitions are planned")
-    planner_params: dict[str, Any] = field(default_factory=dict, metadata=_spec(_table, "the planner's arguments"))
+    planner_params: dict[str, Any] = _keywords_table("the planner's arguments")
     synthetic_ratio: float = _optional(1.0, _number(0), "synthetic transitions per real one")
     horizon: float = _optional(0.5, _number(0, above=True), "s a synthetic rollout lasts at most")
     tau: float = _optional(0.5, _number(0, above=True), "stop a rollout where the model's std exceeds it")
     max_rounds: int = _optional(4, _integer(1), "planning rounds an update at most")
-    lookahead: LookaheadConfig | None = field(default=None, metadata={"section": LookaheadConfig,
-                                                                      "doc": "decision-time planning"})  # fmt: skip
-    imagination: ImaginationConfig | None = field(default=None, metadata={"section": ImaginationConfig,
-                                                                          "doc": "imagined episodes"})  # fmt: skip
+    lookahead: LookaheadConfig | None = _subsection(LookaheadConfig, "decision-time planning")
+    imagination: ImaginationConfig | None = _subsection(ImaginationConfig, "imagined episodes")
 
 
 @dataclass(frozen=True)
@@ -270,7 +276,7 @@ class AcceptanceConfig:
     """The acceptance gate: the greedy policy changes only where a learned model rates the new one no worse."""
 
     model: str = _optional("gp", _choice("gp", "ensemble"), "the gate's transition model")
-    params: dict[str, Any] = field(default_factory=dict, metadata=_spec(_table, "the model's keyword arguments"))
+    params: dict[str, Any] = _keywords_table("the model's keyword arguments")
     n_starts: int = _optional(500, _integer(1), "validation starts (twice this many rollouts)")
     starts: str = _optional("visited", _choice("visited", "evaluation"), "where validation rollouts start")
     quorum: float | None = _optional(None, _number(0, 1, above=True), "fraction of members that must agree")
@@ -314,9 +320,8 @@ class LearnerConfig:
     regressor: RegressorConfig = field(default_factory=RegressorConfig)
     update_rule: UpdateRuleConfig = field(default_factory=UpdateRuleConfig)
     exploration: ExplorationConfig = field(default_factory=ExplorationConfig)
-    model: ModelConfig | None = field(default=None, metadata={"section": ModelConfig, "doc": "model-based"})
-    acceptance: AcceptanceConfig | None = field(default=None, metadata={"section": AcceptanceConfig,
-                                                                        "doc": "acceptance gate"})  # fmt: skip
+    model: ModelConfig | None = _subsection(ModelConfig, "model-based")
+    acceptance: AcceptanceConfig | None = _subsection(AcceptanceConfig, "acceptance gate")
 
     def to_dict(self) -> dict[str, Any]:
         """The learner as a learner file's tables (unset keys left out); `from_dict` reads it back."""
