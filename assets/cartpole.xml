@@ -10,7 +10,8 @@
   </option>
   <worldbody>
     <light name="light" pos="0 -3 4" dir="0 1 -1"/>
-    <geom name="floor" type="plane" pos="0 0 -0.1" size="4 2 0.1" material="grid" contype="0" conaffinity="0"/>
+    <!-- Decoration only (no contacts): 1.2 m below the rail, so a pole hanging down (1 m) is drawn above it. -->
+    <geom name="floor" type="plane" pos="0 0 -1.2" size="4 2 0.1" material="grid" contype="0" conaffinity="0"/>
     <camera name="front" pos="0 -5 0.5" xyaxes="1 0 0 0 0 1" fovy="45"/>
     <camera name="track_cart" mode="trackcom" pos="0 -3 0.5" xyaxes="1 0 0 0 0 1" target="cart"/>
     <geom name="rail" type="capsule" fromto="-2.6 0 0 2.6 0 0" size="0.015" material="decoration" contype="0" conaffinity="0"/>

@@ -11,6 +11,8 @@
     <light name="light" pos="0 -2 4" dir="0 1 -1"/>
     <geom name="floor" type="plane" pos="0 0 0" size="2 2 0.1" material="grid" contype="0" conaffinity="0"/>
     <camera name="front" pos="0 -4 1.5" xyaxes="1 0 0 0 0 1" fovy="50"/>
+    <!-- A three-quarter view aimed at the pivot (the pole body's origin), wide enough for the whole swing. -->
+    <camera name="oblique" pos="2.5 -3.5 2.6" mode="targetbody" target="pole" fovy="45"/>
     <geom name="base" type="cylinder" fromto="0 0.05 0 0 0.05 1.5" size="0.03" material="decoration" contype="0" conaffinity="0"/>
     <body name="pole" pos="0 0 1.5">
       <joint name="hinge" type="hinge" axis="0 1 0" damping="0.05" limited="false"/>
