@@ -224,3 +224,198 @@ def test_env_id_names_the_registered_twin_and_version():
     version = get_spec("RobotReceivePass").version
     assert env_id("RobotReceivePassStochastic") == f"brl/RobotReceivePassStochastic-v{version}"
     assert env_id("brl/MountainCar-v0") == "brl/MountainCar-v0"
+
+
+# -- reward="horizon": a failure never beats surviving -----------------------------------------
+
+
+def episode(env, policy, start, seed=0):
+    """(rewards, costs, ended by failure) of one episode of `policy(obs, t)` from `start`."""
+    obs, _ = env.reset(seed=seed, options={"initial_state": start})
+    rewards, costs, t = [], [], 0
+    while True:
+        obs, reward, terminated, truncated, info = env.step(policy(obs, t))
+        rewards.append(reward)
+        costs.append(info["cost"])
+        t += 1
+        if terminated or truncated:
+            return np.array(rewards), np.array(costs), info["entered"] == "failure"
+
+
+def balance(obs, t):
+    """A linear state feedback that keeps the pole up near the centre from small angles."""
+    angle, omega, x, v = obs
+    return int(20 * angle + 3 * omega + 0.5 * x + 1.0 * v > 0)
+
+
+CARTPOLE_POLICIES = {
+    "left": lambda obs, t: 0,
+    "right": lambda obs, t: 1,
+    "alternate": lambda obs, t: t % 2,
+    "balance": balance,
+    "balance then left": lambda obs, t: balance(obs, t) if t < 120 else 0,
+    "balance then alternate": lambda obs, t: balance(obs, t) if t < 60 else t % 2,
+}
+
+
+def test_horizon_reward_on_a_failing_step_is_the_documented_one_and_costs_stay_cls2():
+    from brl_mujoco.envs.gym_adapter import horizon_failure_cost, max_discount
+
+    plain, shaped = gym.make("brl/CartPoleBalance-v0"), gym.make("brl/CartPoleBalance-v0", reward="horizon")
+    spec = shaped.unwrapped.task_spec
+    assert horizon_failure_cost(spec) == spec.failure_cost + spec.horizon * spec.step_cost == 3.0
+    start = [0.3, 0.0, 0.0, 0.0]
+    r_plain, c_plain, failed = episode(plain, CARTPOLE_POLICIES["left"], start)
+    r_shaped, c_shaped, _ = episode(shaped, CARTPOLE_POLICIES["left"], start)
+    assert failed and r_shaped[-1] == -3.0 and r_plain[-1] == -1.0 == -c_plain[-1]
+    np.testing.assert_array_equal(c_plain, c_shaped)  # info["cost"] is CLS2's in both
+    np.testing.assert_array_equal(r_shaped[:-1], -c_shaped[:-1])  # only the failing step changes
+    np.testing.assert_array_equal(r_plain, -c_plain)  # the default is CLS2's, unchanged
+    assert "reward=\"horizon\"" in shaped.unwrapped.__doc__ and "-3 instead" in shaped.unwrapped.__doc__
+    assert 0.99 < max_discount(spec) < 1.0
+    with pytest.raises(ValueError, match=r"reward must be one of \['cls2', 'horizon'\]"):
+        gym.make("brl/CartPoleBalance-v0", reward="shaped")
+
+
+def test_horizon_reward_every_episode_that_survives_beats_every_one_that_fails():
+    """Undiscounted, over episodes of several policies from several starts (X+ visited or not):
+    with reward="horizon" each episode that reaches the horizon has a higher return than each
+    that fails; with CLS2's rewards failing early is the better return (the reason for it)."""
+    starts = [[0.02, 0.0, 0.02, 0.0], [0.3, 0.0, 0.4, 0.0], [-0.45, 0.0, -0.3, 0.0]]
+    returns = {}
+    for reward in ("cls2", "horizon"):
+        env = gym.make("brl/CartPoleBalance-v0", reward=reward)
+        returns[reward] = [episode(env, policy, start) for policy in CARTPOLE_POLICIES.values() for start in starts]
+    outcomes = [(r.sum(), failed, len(r)) for r, _, failed in returns["horizon"]]
+    survived = [ret for ret, failed, _ in outcomes if not failed]
+    failed = [ret for ret, failed, _ in outcomes if failed]
+    assert survived and failed and max(len(r) for r, _, f in returns["horizon"] if f) > 100
+    assert min(survived) > max(failed)
+    cls2 = [(r.sum(), f) for r, _, f in returns["cls2"]]
+    assert max(ret for ret, f in cls2 if f) > min(ret for ret, f in cls2 if not f)
+
+
+def test_horizon_reward_makes_later_failure_better_at_the_documented_discounts():
+    """Discounted at up to `max_discount` (0.99: Stable-Baselines3's), failing now is worse than
+    staying outside X+ for k steps and failing then, for every k, and than never failing."""
+    from brl_mujoco.envs.gym_adapter import horizon_failure_cost, max_discount
+
+    for spec in shipped_specs():
+        big_f, step = horizon_failure_cost(spec), spec.step_cost
+        for gamma in (0.95, 0.99, max_discount(spec) - 1e-9):
+            k = np.arange(1, 5 * spec.horizon)
+            later = step * (1 - gamma**k) / (1 - gamma) + gamma**k * big_f
+            assert np.all(later < big_f) and step / (1 - gamma) < big_f, (spec.name, gamma)
+
+
+def test_vector_env_takes_the_same_reward_option():
+    venv = gym.make_vec("brl/MountainCar-v0", num_envs=2, vectorization_mode="vector_entry_point", reward="horizon")
+    venv.reset(options={"initial_state": [[-1.19, -1.5], [-0.5, 0.0]]})
+    _, reward, terminated, _, info = venv.step(np.array([0, 0]))
+    assert terminated.tolist() == [True, False] and info["cost"].tolist() == [1.0, 0.01]
+    assert reward.tolist() == [-(1.0 + 300 * 0.01), -0.01]
+
+
+# -- episode length: max_episode_steps through Gymnasium's TimeLimit ---------------------------
+
+
+def steps_until_end(env, start=(-0.5, 0.0)):
+    env.reset(options={"initial_state": list(start)})
+    steps = 0
+    while True:  # alternate pushes never leave the mountain car's valley
+        steps += 1
+        _, _, terminated, truncated, _ = env.step(steps % 2)
+        if terminated or truncated:
+            assert truncated and not terminated
+            return steps
+
+
+@pytest.mark.parametrize("env_id", all_ids())
+def test_registered_max_episode_steps_is_the_task_horizon(env_id):
+    assert gym.spec(env_id).max_episode_steps == brl_mujoco.get_spec(env_id).horizon
+    assert gym.make(env_id).spec.max_episode_steps == brl_mujoco.get_spec(env_id).horizon
+
+
+def test_max_episode_steps_is_honoured_through_time_limit():
+    assert steps_until_end(gym.make("brl/MountainCar-v0")) == 300
+    assert steps_until_end(gym.make("brl/MountainCar-v0", max_episode_steps=40)) == 40
+    longer = gym.make("brl/MountainCar-v0", max_episode_steps=450)  # past the task's horizon
+    assert longer.spec.max_episode_steps == 450 and steps_until_end(longer) == 450
+    assert steps_until_end(gym.make("brl/MountainCar-v0", horizon=25)) == 25  # horizon= still works
+    assert steps_until_end(gym.make("brl/MountainCar-v0", horizon=400, max_episode_steps=400)) == 400
+    # Both given: the episode ends at the first of the two (the TimeLimit is outermost).
+    assert steps_until_end(gym.make("brl/MountainCar-v0", horizon=25, max_episode_steps=40)) == 25
+    assert steps_until_end(gym.make("brl/MountainCar-v0", horizon=60, max_episode_steps=40)) == 40
+
+
+def test_make_from_the_env_spec_round_trips():
+    env = gym.make("brl/CartPoleSwingupStochastic-v0", max_episode_steps=50, reward="horizon")
+    again = gym.make(env.spec)
+    assert again.spec.id == env.spec.id and again.spec.max_episode_steps == 50
+    assert again.spec.kwargs == env.spec.kwargs and again.unwrapped.reward_mode == "horizon"
+    np.testing.assert_array_equal(rollout(env, seed=3, n=120), rollout(again, seed=3, n=120))
+
+
+# -- pickling: in-memory transport (multiprocessing spawn) -------------------------------------
+
+
+def continue_episode(env, n=40, action_seed=1):
+    rng = np.random.default_rng(action_seed)
+    out = []
+    for _ in range(n):
+        obs, reward, terminated, truncated, info = env.step(int(rng.integers(env.action_space.n)))
+        out.append(np.concatenate([obs, [reward, terminated, truncated, info["cost"]]]))
+        if terminated or truncated:
+            obs, _ = env.reset()
+            out.append(np.concatenate([obs, [0, 0, 0, 0]]))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("env_id", all_ids())
+def test_a_pickled_env_carries_on_the_episode_exactly(env_id):
+    import copy
+    import pickle
+
+    env = gym.make(env_id, reward="horizon")
+    pickle.loads(pickle.dumps(gym.make(env_id)))  # before any reset too
+    env.reset(seed=7)
+    continue_episode(env, n=15)  # mid-episode: physics, step count, generators, command layer
+    blob = pickle.dumps(env)
+    copied, restored = copy.deepcopy(env), pickle.loads(blob)
+    assert restored.spec == env.spec and restored.unwrapped.reward_mode == "horizon"
+    expected = continue_episode(env)
+    np.testing.assert_array_equal(continue_episode(restored), expected)
+    np.testing.assert_array_equal(continue_episode(copied), expected)
+
+
+def make_balance_env():
+    """A module-level env factory: spawned workers import this module, hence brl_mujoco."""
+    return gym.make("brl/CartPoleBalanceStochastic-v0")
+
+
+def test_async_vector_env_with_spawn_matches_sync():
+    made = gym.make("brl/CartPoleBalanceStochastic-v0", reward="horizon")  # shipped to its worker pickled
+    fns = [make_balance_env, lambda: gym.make("brl_mujoco:brl/CartPoleBalanceStochastic-v0"), lambda: made]
+    sync = gym.vector.SyncVectorEnv([make_balance_env, make_balance_env, lambda: pickle_copy(made)])
+    spawned = gym.vector.AsyncVectorEnv(fns, context="spawn")
+    try:
+        runs = []
+        for venv in (sync, spawned):
+            obs, _ = venv.reset(seed=11)
+            rng = np.random.default_rng(0)
+            out = [obs]
+            for _ in range(80):
+                obs, reward, terminated, truncated, _ = venv.step(rng.integers(0, 2, 3))
+                out.append(np.column_stack([obs, reward, terminated, truncated]))
+            runs.append(np.concatenate([np.asarray(o).reshape(3, -1) for o in out], axis=1))
+        np.testing.assert_array_equal(runs[0], runs[1])
+        assert len(np.unique(runs[0][:, :4], axis=0)) == 3  # the copies' seeds differ
+    finally:
+        spawned.close()
+        sync.close()
+
+
+def pickle_copy(obj):
+    import pickle
+
+    return pickle.loads(pickle.dumps(obj))

@@ -110,3 +110,24 @@ def test_diverging_copy_is_flagged():
     venv.unwrapped._chunks[1].qvel[0] = np.nan  # copy 2 (first of the second chunk) breaks down
     obs, _, terminated, _, info = venv.step(np.zeros(4, dtype=int))
     assert info["diverged"][2] and terminated[2] and np.all(np.isfinite(obs))
+
+
+def steps_to_truncation(venv, n=2):
+    venv.reset(options={"initial_state": np.tile([-0.5, 0.0], (n, 1))})
+    for k in range(1, 1000):  # alternate pushes never leave the mountain car's valley
+        _, _, terminated, truncated, _ = venv.step(np.full(n, k % 2))
+        assert not terminated.any()
+        if truncated.any():
+            assert truncated.all()
+            return k
+
+
+def test_truncation_follows_max_episode_steps_with_horizon_winning():
+    # make_vec passes the registered max_episode_steps (the task's horizon) to the native env.
+    assert steps_to_truncation(make("brl/MountainCar-v0", 2)) == 300
+    assert steps_to_truncation(make("brl/MountainCar-v0", 2, max_episode_steps=40)) == 40
+    assert steps_to_truncation(make("brl/MountainCar-v0", 2, max_episode_steps=350)) == 350
+    assert steps_to_truncation(make("brl/MountainCar-v0", 2, horizon=25)) == 25
+    assert steps_to_truncation(make("brl/MountainCar-v0", 2, horizon=320, max_episode_steps=40)) == 320
+    with pytest.raises(ValueError, match="max_episode_steps must be an integer >= 1"):
+        make("brl/MountainCar-v0", 2, max_episode_steps=0)

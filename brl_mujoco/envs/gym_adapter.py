@@ -1,7 +1,7 @@
 """Gymnasium adapter over our dm_control environments (our own, not Shimmy).
 
 The adapter adds as little as possible: it runs the dm_control task's own step methods
-(`before_step`, the physics substeps, `after_step`) on the environment's physics, without
+(`before_step`'s `apply_action`, the physics substeps, `after_step`) on the environment's physics, without
 `control.Environment.step`'s TimeStep and observation-dict wrapping, so a Gymnasium step
 costs no more than a dm_control one. The task has already computed the state features,
 costs and the set entered; what is left is the conversion to Gymnasium's tuple. Every id's documentation page is `BrlEnv.__doc__`
@@ -16,20 +16,44 @@ import gymnasium as gym
 import numpy as np
 
 from brl_mujoco.envs.spec import TaskSpec
-from brl_mujoco.envs.task import ENTERED, FAILURE, CostTask, make_environment
+from brl_mujoco.envs.task import ENTERED, FAILURE, CostTask, check_action, make_environment
 
-__all__ = ["BrlEnv", "check_action", "check_initial_state", "describe"]
+__all__ = ["REWARDS", "BrlEnv", "check_action", "check_initial_state", "describe", "horizon_failure_cost"]
+
+#: The `reward=` options of `BrlEnv` and `BrlVectorEnv`: "cls2" (the default) and "horizon".
+REWARDS = ("cls2", "horizon")
 
 
-def check_action(action: Any, n_actions: int) -> int:
-    """`action` as a Python int, or a clear error naming the allowed values."""
-    if isinstance(action, np.ndarray) and action.shape == ():
-        action = action.item()
-    if isinstance(action, bool) or not isinstance(action, int | np.integer):
-        raise TypeError(f"action must be an integer in 0..{n_actions - 1}, got {action!r} ({type(action).__name__})")
-    if not 0 <= action < n_actions:
-        raise ValueError(f"action must be an integer in 0..{n_actions - 1}, got {action}")
-    return int(action)
+def horizon_failure_cost(spec: TaskSpec) -> float:
+    """The failure cost of ``reward="horizon"``: CLS2's, plus the most a whole horizon in the working set can cost.
+
+    That is ``failure_cost + horizon * max(step_cost, goal_cost)``: every episode that stays in
+    the working set (to the horizon or into a terminal X+) costs at most ``horizon *
+    max(step_cost, goal_cost)``, so under this cost it has a higher undiscounted return than
+    every episode that fails, by at least ``failure_cost``, whatever either did before.
+    """
+    return spec.failure_cost + spec.horizon * max(spec.step_cost, spec.goal_cost)
+
+
+def max_discount(spec: TaskSpec) -> float:
+    """The largest discount at which ``reward="horizon"`` also makes failing worse than never failing.
+
+    Staying in the working set for ever costs at most ``c / (1 - gamma)`` discounted, ``c =
+    max(step_cost, goal_cost)``; that is below `horizon_failure_cost` for ``gamma < 1 - c / F``.
+    Then, from every state, failing later is better than failing now as well.
+    """
+    worst = max(spec.step_cost, spec.goal_cost)
+    return 1.0 if worst <= 0 else 1.0 - worst / horizon_failure_cost(spec)
+
+
+def check_reward(reward: Any, spec: TaskSpec) -> str:
+    """`reward` if it is one of `REWARDS` (and the task's costs allow it), else a clear error."""
+    if reward not in REWARDS:
+        raise ValueError(f"reward must be one of {list(REWARDS)}, got {reward!r}")
+    if reward == "horizon" and min(spec.step_cost, spec.goal_cost, spec.failure_cost) < 0:
+        raise ValueError(f"reward='horizon' needs costs >= 0 (CLS2's); {spec.name} has step {spec.step_cost:g}, "
+                         f"goal {spec.goal_cost:g}, failure {spec.failure_cost:g}")  # fmt: skip
+    return reward
 
 
 def check_initial_state(spec: TaskSpec, state: Any) -> np.ndarray:
@@ -88,11 +112,15 @@ def describe(spec: TaskSpec, stochastic: bool = False) -> str:
 {actions}
 
     Costs (reward = -cost): {spec.step_cost:g} per step outside X+, {spec.goal_cost:g} in X+,
-    {spec.failure_cost:g} on leaving the working set.
+    {spec.failure_cost:g} on leaving the working set (CLS2's, made for a discount near 0.95).
+    With `gym.make(id, reward="horizon")` a failure's reward is -{horizon_failure_cost(spec):g} instead
+    (failure cost + horizon x step cost; `info["cost"]` stays CLS2's): for undiscounted returns
+    or any discount below {max_discount(spec):.4f}, Stable-Baselines3's 0.99 included.
     Goal X+: {box(spec.goal)} ({'terminal' if spec.goal_terminal else 'not terminal'}).
     Working set (leaving it is failure X-, terminal): {box(spec.working)}.
     Start state: uniform over {box(spec.start)}.
-    Episode end: terminated on X-{' or X+' if spec.goal_terminal else ''}; truncated after {spec.horizon} steps.
+    Episode end: terminated on X-{' or X+' if spec.goal_terminal else ''}; truncated after {spec.horizon} steps
+    (registered `max_episode_steps`; `gym.make(id, max_episode_steps=N)` changes it).
     Evaluation: {len(spec.evaluation.start_states)} fixed start states ({spec.evaluation.source}),
     test cost {spec.evaluation.step_cost:g} per step and {spec.evaluation.failure_cost:g} for a failure.
 {noise}
@@ -112,7 +140,48 @@ class BrlEnv(gym.Env[np.ndarray, np.int64]):
 
     `reset(seed=..., options={"initial_state": state})` starts from a given state in the
     task's features (used by the evaluation protocol). `render_mode="rgb_array"` renders the
-    model's first camera where a GL backend (``MUJOCO_GL=egl`` or osmesa) exists.
+    model's first camera where a GL backend (``MUJOCO_GL=egl`` or osmesa) exists. A bad
+    action raises a `ValueError` (a `TypeError` too where it is not an integer) that names it
+    and the allowed indices with their labels.
+
+    Rewards (``gym.make(id, reward=...)``):
+
+    - ``"cls2"`` (default): ``reward = -cost``, CLS2's costs as they are (0.01 a step outside
+      X+, 1 on failure on the shipped tasks). They were made for discounts near 0.95 (our
+      learners'). Undiscounted, failing early costs less than staying up outside X+ (200 steps
+      cost 2, a failure 1), so an agent maximising return learns to crash; at 0.99
+      (Stable-Baselines3's default) a failure costs what staying outside X+ for ever does
+      (0.01 / (1 - 0.99) = 1), so nothing tells it to stay up.
+    - ``"horizon"``: the same, except that the step that fails is rewarded
+      ``-(failure_cost + horizon * max(step_cost, goal_cost))`` (`horizon_failure_cost`; 3 on
+      CartPoleBalance): CLS2's failure cost on top of the most that staying in the working set
+      for the whole horizon can cost. So every episode that does not fail has a higher
+      undiscounted return than every episode that fails, whatever either did before, and the
+      reward stays a function of the transition (no hidden time). Use it undiscounted or with
+      any discount below ``1 - max(step_cost, goal_cost) / F`` (`max_discount`: 0.9967 on
+      CartPoleBalance, at least 0.996 on every shipped task, so Stable-Baselines3's default 0.99
+      fits): there, from every state, failing now is also worse than failing later, and than
+      never failing. (Undiscounted, of two episodes that both fail the shorter one costs less:
+      with rewards that depend on the transition alone no cost can order those by length on
+      tasks whose X+ is terminal, where reaching X+ sooner must cost less.)
+      ``info["cost"]`` is CLS2's cost in both modes; "horizon" uses the env's `horizon` (pass
+      ``horizon=N`` along with a ``max_episode_steps`` longer than the task's).
+
+    Episode length: each id is registered with ``max_episode_steps`` = the task's horizon, so
+    `gymnasium.make` ends episodes with Gymnasium's `TimeLimit` (``env.spec.max_episode_steps``);
+    ``gym.make(id, max_episode_steps=N)`` sets it (-1: no limit), and this class does not
+    truncate by itself. ``horizon=N`` overrides the task's horizon (as for `brl_mujoco.load`):
+    the env then truncates itself after N steps too, so under `gymnasium.make` an episode ends
+    at the first of ``horizon`` and ``max_episode_steps``; for episodes longer than the
+    registered horizon pass ``max_episode_steps=N`` (with ``horizon=N`` where the task's horizon
+    matters: ``reward="horizon"``). The native vector env has no TimeLimit: there ``horizon``
+    wins where given, else ``max_episode_steps``, else the task's horizon.
+
+    The environment pickles (`pickle`, `copy.deepcopy`, multiprocessing's spawn, as in
+    ``AsyncVectorEnv(..., context="spawn")``): a copy is rebuilt from the constructor's
+    arguments and takes over the episode (physics, step count, random generators). This is
+    in-memory transport only, never a file format: a pickle holds no version and is only
+    meant to be loaded by the same code.
 
     Each registered id's own page (observation table with units, actions, costs, start state,
     episode end, version history) is this text followed by `describe(spec)`; see
@@ -122,12 +191,19 @@ class BrlEnv(gym.Env[np.ndarray, np.int64]):
     metadata: ClassVar[dict[str, Any]] = {"render_modes": ["rgb_array"], "render_fps": 20}
 
     def __init__(self, task: str, stochastic: bool = False, render_mode: str | None = None,
-                 width: int = 320, height: int = 240, **overrides: Any):  # fmt: skip
+                 width: int = 320, height: int = 240, reward: str = "cls2", **overrides: Any):  # fmt: skip
         from brl_mujoco.envs.registry import get_spec
 
         if render_mode not in (None, "rgb_array"):
             raise ValueError(f"render_mode must be None or 'rgb_array', got {render_mode!r}")
+        self._init_kwargs = {"task": task, "stochastic": stochastic, "render_mode": render_mode, "width": width,
+                             "height": height, "reward": reward, **overrides}  # fmt: skip
         self.spec_ = get_spec(task, **overrides)
+        self.reward_mode = check_reward(reward, self.spec_)
+        # The reward of a failing step; every other step's is -cost.
+        self._failure_reward = -(horizon_failure_cost(self.spec_) if reward == "horizon" else self.spec_.failure_cost)
+        # Without a horizon override the registered TimeLimit ends episodes (max_episode_steps).
+        self._horizon = self.spec_.horizon if "horizon" in overrides else None
         self.stochastic = stochastic
         self._env = make_environment(self.spec_, stochastic=stochastic)
         self._task: CostTask = self._env.task
@@ -172,7 +248,7 @@ class BrlEnv(gym.Env[np.ndarray, np.int64]):
 
     def step(self, action: Any) -> tuple[np.ndarray, SupportsFloat, bool, bool, dict[str, Any]]:
         task, physics = self._task, self._physics
-        task.before_step(check_action(action, self.spec_.n_actions), physics)
+        task.apply_action(check_action(action, self.spec_), physics)
         physics.step(self._n_sub_steps)
         task.after_step(physics)
         self._steps += 1
@@ -185,8 +261,8 @@ class BrlEnv(gym.Env[np.ndarray, np.int64]):
         # Only a state outside the working set (or a noisy reading) can leave the bounds.
         state = task.get_observation(physics)["state"] if task.noisy_observation else task.state
         obs = self._observe(state, clip=entered == FAILURE or task.noisy_observation)
-        truncated = not terminated and self._steps >= self.spec_.horizon
-        return obs, -cost, terminated, truncated, info
+        truncated = not terminated and self._horizon is not None and self._steps >= self._horizon
+        return obs, self._failure_reward if entered == FAILURE else -cost, terminated, truncated, info
 
     def render(self) -> np.ndarray | None:
         if self.render_mode is None:
@@ -196,3 +272,31 @@ class BrlEnv(gym.Env[np.ndarray, np.int64]):
 
     def close(self) -> None:
         self._env.physics.free()
+
+    # In-memory transport (see the class docstring): the constructor's arguments and the episode's state.
+    def __getstate__(self) -> dict[str, Any]:
+        import mujoco
+
+        model, data = self._physics.model.ptr, self._physics.data.ptr
+        physics = np.empty(mujoco.mj_stateSize(model, mujoco.mjtState.mjSTATE_INTEGRATION))
+        mujoco.mj_getState(model, data, physics, mujoco.mjtState.mjSTATE_INTEGRATION)
+        task = self._task
+        task_state = {k: getattr(task, k) for k in ("rng", "initial_state", "state", "outcome", "diverged",
+                                                     "physics_warnings", "command_layer")}  # fmt: skip
+        return {"init": self._init_kwargs, "physics": physics, "task": task_state, "steps": self._steps,
+                "np_random": self._np_random, "np_random_seed": self._np_random_seed, "spec": self.spec,
+                "action_space": self.action_space, "observation_space": self.observation_space}  # fmt: skip
+
+    def __setstate__(self, state: dict[str, Any]) -> None:
+        import mujoco
+
+        self.__init__(**state["init"])
+        model, data = self._physics.model.ptr, self._physics.data.ptr
+        mujoco.mj_setState(model, data, state["physics"], mujoco.mjtState.mjSTATE_INTEGRATION)
+        mujoco.mj_forward(model, data)  # derived quantities (positions, for rendering) of the restored state
+        for key, value in state["task"].items():
+            setattr(self._task, key, value)
+        self._steps = state["steps"]
+        self._np_random, self._np_random_seed = state["np_random"], state["np_random_seed"]
+        self.spec = state["spec"]
+        self.action_space, self.observation_space = state["action_space"], state["observation_space"]

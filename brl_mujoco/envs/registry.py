@@ -115,7 +115,10 @@ def register_all() -> None:
     for info in list_tasks():
         if info.env_id in gym.registry:
             continue
+        # max_episode_steps: Gymnasium's TimeLimit ends episodes at the task's horizon (gym.make's
+        # max_episode_steps=N changes it); make_vec passes it to the native vector env.
         gym.register(
             id=info.env_id, entry_point=ENTRY_POINT, vector_entry_point=VECTOR_ENTRY_POINT,
             kwargs={"task": info.name, "stochastic": info.stochastic}, disable_env_checker=False,
+            max_episode_steps=info.spec.horizon,
         )  # fmt: skip

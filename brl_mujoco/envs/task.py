@@ -15,6 +15,7 @@ import collections
 import math
 from dataclasses import dataclass
 from types import ModuleType
+from typing import Any
 
 import numpy as np
 from dm_control import mujoco as dm_mujoco
@@ -26,10 +27,38 @@ from brl_mujoco.envs.domains.base import wrap_angle
 from brl_mujoco.envs.spec import TaskSpec
 from brl_mujoco.paths import asset_path
 
-__all__ = ["CostTask", "Outcome", "TaskFeatures", "make_environment"]
+__all__ = ["ActionTypeError", "CostTask", "Outcome", "TaskFeatures", "check_action", "make_environment"]
 
 NONE, GOAL, FAILURE = 0, 1, 2  # which set a transition entered
 ENTERED = (None, "goal", "failure")
+
+
+class ActionTypeError(TypeError, ValueError):
+    """An action that is not one integer: a `TypeError` and, as dm_env's spec checks raise, a `ValueError`."""
+
+
+def check_action(action: Any, spec: TaskSpec) -> int:
+    """`action` as a Python int index into `spec`'s actions, or an error naming it and what is allowed.
+
+    Accepted: a Python or numpy integer, or a 0-d integer array, in ``0..n_actions - 1``.
+
+    Raises:
+        ActionTypeError: not an integer (a float, NaN, a string, a bool, an array of another shape).
+        ValueError: an integer outside ``0..n_actions - 1``.
+    """
+    if type(action) is int and 0 <= action < spec.n_actions:  # the common case, checked first
+        return action
+    if isinstance(action, np.ndarray) and action.shape == ():
+        action = action.item()
+    n = spec.n_actions
+    allowed = (f"an integer in 0..{n - 1} (action spec DiscreteArray(shape=(), num_values={n}): "
+               + ", ".join(f"{i} {label!r}" for i, label in enumerate(spec.action_labels)) + ")")  # fmt: skip
+    if isinstance(action, bool) or not isinstance(action, int | np.integer):
+        shape = f" of shape {np.shape(action)}" if isinstance(action, np.ndarray | list | tuple) else ""
+        raise ActionTypeError(f"action must be {allowed}, got {action!r} ({type(action).__name__}{shape})")
+    if not 0 <= action < n:
+        raise ValueError(f"action must be {allowed}, got {action}")
+    return int(action)
 
 
 class TaskFeatures:
@@ -141,8 +170,12 @@ class CostTask(base.Task):
         self.state = self.features.from_physics(physics.data.qpos, physics.data.qvel)
         self.outcome = Outcome.of(self.spec, self.state)
 
-    def before_step(self, action: int, physics: dm_mujoco.Physics) -> None:
-        """Apply discrete `action` (an index into the spec's action set, checked by the caller)."""
+    def before_step(self, action: Any, physics: dm_mujoco.Physics) -> None:
+        """Apply discrete `action`, an index into the spec's action set (checked: `check_action`)."""
+        self.apply_action(check_action(action, self.spec), physics)
+
+    def apply_action(self, action: int, physics: dm_mujoco.Physics) -> None:
+        """`before_step` for an index already checked (the Gymnasium adapter checks it itself)."""
         command = self.spec.actions[action]
         if self.stochastic:
             half = self.spec.noise.action_noise

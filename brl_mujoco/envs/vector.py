@@ -28,9 +28,9 @@ import numpy as np
 from gymnasium.vector import AutoresetMode
 
 from brl_mujoco.envs.domains import get_domain
-from brl_mujoco.envs.gym_adapter import check_initial_state
+from brl_mujoco.envs.gym_adapter import check_initial_state, check_reward, horizon_failure_cost
 from brl_mujoco.envs.registry import get_spec
-from brl_mujoco.envs.task import Outcome, TaskFeatures
+from brl_mujoco.envs.task import FAILURE, Outcome, TaskFeatures
 from brl_mujoco.paths import asset_path
 from brl_mujoco.validation import check_integer
 
@@ -126,12 +126,16 @@ class BrlVectorEnv(gym.vector.VectorEnv):
         task: task name or id. num_envs: number of copies. stochastic: the noisy twin.
         autoreset_mode: Gymnasium's `AutoresetMode.NEXT_STEP` (default) or `SAME_STEP`.
         n_threads: worker threads (and chunks); default: the CPU count, at most `num_envs`.
-        **overrides: spec overrides, as for `brl_mujoco.load`.
+        reward: "cls2" (default) or "horizon", as for `BrlEnv`.
+        max_episode_steps: steps after which an episode is truncated where no ``horizon`` override
+            is given (`gymnasium.make_vec` passes the registered one, the task's horizon).
+        **overrides: spec overrides, as for `brl_mujoco.load`; ``horizon`` wins over ``max_episode_steps``.
     """
 
     def __init__(self, task: str, num_envs: int = 1, stochastic: bool = False,
                  autoreset_mode: AutoresetMode | str = AutoresetMode.NEXT_STEP,
-                 n_threads: int | None = None, render_mode: str | None = None, **overrides: Any):  # fmt: skip
+                 n_threads: int | None = None, render_mode: str | None = None, reward: str = "cls2",
+                 max_episode_steps: int | None = None, **overrides: Any):  # fmt: skip
         num_envs = check_integer(num_envs, "num_envs")
         autoreset_mode = AutoresetMode(autoreset_mode)
         if autoreset_mode not in (AutoresetMode.NEXT_STEP, AutoresetMode.SAME_STEP):
@@ -141,6 +145,11 @@ class BrlVectorEnv(gym.vector.VectorEnv):
         self.spec_ = spec = get_spec(task, **overrides)
         if stochastic and spec.noise is None:
             raise ValueError(f"task {spec.name!r} defines no [stochastic] noise")
+        self.reward_mode = check_reward(reward, spec)
+        self._failure_reward = -(horizon_failure_cost(spec) if reward == "horizon" else spec.failure_cost)
+        if max_episode_steps is not None:
+            max_episode_steps = check_integer(max_episode_steps, "max_episode_steps")
+        self._horizon = spec.horizon if "horizon" in overrides or max_episode_steps is None else max_episode_steps
         self.stochastic = stochastic
         self.num_envs = num_envs
         self.metadata = {"autoreset_mode": autoreset_mode, "render_modes": []}
@@ -278,8 +287,8 @@ class BrlVectorEnv(gym.vector.VectorEnv):
         self._steps += 1
         self._states = states
         terminated = outcome.terminal.copy()
-        truncated = (self._steps >= self.spec_.horizon) & ~terminated
-        rewards = -outcome.cost
+        truncated = (self._steps >= self._horizon) & ~terminated
+        rewards = np.where(outcome.entered == FAILURE, self._failure_reward, -outcome.cost)
         info = {"cost": outcome.cost, "entered": outcome.entered, "diverged": diverged}
         if len(reset_rows):
             self._steps[reset_rows] = 0
