@@ -16,7 +16,7 @@ from sklearn.base import clone
 from sklearn.exceptions import NotFittedError
 from sklearn.utils.estimator_checks import parametrize_with_checks
 
-from brl_mujoco.learn.neural import NeuralQRegressor
+from brl_mujoco.learn.neural import NeuralQRegressor, _torch_threads
 
 
 def smooth_function(n: int, seed: int) -> tuple[np.ndarray, np.ndarray]:
@@ -239,3 +239,100 @@ def test_to_state_needs_json_able_random_state():
     model = NeuralQRegressor(n_epochs=2, random_state=np.random.RandomState(0)).fit(X, y)
     with pytest.raises(ValueError, match="random_state"):
         model.to_state()
+
+
+def autograd_fit(model: NeuralQRegressor, X: np.ndarray, y: np.ndarray, sample_weight=None) -> NeuralQRegressor:
+    """`fit` as it was before the hand-written training pass: the same network and scaling,
+    trained by autograd and ``torch.optim.Rprop`` on the `torch.nn.Sequential`."""
+    problem = model._prepare_fit(X, y, sample_weight)
+    model._start_network()
+    net = model.network_
+    inputs, targets, w = (torch.tensor(a, dtype=next(net.parameters()).dtype) for a in problem)
+    optimizer = torch.optim.Rprop(net.parameters(), lr=model.step_init, etas=(0.5, 1.2),
+                                  step_sizes=(model.step_min, model.step_max), foreach=False)  # fmt: skip
+    losses = torch.empty(model.n_epochs, dtype=torch.float64)
+    with _torch_threads(model.n_threads):  # BLAS rounds tiny products otherwise on other thread counts
+        for epoch in range(model.n_epochs):
+            optimizer.zero_grad()
+            loss = (w * (net(inputs)[:, 0] - targets).square()).sum()
+            loss.backward()
+            optimizer.step()
+            losses[epoch] = loss.detach()
+    model.loss_curve_ = losses.numpy()
+    return model
+
+
+@pytest.mark.parametrize(
+    "params",
+    [
+        {},
+        {"activation": "sigmoid", "output_activation": "sigmoid", "input_scaling": "minmax"},
+        {"activation": "relu", "hidden_layer_sizes": (6, 1, 4)},
+        {"dtype": "float32", "hidden_layer_sizes": 9},
+        {"hint_to_goal": np.array([[1.5, 0.0], [1.8, 0.1]]), "hint_target": [0.0, 3.0], "hint_weight": 2.0},
+    ],
+    ids=["tanh", "sigmoid", "relu", "float32", "hints"],
+)
+@pytest.mark.parametrize("n", [3, 101, 1000])
+def test_training_is_autograd_and_torch_rprop_bit_for_bit(params, n):
+    """The hand-written forward, backward and Rprop step give exactly what autograd and
+    torch.optim.Rprop give on the same network: weights, loss curve and predictions."""
+    X, y = smooth_function(n, seed=n)
+    weights = np.random.default_rng(n).integers(1, 4, n).astype(float)
+    for sample_weight in (None, weights):
+        make = {"n_epochs": 40, "random_state": 7, "n_threads": 1, **params}
+        ours = NeuralQRegressor(**make).fit(X, y, sample_weight)
+        reference = autograd_fit(NeuralQRegressor(**make), X, y, sample_weight)
+        np.testing.assert_array_equal(ours.loss_curve_, reference.loss_curve_)
+        for a, b in zip(ours.network_.parameters(), reference.network_.parameters(), strict=True):
+            assert torch.equal(a, b)
+        X_test, _ = smooth_function(300, seed=1)
+        np.testing.assert_array_equal(ours.predict(X_test), reference.predict(X_test))
+
+
+@pytest.mark.parametrize("n_threads", [1, 2])
+@pytest.mark.parametrize(
+    ("params", "sizes"),
+    [
+        ({}, (400, 400, 400, 400, 400)),  # equal sizes: batched matrix products
+        ({}, (200, 180, 150, 199, 3)),  # unequal: each model's products on its own rows
+        ({"activation": "sigmoid", "output_activation": "sigmoid", "dtype": "float32"}, (64, 64, 64)),
+        ({"hidden_layer_sizes": (5, 1, 4)}, (17, 17)),
+    ],
+    ids=["equal", "unequal", "sigmoid-float32", "narrow"],
+)
+def test_fit_many_equals_fitting_each_alone_bit_for_bit(params, sizes, n_threads):
+    data = [smooth_function(n, seed=i) for i, n in enumerate(sizes)]
+    threads = torch.get_num_threads()
+    make = [NeuralQRegressor(n_epochs=60, random_state=i, n_threads=n_threads, **params) for i in range(len(sizes))]
+    together = NeuralQRegressor.fit_many([clone(m) for m in make], [X for X, _ in data], [y for _, y in data])
+    assert torch.get_num_threads() == threads
+    X_test, _ = smooth_function(200, seed=99)
+    for model, fitted, (X, y) in zip(make, together, data, strict=True):
+        alone = clone(model).set_params(n_threads=1).fit(X, y)
+        np.testing.assert_array_equal(fitted.loss_curve_, alone.loss_curve_)
+        np.testing.assert_array_equal(fitted.predict(X_test), alone.predict(X_test))
+
+
+def test_fit_many_groups_unlike_estimators_and_validates():
+    X, y = smooth_function(100, seed=0)
+    models = [NeuralQRegressor(n_epochs=20, random_state=0, n_threads=1),
+              NeuralQRegressor(n_epochs=30, random_state=0, n_threads=1),  # another batch
+              NeuralQRegressor(n_epochs=20, random_state=1, n_threads=1, warm_start=True)]  # fmt: skip
+    weights = np.arange(100.0) % 3
+    NeuralQRegressor.fit_many(models, [X, X, X], [y, 2 * y, y], [None, None, weights])
+    expected = [NeuralQRegressor(n_epochs=20, random_state=0, n_threads=1).fit(X, y),
+                NeuralQRegressor(n_epochs=30, random_state=0, n_threads=1).fit(X, 2 * y),
+                NeuralQRegressor(n_epochs=20, random_state=1, n_threads=1, warm_start=True).fit(X, y, weights)]  # fmt: skip
+    for model, alone in zip(models, expected, strict=True):
+        np.testing.assert_array_equal(model.predict(X), alone.predict(X))
+        assert model.loss_curve_.shape == (alone.n_epochs,)
+    # A warm start continues from the model's own weights, as in fit.
+    NeuralQRegressor.fit_many(models[2:], [X], [y], [weights])
+    np.testing.assert_array_equal(models[2].predict(X), expected[2].fit(X, y, weights).predict(X))
+    with pytest.raises(ValueError, match="one X, y and sample weight per estimator"):
+        NeuralQRegressor.fit_many(models, [X], [y])
+    with pytest.raises(ValueError, match="NeuralQRegressor"):
+        NeuralQRegressor.fit_many([clone(models[0]), object()], [X, X], [y, y])
+    with pytest.raises(ValueError, match="n_epochs"):
+        NeuralQRegressor.fit_many([NeuralQRegressor(n_epochs=0)], [X], [y])

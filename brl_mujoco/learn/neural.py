@@ -36,7 +36,8 @@ import contextlib
 import math
 import numbers
 from collections.abc import Iterator, Sequence
-from typing import Any
+from concurrent.futures import ThreadPoolExecutor
+from typing import Any, NamedTuple
 
 import numpy as np
 import torch
@@ -174,35 +175,77 @@ class NeuralQRegressor(RegressorMixin, BaseEstimator):
             ValueError: On invalid data (NaN, inf, wrong shapes, all-zero weights) or
                 hyperparameters.
         """
-        self._check_params()
-        reuse = self.warm_start and hasattr(self, "network_")
-        # A warm start keeps the network, so its inputs must keep their number and names.
-        X, y = validate_data(self, X, y, reset=not reuse, dtype=np.float64, y_numeric=True)
-        weights = _validate_weights(sample_weight, X.shape[0])
-
-        hint_X, hint_y = self._hint_patterns(X.shape[1])
-        if not reuse:
-            self.input_offset_, self.input_scale_ = _input_scaler(X, weights, self.input_scaling)
-        self.target_scale_, self.target_offset_ = self._target_map(y[weights > 0], hint_y)
-
-        if hint_X.shape[0]:
-            X = np.vstack([X, hint_X])
-            y = np.concatenate([y, hint_y])
-            weights = np.concatenate([weights, np.full(hint_X.shape[0], float(self.hint_weight))])
-
-        dtype = _DTYPES[self.dtype]
+        problem = self._prepare_fit(X, y, sample_weight)
         with _torch_threads(self.n_threads):
-            if not reuse:
-                self.network_ = self._build_network(X.shape[1], dtype)
-                self._init_weights(self.network_)
-            inputs = torch.tensor((X - self.input_offset_) / self.input_scale_, dtype=dtype)
-            targets = torch.tensor(self.target_scale_ * y + self.target_offset_, dtype=dtype)
-            # Normalized weights: the loss is the weighted mean, so integer weights equal repetition.
-            w = torch.tensor(weights / weights.sum(), dtype=dtype)
-            self.loss_curve_ = _train_rprop(
-                self.network_, inputs, targets, w, self.n_epochs, self.step_init, self.step_min, self.step_max
-            )
+            self._start_network()
+            (self.loss_curve_,) = _train_rprop([self], [problem])
         return self
+
+    @classmethod
+    def fit_many(
+        cls,
+        estimators: Sequence[NeuralQRegressor],
+        Xs: Sequence[ArrayLike],
+        ys: Sequence[ArrayLike],
+        sample_weights: Sequence[ArrayLike | None] | None = None,
+    ) -> list[NeuralQRegressor]:
+        """Fit several estimators, each on its own data, together.
+
+        Independent fits (one network per action, several seeds) of estimators with the same
+        architecture, epochs, Rprop steps, dtype and ``n_threads`` train together: their
+        weights stacked along a leading model axis, one Rprop update over all of them, each
+        model with its own Rprop state, and one batched matrix product per layer and epoch
+        where the fits have equally many samples (hints included; otherwise each model's
+        products on its own rows). With several torch threads (``n_threads``, or torch's
+        setting), the models are shared out among that many Python threads, each share one
+        such computation on one torch thread: the cores work on different models, with none
+        of the intra-op threads' synchronisation. Each estimator ends up exactly as `fit`
+        leaves it on its own data on one torch thread: the same weights, loss curve and
+        predictions, bit for bit (tested). Estimators that differ in those settings are
+        fitted in separate batches.
+
+        Args:
+            estimators: The estimators to fit (fitted in place).
+            Xs: Each estimator's inputs.
+            ys: Each estimator's targets.
+            sample_weights: Each estimator's sample weights (None: all 1).
+
+        Returns:
+            The estimators, fitted.
+
+        Raises:
+            ValueError: If the sequences differ in length, or as `fit` does.
+        """
+        estimators = list(estimators)
+        sample_weights = [None] * len(estimators) if sample_weights is None else list(sample_weights)
+        if not len(estimators) == len(Xs) == len(ys) == len(sample_weights):
+            raise ValueError(
+                f"fit_many needs one X, y and sample weight per estimator, got {len(estimators)} estimators, "
+                f"{len(Xs)} X, {len(ys)} y and {len(sample_weights)} sample weights"
+            )
+        if not all(isinstance(est, NeuralQRegressor) for est in estimators):
+            raise ValueError("fit_many fits NeuralQRegressor estimators only")
+        problems = [est._prepare_fit(X, y, w) for est, X, y, w in zip(estimators, Xs, ys, sample_weights)]
+        groups: dict[tuple[Any, ...], list[int]] = {}
+        for i, est in enumerate(estimators):
+            groups.setdefault(est._batch_key(), []).append(i)
+        for members in groups.values():
+            with _torch_threads(estimators[members[0]].n_threads):
+                for i in members:
+                    estimators[i]._start_network()
+                # One thread per share of the models, each share one stacked computation on one
+                # torch thread (the models' numbers do not depend on the share they are in).
+                shares = [list(share) for share in np.array_split(members, min(torch.get_num_threads(), len(members)))]
+                if len(shares) == 1:
+                    curves = _train_rprop([estimators[i] for i in members], [problems[i] for i in members])
+                else:
+                    with _torch_threads(1), ThreadPoolExecutor(len(shares)) as pool:
+                        parts = pool.map(lambda share: _train_rprop([estimators[i] for i in share],
+                                                                    [problems[i] for i in share]), shares)  # fmt: skip
+                        curves = [curve for part in parts for curve in part]
+            for i, curve in zip(members, curves):
+                estimators[i].loss_curve_ = curve
+        return estimators
 
     def predict(self, X: ArrayLike) -> NDArray[np.float64]:
         """Predict targets (Q-values) for ``X``.
@@ -351,6 +394,43 @@ class NeuralQRegressor(RegressorMixin, BaseEstimator):
         if self.n_threads is not None and (not isinstance(self.n_threads, numbers.Integral) or self.n_threads < 1):
             raise ValueError(f"n_threads must be None or a positive int, got {self.n_threads!r}")
 
+    def _prepare_fit(self, X: ArrayLike, y: ArrayLike, sample_weight: ArrayLike | None) -> _Problem:
+        """Validate the data, set the input and target maps, and return the scaled training set."""
+        self._check_params()
+        reuse = self.warm_start and hasattr(self, "network_")
+        # A warm start keeps the network, so its inputs must keep their number and names.
+        X, y = validate_data(self, X, y, reset=not reuse, dtype=np.float64, y_numeric=True)
+        weights = _validate_weights(sample_weight, X.shape[0])
+
+        hint_X, hint_y = self._hint_patterns(X.shape[1])
+        if not reuse:
+            self.input_offset_, self.input_scale_ = _input_scaler(X, weights, self.input_scaling)
+        self.target_scale_, self.target_offset_ = self._target_map(y[weights > 0], hint_y)
+
+        if hint_X.shape[0]:
+            X = np.vstack([X, hint_X])
+            y = np.concatenate([y, hint_y])
+            weights = np.concatenate([weights, np.full(hint_X.shape[0], float(self.hint_weight))])
+        # Normalized weights: the loss is the weighted mean, so integer weights equal repetition.
+        return _Problem(
+            (X - self.input_offset_) / self.input_scale_,
+            self.target_scale_ * y + self.target_offset_,
+            weights / weights.sum(),
+        )
+
+    def _start_network(self) -> None:
+        """Fresh initial weights in `network_`, unless a warm start continues from the last fit's."""
+        if not (self.warm_start and hasattr(self, "network_")):
+            self.network_ = self._build_network(self.n_features_in_, _DTYPES[self.dtype])
+            self._init_weights(self.network_)
+
+    def _batch_key(self) -> tuple[Any, ...]:
+        """What estimators must share to train in one batch (`fit_many`)."""
+        sizes = tuple(int(s) for s in _hidden_sizes(self.hidden_layer_sizes))
+        return (self.n_features_in_, sizes, self.activation, self.output_activation, int(self.n_epochs),
+                float(self.step_init), float(self.step_min), float(self.step_max), self.dtype,
+                self.n_threads)  # fmt: skip
+
     def _hint_patterns(self, n_features: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """The validated hint-to-goal inputs and their targets (empty when disabled)."""
         if self.hint_to_goal is None:
@@ -407,30 +487,241 @@ class NeuralQRegressor(RegressorMixin, BaseEstimator):
                     torch.nn.init.uniform_(layer.bias, -bound, bound, generator=generator)
 
 
-def _train_rprop(
-    network: torch.nn.Module,
-    inputs: torch.Tensor,
-    targets: torch.Tensor,
-    weights: torch.Tensor,
-    n_epochs: int,
-    step_init: float,
-    step_min: float,
-    step_max: float,
-) -> NDArray[np.float64]:
-    """Full-batch Rprop on the weighted MSE; returns the loss before each step."""
-    optimizer = torch.optim.Rprop(
-        network.parameters(), lr=step_init, etas=(0.5, 1.2), step_sizes=(step_min, step_max), foreach=False
-    )
-    losses = torch.empty(n_epochs, dtype=torch.float64)
-    network.train()
-    for epoch in range(n_epochs):
-        optimizer.zero_grad()
-        loss = (weights * (network(inputs)[:, 0] - targets).square()).sum()
-        loss.backward()
-        optimizer.step()
-        losses[epoch] = loss.detach()
-    network.eval()
-    return losses.numpy()
+class _Problem(NamedTuple):
+    """One fit's training set in the network's units: scaled inputs and targets, weights summing to 1."""
+
+    inputs: NDArray[np.float64]
+    targets: NDArray[np.float64]
+    weights: NDArray[np.float64]
+
+
+#: In-place activations and the derivatives autograd takes of them (``aten``'s backward kernels,
+#: so that the hand-written backward pass gives autograd's gradients bit for bit).
+_FORWARD = {"tanh": torch.Tensor.tanh_, "sigmoid": torch.Tensor.sigmoid_, "relu": torch.Tensor.relu_}
+_BACKWARD = {
+    "tanh": lambda grad, out, into: torch.ops.aten.tanh_backward.grad_input(grad, out, grad_input=into),
+    "sigmoid": lambda grad, out, into: torch.ops.aten.sigmoid_backward.grad_input(grad, out, grad_input=into),
+    "relu": lambda grad, out, into: torch.ops.aten.threshold_backward.grad_input(grad, out, 0, grad_input=into),
+}
+_ETAS = (0.5, 1.2)  # Rprop's step factors (eta-, eta+), torch.optim.Rprop's defaults
+
+
+def _aligned(size: int) -> int:
+    """`size` elements rounded up to a multiple of 64 (whole vector registers and cache lines)."""
+    return -(-size // 64) * 64
+
+
+def _train_rprop(estimators: Sequence[NeuralQRegressor], problems: Sequence[_Problem]) -> list[NDArray[np.float64]]:
+    """Full-batch Rprop on the weighted MSE of each estimator's `network_`, all in one computation.
+
+    The estimators share their architecture, epochs, steps and dtype (`_batch_key`). Their
+    networks' weights are copied into one flat tensor (each layer's weights and biases of all
+    models a contiguous block), trained, and copied back. Each epoch is the forward and the
+    backward pass written out by hand with the kernels autograd uses (``addmm``/``mm`` for one
+    model, ``baddbmm``/``bmm`` over a leading model axis for several, ``aten``'s activation
+    derivatives), into buffers allocated once, then one Rprop step over the flat tensor: the
+    same arithmetic as ``torch.optim.Rprop`` (Rprop without weight backtracking, etas (0.5,
+    1.2), steps clamped into ``[step_min, step_max]``) on every element at once. Against
+    autograd and ``torch.optim.Rprop`` on the `torch.nn.Sequential` (tested) the weights and
+    losses are the same bits; the hand-written pass saves their per-tensor and per-epoch
+    overhead (graph building, allocations, a Python loop over the parameters).
+
+    Returns:
+        Each estimator's loss curve: the loss before each epoch's step.
+    """
+    first = estimators[0]
+    dtype = _DTYPES[first.dtype]
+    n_epochs, m = int(first.n_epochs), len(estimators)
+    single = m == 1  # plain matrix products, as autograd's on one network
+    counts = [len(p.targets) for p in problems]
+    n_rows = max(counts)
+
+    def buffer(*shape: int) -> torch.Tensor:
+        """Zeros of shape ``(m, *shape)`` (``shape`` for one model), each model's block 64-byte aligned.
+
+        BLAS's rounding can depend on where a matrix starts in memory: as one model's tensors
+        alone (fresh allocations, 64-byte aligned), each model's block starts on a boundary.
+        """
+        if single:
+            return torch.zeros(shape, dtype=dtype)
+        size = math.prod(shape)
+        return torch.zeros(m, _aligned(size), dtype=dtype)[:, :size].view(m, *shape)
+
+    def stacked(values: list[NDArray[np.float64]]) -> torch.Tensor:
+        """The models' arrays, padded to `n_rows` rows with zeros, in a `buffer`."""
+        out = buffer(n_rows, *values[0].shape[1:])
+        for i, v in enumerate(values):
+            (out if single else out[i])[: len(v)] = torch.from_numpy(v).to(dtype)
+        return out
+
+    # Padding rows weigh 0: they add exact zeros to the gradients' sums.
+    inputs = stacked([p.inputs for p in problems])
+    targets = stacked([p.targets for p in problems])
+    weights = stacked([p.weights for p in problems])
+
+    # The parameters of all models in one flat tensor: per layer the weights, then the biases,
+    # each model's block 64-byte aligned (the gaps between keep gradient 0: Rprop leaves them).
+    layers = [[layer for layer in est.network_ if isinstance(layer, torch.nn.Linear)] for est in estimators]
+    shapes = [(layer.out_features, layer.in_features) for layer in layers[0]]
+    block_shapes = [shape for out, inp in shapes for shape in ((out, inp), (out,))]
+    blocks_at = np.cumsum([0] + [m * _aligned(math.prod(shape)) for shape in block_shapes])
+    params = torch.zeros(int(blocks_at[-1]), dtype=dtype)
+    grads = torch.zeros_like(params)
+
+    def blocks(flat: torch.Tensor) -> list[tuple[torch.Tensor, torch.Tensor]]:
+        """Per layer, views of the (weights, biases) of all models in `flat`."""
+        views = []
+        for k, shape in enumerate(block_shapes):
+            size = math.prod(shape)
+            block = flat[int(blocks_at[k]) : int(blocks_at[k + 1])]
+            views.append(block[:size].view(shape) if single else block.view(m, -1)[:, :size].view(m, *shape))
+        return list(zip(views[::2], views[1::2]))
+
+    param_blocks, grad_blocks = blocks(params), blocks(grads)
+    with torch.no_grad():
+        for j, (w, b) in enumerate(param_blocks):
+            w.copy_(torch.stack([net[j].weight for net in layers]).view_as(w))
+            b.copy_(torch.stack([net[j].bias for net in layers]).view_as(b))
+
+    activate, derivative = _FORWARD[first.activation], _BACKWARD[first.activation]
+    sigmoid_out = first.output_activation == "sigmoid"
+    # Buffers: each layer's output (its activation in place), the gradient at each layer's
+    # pre-activation, and the gradient at each hidden layer's output. Zeros: rows a model does
+    # not have stay 0 (finite, and no gradient).
+    outs = [buffer(n_rows, out) for out, _ in shapes]
+    deltas = [buffer(n_rows, out) for out, _ in shapes]
+    back = [buffer(n_rows, out) for out, _ in shapes[:-1]]
+    error, scratch = buffer(n_rows), buffer(n_rows)
+    losses = torch.empty(n_epochs, *(() if single else (m,)), dtype=dtype)
+    prediction, delta_out = outs[-1][..., 0], deltas[-1][..., 0]
+    prev, step = torch.zeros_like(params), torch.full_like(params, float(first.step_init))
+    step_min, step_max = float(first.step_min), float(first.step_max)
+    sign, factor, gsign = torch.empty_like(params), torch.empty_like(params), torch.empty_like(params)
+    positive, negative = torch.empty(params.shape, dtype=torch.bool), torch.empty(params.shape, dtype=torch.bool)
+    eta_minus, eta_plus = _ETAS
+
+    # Several models: batched products where BLAS takes them (`_bmm_is_exact`), else each model
+    # on its own rows. Elementwise kernels can round an element by its place in the tensor
+    # (vectorized or scalar code, a thread's share): one call over all models where each
+    # model's block then sits as alone (aligned blocks of full rows, one thread), else one per model.
+    equal_rows = len(set(counts)) == 1
+    together = single or (equal_rows and torch.get_num_threads() == 1)
+    kept: list[tuple[torch.Tensor, list[torch.Tensor]]] = []  # keeps the tensors whose views are cached
+    cache: dict[int, list[torch.Tensor]] = {}
+
+    def own(t: torch.Tensor) -> list[torch.Tensor]:
+        """Each model's own rows of buffer `t` (views made once)."""
+        if id(t) not in cache:
+            cache[id(t)] = [t[i, :n] for i, n in enumerate(counts)]
+            kept.append((t, cache[id(t)]))
+        return cache[id(t)]
+
+    def each(fn: Any, *tensors: torch.Tensor) -> None:
+        """Elementwise ``fn`` on the tensors, at once or per model on its own rows."""
+        if together:
+            fn(*tensors)
+        else:
+            for views in zip(*(own(t) for t in tensors)):
+                fn(*views)
+
+    per_model = [[(list(w), list(b)) for w, b in param_blocks], [(list(w), list(b)) for w, b in grad_blocks]]
+    weights_t = [[w.t() for w in ws] for ws, _ in per_model[0]] if not single else []
+
+    def affine(j: int, h: torch.Tensor) -> None:
+        """``outs[j] = h @ W_j.T + b_j``, as ``torch.nn.functional.linear``."""
+        (w, b), out, (width, inp) = param_blocks[j], outs[j], shapes[j]
+        if single:
+            torch.addmm(b, h, w.t(), out=out)
+        elif equal_rows and _bmm_is_exact(n_rows, inp, width):
+            torch.baddbmm(b.unsqueeze(1), h, w.transpose(1, 2), out=out)
+        else:
+            for bi, hi, wi, oi in zip(per_model[0][j][1], own(h), weights_t[j], own(out)):
+                torch.addmm(bi, hi, wi, out=oi)
+
+    def grad_step(j: int, h: torch.Tensor) -> None:
+        """The gradients of layer j's weights and biases, and at the layer's input (``back[j - 1]``)."""
+        (gw, gb), delta, (width, inp) = grad_blocks[j], deltas[j], shapes[j]
+        if single:
+            torch.mm(delta.t(), h, out=gw)
+            torch.sum(delta, dim=0, out=gb)
+            if j:
+                torch.mm(delta, param_blocks[j][0], out=back[j - 1])
+            return
+        if equal_rows and _bmm_is_exact(width, n_rows, inp):
+            torch.bmm(delta.transpose(1, 2), h, out=gw)
+        else:
+            for di, hi, gi in zip(own(delta), own(h), per_model[1][j][0]):
+                torch.mm(di.t(), hi, out=gi)
+        if equal_rows:
+            torch.sum(delta, dim=1, out=gb)
+        else:
+            for di, gi in zip(own(delta), per_model[1][j][1]):
+                torch.sum(di, dim=0, out=gi)
+        if j and equal_rows and _bmm_is_exact(n_rows, width, inp):
+            torch.bmm(delta, param_blocks[j][0], out=back[j - 1])
+        elif j:
+            for di, wi, oi in zip(own(delta), per_model[0][j][0], own(back[j - 1])):
+                torch.mm(di, wi, out=oi)
+
+    last = len(shapes) - 1
+    with torch.no_grad():
+        for epoch in range(n_epochs):
+            # Forward: h_{j+1} = act(h_j @ W_j.T + b_j).
+            h = inputs
+            for j in range(len(shapes)):
+                affine(j, h)
+                if j < last:
+                    each(activate, outs[j])
+                h = outs[j]
+            if sigmoid_out:
+                each(torch.Tensor.sigmoid_, prediction)
+            # The loss, as (weights * (prediction - targets).square()).sum(), and its gradient
+            # at the prediction: weights * (2 * error) (autograd's pow and mul derivatives).
+            torch.sub(prediction, targets, out=error)
+            torch.square(error, out=scratch)
+            scratch.mul_(weights)
+            if single:
+                torch.sum(scratch, dim=-1, out=losses[epoch])
+            else:
+                for i, si in enumerate(own(scratch)):
+                    torch.sum(si, dim=-1, out=losses[epoch, i])
+            torch.mul(error, 2.0, out=scratch)
+            torch.mul(weights, scratch, out=delta_out)
+            if sigmoid_out:
+                each(_BACKWARD["sigmoid"], delta_out, prediction, delta_out)
+            # Backward, layer by layer: the weights' and biases' gradients, then the hidden output's.
+            for j in range(last, -1, -1):
+                grad_step(j, outs[j - 1] if j else inputs)
+                if j:
+                    each(derivative, back[j - 1], outs[j - 1], deltas[j - 1])
+            # Rprop, as torch.optim.Rprop's single-tensor step on every element at once.
+            torch.mul(grads, prev, out=sign)
+            sign.sign_()
+            torch.gt(sign, 0, out=positive)
+            torch.lt(sign, 0, out=negative)
+            factor.fill_(1.0).masked_fill_(positive, eta_plus).masked_fill_(negative, eta_minus)
+            step.mul_(factor).clamp_(step_min, step_max)
+            grads.masked_fill_(negative, 0.0)  # no step where the gradient changed sign
+            torch.sign(grads, out=gsign)
+            params.addcmul_(gsign, step, value=-1)
+            prev.copy_(grads)
+        for j, (w, b) in enumerate(param_blocks):
+            for i, net in enumerate(layers):
+                net[j].weight.copy_(w if single else w[i])
+                net[j].bias.copy_(b if single else b[i])
+    curves = losses.to(torch.float64).numpy()
+    return [curves.copy()] if single else [curves[:, i].copy() for i in range(m)]
+
+
+def _bmm_is_exact(rows: int, inner: int, cols: int) -> bool:
+    """Whether ``torch.bmm`` of (rows x inner) by (inner x cols) matrices gives each ``torch.mm``'s numbers.
+
+    ``bmm`` multiplies matrices of fewer than 400 multiply-adds with a kernel of its own, and
+    ``mm`` a vector (one row, column or inner dimension) with BLAS's matrix-vector product:
+    both round otherwise than the batched BLAS product, which gives ``mm``'s numbers on the
+    others (tested).
+    """
+    return 1 not in (rows, inner, cols) and rows * inner * cols >= 400
 
 
 def _hidden_sizes(sizes: Sequence[int] | int) -> tuple[Any, ...]:
