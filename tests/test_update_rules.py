@@ -153,6 +153,25 @@ def test_fqi_converges_to_cost_to_go_with_both_encodings():
         assert fqi.n_updates_ == 8 and len(fqi.losses_) == 8
 
 
+@pytest.mark.parametrize("n_threads", [1, 2])
+def test_per_action_neural_fits_together_as_one_by_one(n_threads):
+    """One network per action: NeuralQRegressor.fit_many fits them together (FQI picks it up
+    from the class); the Q-function is the one of fitting each action's network alone."""
+    from brl_mujoco.learn.neural import NeuralQRegressor
+
+    class OneByOne(NeuralQRegressor):
+        fit_many = None  # FQI then fits each action's clone on its own
+
+    batch = chain_batch().append(random_steps())
+    make = {"hidden_layer_sizes": (8,), "n_epochs": 30, "random_state": 0, "n_threads": n_threads}
+    fits = [FittedQIteration(cls(**make), 2, objective="cost", gamma=0.9, n_iterations=3,
+                             action_encoding="per_action").fit(batch) for cls in (NeuralQRegressor, OneByOne)]  # fmt: skip
+    x = np.linspace(-1, 7, 50)[:, None]
+    np.testing.assert_array_equal(fits[0].q_values(x), fits[1].q_values(x))
+    assert fits[0].losses_ == fits[1].losses_
+    assert len(np.unique(fits[0].q_values(x))) > 2
+
+
 @pytest.mark.parametrize("encoding", ["input", "per_action"])
 @pytest.mark.parametrize("forest", [ExtraTreesRegressor, RandomForestRegressor])
 def test_forest_q_values_are_the_forests_own_predictions_bit_for_bit(forest, encoding):

@@ -10,13 +10,17 @@ Actions are discrete. They reach the regressor in one of two ways:
   the action features default to a one-hot code, or are given (e.g. the task's command
   values, as CLS2's 3-20-20-1 mountain-car net takes the force as its third input);
 - ``action_encoding="per_action"``: one regressor per action over the state (CLS2's GP
-  controller).
+  controller). The actions' fits are independent: a regressor class with a ``fit_many(estimators,
+  Xs, ys)`` (`brl_mujoco.learn.neural.NeuralQRegressor`) fits them together, with the numbers of
+  fitting each alone.
 
 With ``averaged_fits=k > 1`` the Q-function is the mean of the last k fits, for the targets as
 well as the policy (Averaged-DQN, Anschel, Baram and Shimkin 2017). A fresh refit is a noisy
 estimate of the backup; now and then a neural fit goes wrong everywhere, and a greedy policy read
 off it alone fails from every start, late in a run too. Averaging divides the noise's variance
 by about k, at the price of slower propagation: each average carries k - 1 older, less propagated fits.
+The k fits are not independent (each iteration's targets come from the average of the fits before),
+so they are made one per iteration.
 
 With ``value_bounds=(low, high)`` the successor values are clipped into the interval every true
 value lies in (for a task's costs, `brl_mujoco.envs.task_maths.cost_to_go_bounds`) before the update
@@ -242,14 +246,16 @@ class FittedQIteration:
                 if self.hint_targets is not None:
                     reg.set_params(hint_target=np.repeat(self.hint_targets, self.n_actions))
             return [reg.fit(self.encode(obs, actions), targets)]
-        regs = []
-        for a in range(self.n_actions):
-            rows = actions == a
-            if rows.sum() < 2:
-                raise ValueError(f"action {a} occurs {int(rows.sum())} times in the batch; one regressor per "
+        rows = [actions == a for a in range(self.n_actions)]
+        for a, own in enumerate(rows):
+            if own.sum() < 2:
+                raise ValueError(f"action {a} occurs {int(own.sum())} times in the batch; one regressor per "
                                  "action needs at least 2 samples of each (explore more or use action_encoding='input')")  # fmt: skip
-            regs.append(clone(self.regressor).fit(obs[rows], targets[rows]))
-        return regs
+        regs = [clone(self.regressor) for _ in rows]
+        fit_many = getattr(type(regs[0]), "fit_many", None)
+        if callable(fit_many):  # the actions' independent fits in one go (NeuralQRegressor.fit_many)
+            return list(fit_many(regs, [obs[own] for own in rows], [targets[own] for own in rows]))
+        return [reg.fit(obs[own], targets[own]) for reg, own in zip(regs, rows, strict=True)]
 
 
 def _check_bounds(bounds: Any) -> tuple[float, float]:
