@@ -290,7 +290,7 @@ def test_training_is_autograd_and_torch_rprop_bit_for_bit(params, n):
         np.testing.assert_array_equal(ours.predict(X_test), reference.predict(X_test))
 
 
-@pytest.mark.parametrize("n_threads", [1, 2])
+@pytest.mark.parametrize(("n_threads", "n_jobs"), [(1, 1), (2, None), (None, 2)])
 @pytest.mark.parametrize(
     ("params", "sizes"),
     [
@@ -301,11 +301,12 @@ def test_training_is_autograd_and_torch_rprop_bit_for_bit(params, n):
     ],
     ids=["equal", "unequal", "sigmoid-float32", "narrow"],
 )
-def test_fit_many_equals_fitting_each_alone_bit_for_bit(params, sizes, n_threads):
+def test_fit_many_equals_fitting_each_alone_bit_for_bit(params, sizes, n_threads, n_jobs):
     data = [smooth_function(n, seed=i) for i, n in enumerate(sizes)]
     threads = torch.get_num_threads()
     make = [NeuralQRegressor(n_epochs=60, random_state=i, n_threads=n_threads, **params) for i in range(len(sizes))]
-    together = NeuralQRegressor.fit_many([clone(m) for m in make], [X for X, _ in data], [y for _, y in data])
+    together = NeuralQRegressor.fit_many([clone(m) for m in make], [X for X, _ in data], [y for _, y in data],
+                                         n_jobs=n_jobs)  # fmt: skip
     assert torch.get_num_threads() == threads
     X_test, _ = smooth_function(200, seed=99)
     for model, fitted, (X, y) in zip(make, together, data, strict=True):
@@ -336,3 +337,5 @@ def test_fit_many_groups_unlike_estimators_and_validates():
         NeuralQRegressor.fit_many([clone(models[0]), object()], [X, X], [y, y])
     with pytest.raises(ValueError, match="n_epochs"):
         NeuralQRegressor.fit_many([NeuralQRegressor(n_epochs=0)], [X], [y])
+    with pytest.raises(ValueError, match="n_jobs"):
+        NeuralQRegressor.fit_many(models[:1], [X], [y], n_jobs=0)

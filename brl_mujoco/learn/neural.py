@@ -72,8 +72,10 @@ class NeuralQRegressor(RegressorMixin, BaseEstimator):
     sigmoid output unit; weights and biases start uniform in ``+-1/sqrt(fan_in)`` (PyTorch's
     default bound) drawn from a local ``torch.Generator`` seeded from ``random_state``, so the
     global torch RNG is neither used nor seeded. Training: ``n_epochs`` Rprop steps
-    (``torch.optim.Rprop``, i.e. Rprop without weight backtracking) on the sample-weighted
-    mean squared error of the whole batch in scaled target units.
+    (``torch.optim.Rprop``'s, i.e. Rprop without weight backtracking) on the sample-weighted
+    mean squared error of the whole batch in scaled target units, computed by a hand-written
+    forward and backward pass that gives autograd's numbers without its overhead (`_train_rprop`).
+    `fit_many` fits several estimators, each on its own data, together.
 
     Args:
         hidden_layer_sizes: Units per hidden layer (an int for one layer); ``(20, 20)`` is the thesis's 3-20-20-1 net.
@@ -188,33 +190,39 @@ class NeuralQRegressor(RegressorMixin, BaseEstimator):
         Xs: Sequence[ArrayLike],
         ys: Sequence[ArrayLike],
         sample_weights: Sequence[ArrayLike | None] | None = None,
+        n_jobs: int | None = None,
     ) -> list[NeuralQRegressor]:
         """Fit several estimators, each on its own data, together.
 
         Independent fits (one network per action, several seeds) of estimators with the same
-        architecture, epochs, Rprop steps, dtype and ``n_threads`` train together: their
-        weights stacked along a leading model axis, one Rprop update over all of them, each
-        model with its own Rprop state, and one batched matrix product per layer and epoch
-        where the fits have equally many samples (hints included; otherwise each model's
-        products on its own rows). With several torch threads (``n_threads``, or torch's
-        setting), the models are shared out among that many Python threads, each share one
-        such computation on one torch thread: the cores work on different models, with none
-        of the intra-op threads' synchronisation. Each estimator ends up exactly as `fit`
-        leaves it on its own data on one torch thread: the same weights, loss curve and
-        predictions, bit for bit (tested). Estimators that differ in those settings are
-        fitted in separate batches.
+        architecture, epochs, Rprop steps and dtype train together: their weights stacked
+        along a leading model axis, one Rprop update over all of them, each model with its own
+        Rprop state, and one batched matrix product per layer and epoch where the fits have
+        equally many samples (hints included; otherwise each model's products on its own
+        rows). The models are shared out among ``n_jobs`` Python threads, each share one such
+        computation on one torch thread (the estimators' ``n_threads`` does not apply): the
+        cores work on different models, without the synchronisation of torch's intra-op
+        threads (which costs more than it saves on networks this small, most of all on a busy
+        machine). Each estimator ends up exactly as `fit` leaves it on its own data on one
+        torch thread: the same weights, loss curve and predictions, bit for bit (tested).
+        Estimators that differ in those settings are fitted in separate batches.
 
         Args:
             estimators: The estimators to fit (fitted in place).
             Xs: Each estimator's inputs.
             ys: Each estimator's targets.
             sample_weights: Each estimator's sample weights (None: all 1).
+            n_jobs: Python threads to share the models among; None: torch's thread setting
+                when called (``torch.get_num_threads()``: the cores, or a sweep worker's share
+                of them, which `brl_mujoco.parallel` sets), so that fits in parallel processes
+                do not oversubscribe the cores.
 
         Returns:
             The estimators, fitted.
 
         Raises:
-            ValueError: If the sequences differ in length, or as `fit` does.
+            ValueError: If the sequences differ in length, ``n_jobs`` is not a positive int, or
+                as `fit` does.
         """
         estimators = list(estimators)
         sample_weights = [None] * len(estimators) if sample_weights is None else list(sample_weights)
@@ -225,21 +233,25 @@ class NeuralQRegressor(RegressorMixin, BaseEstimator):
             )
         if not all(isinstance(est, NeuralQRegressor) for est in estimators):
             raise ValueError("fit_many fits NeuralQRegressor estimators only")
+        if n_jobs is None:
+            n_jobs = torch.get_num_threads()
+        if isinstance(n_jobs, bool) or not isinstance(n_jobs, numbers.Integral) or n_jobs < 1:
+            raise ValueError(f"n_jobs must be None or a positive int, got {n_jobs!r}")
         problems = [est._prepare_fit(X, y, w) for est, X, y, w in zip(estimators, Xs, ys, sample_weights)]
         groups: dict[tuple[Any, ...], list[int]] = {}
         for i, est in enumerate(estimators):
             groups.setdefault(est._batch_key(), []).append(i)
         for members in groups.values():
-            with _torch_threads(estimators[members[0]].n_threads):
-                for i in members:
-                    estimators[i]._start_network()
-                # One thread per share of the models, each share one stacked computation on one
-                # torch thread (the models' numbers do not depend on the share they are in).
-                shares = [list(share) for share in np.array_split(members, min(torch.get_num_threads(), len(members)))]
+            for i in members:
+                estimators[i]._start_network()
+            # One thread per share of the models, each share one stacked computation on one
+            # torch thread (the models' numbers do not depend on the share they are in).
+            shares = [list(share) for share in np.array_split(members, min(int(n_jobs), len(members)))]
+            with _torch_threads(1):
                 if len(shares) == 1:
                     curves = _train_rprop([estimators[i] for i in members], [problems[i] for i in members])
                 else:
-                    with _torch_threads(1), ThreadPoolExecutor(len(shares)) as pool:
+                    with ThreadPoolExecutor(len(shares)) as pool:
                         parts = pool.map(lambda share: _train_rprop([estimators[i] for i in share],
                                                                     [problems[i] for i in share]), shares)  # fmt: skip
                         curves = [curve for part in parts for curve in part]
@@ -428,8 +440,7 @@ class NeuralQRegressor(RegressorMixin, BaseEstimator):
         """What estimators must share to train in one batch (`fit_many`)."""
         sizes = tuple(int(s) for s in _hidden_sizes(self.hidden_layer_sizes))
         return (self.n_features_in_, sizes, self.activation, self.output_activation, int(self.n_epochs),
-                float(self.step_init), float(self.step_min), float(self.step_max), self.dtype,
-                self.n_threads)  # fmt: skip
+                float(self.step_init), float(self.step_min), float(self.step_max), self.dtype)  # fmt: skip
 
     def _hint_patterns(self, n_features: int) -> tuple[NDArray[np.float64], NDArray[np.float64]]:
         """The validated hint-to-goal inputs and their targets (empty when disabled)."""
