@@ -195,12 +195,13 @@ class NeuralQRegressor(RegressorMixin, BaseEstimator):
         """Fit several estimators, each on its own data, together.
 
         Independent fits (one network per action, several seeds) of estimators with the same
-        architecture, epochs, Rprop steps and dtype train together: their weights stacked
-        along a leading model axis, one Rprop update over all of them, each model with its own
-        Rprop state, and one batched matrix product per layer and epoch where the fits have
-        equally many samples (hints included; otherwise each model's products on its own
-        rows). The models are shared out among ``n_jobs`` Python threads, each share one such
-        computation on one torch thread (the estimators' ``n_threads`` does not apply): the
+        architecture, epochs, Rprop steps and dtype train together: small fits (up to 1024
+        rows together) with their weights stacked along a leading model axis, one Rprop update
+        over all of them, each model with its own Rprop state, and one batched matrix product
+        per layer and epoch where the fits have equally many samples (hints included;
+        otherwise each model's products on its own rows). The models are shared out among
+        ``n_jobs`` Python threads, each share on one torch thread (the estimators' ``n_threads``
+        does not apply): the
         cores work on different models, without the synchronisation of torch's intra-op
         threads (which costs more than it saves on networks this small, most of all on a busy
         machine). Each estimator ends up exactly as `fit` leaves it on its own data on one
@@ -244,17 +245,20 @@ class NeuralQRegressor(RegressorMixin, BaseEstimator):
         for members in groups.values():
             for i in members:
                 estimators[i]._start_network()
-            # One thread per share of the models, each share one stacked computation on one
-            # torch thread (the models' numbers do not depend on the share they are in).
+            # One thread per share of the models, each share stacked computations on one torch
+            # thread (the models' numbers do not depend on the share or stack they are in).
             shares = [list(share) for share in np.array_split(members, min(int(n_jobs), len(members)))]
+
+            def train(share: list[int]) -> list[NDArray[np.float64]]:
+                return [curve for stack in _stacks([problems[i] for i in share], share)
+                        for curve in _train_rprop([estimators[i] for i in stack], [problems[i] for i in stack])]  # fmt: skip
+
             with _torch_threads(1):
                 if len(shares) == 1:
-                    curves = _train_rprop([estimators[i] for i in members], [problems[i] for i in members])
+                    curves = train(shares[0])
                 else:
                     with ThreadPoolExecutor(len(shares)) as pool:
-                        parts = pool.map(lambda share: _train_rprop([estimators[i] for i in share],
-                                                                    [problems[i] for i in share]), shares)  # fmt: skip
-                        curves = [curve for part in parts for curve in part]
+                        curves = [curve for part in pool.map(train, shares) for curve in part]
             for i, curve in zip(members, curves):
                 estimators[i].loss_curve_ = curve
         return estimators
@@ -722,6 +726,26 @@ def _train_rprop(estimators: Sequence[NeuralQRegressor], problems: Sequence[_Pro
                 net[j].bias.copy_(b if single else b[i])
     curves = losses.to(torch.float64).numpy()
     return [curves.copy()] if single else [curves[:, i].copy() for i in range(m)]
+
+
+#: The most training rows (of all models together) `fit_many` stacks into one computation: stacking
+#: saves per-operation overhead, which dominates on small fits (100 rows: 1.7x faster a model in
+#: stacks of 5), and loses to the larger working set beyond (1000 rows: 20% slower in stacks of 2).
+_STACK_ROWS = 1024
+
+
+def _stacks(problems: Sequence[_Problem], members: list[int]) -> list[list[int]]:
+    """`members` in consecutive stacks of at most `_STACK_ROWS` rows together (at least one model each)."""
+    stacks: list[list[int]] = []
+    rows = _STACK_ROWS
+    for member, problem in zip(members, problems, strict=True):
+        n = len(problem.targets)
+        if rows + n > _STACK_ROWS:
+            stacks.append([])
+            rows = 0
+        stacks[-1].append(member)
+        rows += n
+    return stacks
 
 
 def _bmm_is_exact(rows: int, inner: int, cols: int) -> bool:
