@@ -91,7 +91,8 @@ def record_policy(config: ExperimentConfig, fqi: Any, path: str | os.PathLike[st
     starts = spec.evaluation.start_states
     if not 0 <= start < len(starts):
         raise RunDirError(f"no evaluation start {start}: {config.task} has starts 0..{len(starts) - 1}")
-    env = gym.make(config.task, horizon=spec.evaluation.horizon)
+    # The evaluation horizon, past the training one the registered TimeLimit would cut at.
+    env = gym.make(config.task, horizon=spec.evaluation.horizon, max_episode_steps=spec.evaluation.horizon)
     period, held = config.action_repeat, {"step": 0, "action": 0}
 
     def greedy(obs: np.ndarray) -> int:  # chooses every `period` steps, as in evaluation
