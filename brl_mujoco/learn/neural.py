@@ -569,7 +569,7 @@ def _train_rprop(estimators: Sequence[NeuralQRegressor], problems: Sequence[_Pro
             (out if single else out[i])[: len(v)] = torch.from_numpy(v).to(dtype)
         return out
 
-    # Padding rows weigh 0: they add exact zeros to the gradients' sums.
+    # Rows past a model's own (where the counts differ) weigh 0 and stay out of its products and sums.
     inputs = stacked([p.inputs for p in problems])
     targets = stacked([p.targets for p in problems])
     weights = stacked([p.weights for p in problems])
