@@ -444,9 +444,27 @@ def test_file_holds_no_pickles(tmp_path, small_batch):
                 read = {(1, 0): np.lib.format.read_array_header_1_0, (2, 0): np.lib.format.read_array_header_2_0}
                 _, _, dtype = read[version](f)
             assert not dtype.hasobject, name
-    np.savez(tmp_path / "pickled.npz", header=np.array("{}"), obs=np.array([{"x": 1}], dtype=object))
-    with pytest.raises(BatchFileError, match="pickled.npz: unreadable or corrupted.*allow_pickle"):
+    # A real file whose obs entry is a pickle that would leave a mark if it were ever unpickled.
+    mark = tmp_path / "unpickled"
+    with zipfile.ZipFile(p) as src, zipfile.ZipFile(tmp_path / "pickled.npz", "w") as zf:
+        for info in src.infolist():
+            if info.filename != "obs.npy":
+                zf.writestr(info, src.read(info))
+        with zf.open("obs.npy", "w") as fh:
+            np.lib.format.write_array(fh, np.array([_Mark(str(mark))] * 9, dtype=object), allow_pickle=True)
+    with pytest.raises(BatchFileError, match="pickled.npz: (unreadable or corrupted.*allow_pickle|entry 'obs.npy')"):
         load_batch(tmp_path / "pickled.npz")
+    assert not mark.exists()
+
+
+class _Mark:
+    """Unpickling it creates a file: the proof that a pickle ran."""
+
+    def __init__(self, path: str):
+        self.path = path
+
+    def __reduce__(self):
+        return (open, (self.path, "w"))
 
 
 def test_wrong_task_is_refused(tmp_path, small_batch):
@@ -505,12 +523,19 @@ def test_every_flipped_byte_is_caught_or_harmless(tmp_path):
         load_batch(tmp_path / "c.npz")
 
 
-def _rewrite(path: Path, out: Path, change) -> Path:
-    """Rewrite a batch file's entries (valid zip and CRCs) after `change(entries, header)`."""
+def _rewrite(path: Path, out: Path, change, reseal: bool = True) -> Path:
+    """Rewrite a batch file's entries (valid zip and CRCs) after `change(entries, header)`.
+
+    `reseal`: give the changed header a matching ``header_sha256`` (the SHA-256 of the header's
+    JSON without that key, keys sorted), as a writer that knew the rule would.
+    """
     with np.load(path, allow_pickle=False) as npz:
         entries = {k: npz[k] for k in npz.files}
     header = json.loads(str(entries.pop("header")))
     change(entries, header)
+    if reseal and "header_sha256" in header:
+        body = json.dumps({k: v for k, v in header.items() if k != "header_sha256"}, sort_keys=True, allow_nan=False)
+        header["header_sha256"] = hashlib.sha256(body.encode()).hexdigest()
     entries.setdefault("header", np.array(json.dumps(header)))
     np.savez(out, **entries)
     return out
@@ -537,6 +562,23 @@ def test_inconsistent_contents_are_refused(tmp_path, change, pattern):
         load_batch(out)
 
 
+@pytest.mark.parametrize("change", [lambda h: h.update(seed=7), lambda h: h["extra"].update(episodes=5),
+                                    lambda h: h.update(task_version=3), lambda h: h.pop("header_sha256")])  # fmt: skip
+def test_an_edited_header_fails_its_checksum(tmp_path, change):
+    p = save(episode(3), tmp_path / "b.npz", extra={"episodes": 1})
+    assert "header_sha256" in read_header(p)
+    out = _rewrite(p, tmp_path / "bad.npz", lambda e, h: change(h), reseal=False)
+    with np.load(out, allow_pickle=False) as npz:
+        sealed = "header_sha256" in json.loads(str(npz["header"]))
+    if sealed:
+        with pytest.raises(BatchFileError, match=r"bad\.npz: the header fails its SHA-256 check \(edited"):
+            load_batch(out)
+    else:  # a header without one is an older file's: it loads, and `require_header_checksum` refuses it
+        assert load_batch(out)[0] == episode(3)
+        with pytest.raises(BatchFileError, match=r"bad\.npz: the header has no header_sha256"):
+            load_batch(out, require_header_checksum=True)
+
+
 def test_broken_batch_with_good_checksums_is_refused(tmp_path):
     def break_steps(entries, header):
         entries["step"] = entries["step"][::-1].copy()
@@ -545,6 +587,46 @@ def test_broken_batch_with_good_checksums_is_refused(tmp_path):
     out = _rewrite(save(episode(3), tmp_path / "b.npz"), tmp_path / "bad.npz", break_steps)
     with pytest.raises(BatchFileError, match=r"bad\.npz: invalid batch \(Batch field 'step'"):
         load_batch(out)
+
+
+def _with_bomb(path: Path, out: Path, name: str, megabytes: int) -> Path:
+    """`path`'s entries with `name` (an extra entry, or one in place of a real one) a deflated .npy of
+    `megabytes` MB of zeros: a file of well under 1 MB that inflates to `megabytes` MB."""
+    with zipfile.ZipFile(path) as src, zipfile.ZipFile(out, "w") as zf:
+        for info in src.infolist():
+            if info.filename != name:
+                zf.writestr(info, src.read(info))
+        n, info = megabytes * 2**20 // 8, zipfile.ZipInfo(name)
+        info.compress_type = zipfile.ZIP_DEFLATED
+        with zf.open(info, "w", force_zip64=True) as fh:
+            np.lib.format.write_array_header_1_0(fh, {"descr": "<f8", "fortran_order": False, "shape": (n,)})
+            chunk = bytes(2**20)
+            for _ in range(megabytes):
+                fh.write(chunk)
+    return out
+
+
+@pytest.mark.parametrize("name", ["bomb.npy", "cost.npy", "header.npy"])
+def test_a_zip_bomb_is_refused_before_it_inflates(tmp_path, name):
+    """Entry names and sizes are checked from the zip directory, against the header, before anything inflates."""
+    import tracemalloc
+
+    p = save(episode(3), tmp_path / "b.npz")
+    bomb = _with_bomb(p, tmp_path / "bomb.npz", name, 256)
+    assert bomb.stat().st_size < 2**20
+    patterns = {"bomb.npy": r"unexpected array\(s\) \['bomb'\]",
+                "cost.npy": r"entry 'cost.npy' holds 268435\d\d\d bytes, but the header records a <f8 \[3\] array",
+                "header.npy": r"not a batch file \(its header entry holds 268435\d\d\d bytes"}  # fmt: skip
+    tracemalloc.start()
+    try:
+        with pytest.raises(BatchFileError, match=r"bomb\.npz: " + patterns[name]):
+            load_batch(bomb)
+        with pytest.raises(BatchFileError, match=r"bomb\.npz: "):
+            read_header(bomb)
+        peak = tracemalloc.get_traced_memory()[1]
+    finally:
+        tracemalloc.stop()
+    assert peak < 16 * 2**20, f"{peak / 2**20:.0f} MB allocated to refuse a bomb"
 
 
 def test_not_a_batch_file(tmp_path):

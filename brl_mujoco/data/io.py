@@ -16,8 +16,13 @@ Header (``format_version`` 1)::
      "seed": 0, "package_version": "0.1.0",
      "n_transitions": 600, "n_episodes": 2, "obs_dim": 2,
      "arrays": {"obs": {"dtype": "<f4", "shape": [600, 2], "sha256": "..."}, ...},
-     "extra": {...}}
+     "extra": {...}, "header_sha256": "..."}
 
+``header_sha256`` is the header's own checksum: the SHA-256 of its JSON without that key (keys
+sorted, ``json.dumps`` separators), so an edited seed or ``extra`` is caught like an edited
+array; files written before it existed have none (`load_batch`'s ``require_header_checksum``).
+Entry names, sizes and the header are checked from the zip directory before any array is
+inflated, so a small file that would inflate to gigabytes is refused cheaply.
 Infinite Box bounds are written as the strings ``"inf"`` / ``"-inf"`` (JSON has no infinity).
 Writes are atomic: a temporary file in the target's folder, fsync, `os.replace`, so a killed
 write leaves the old file (or none), never half a file. `load_batch` checks everything it can
@@ -47,6 +52,9 @@ FORMAT = "brl_mujoco.batch"
 FORMAT_VERSION = 1
 _HEADER = "header"
 _ZIP_TIME = (1980, 1, 1, 0, 0, 0)  # the zip epoch: files do not depend on when they were written
+_HEADER_SHA256 = "header_sha256"
+_MAX_HEADER_BYTES = 64 * 2**20  # a header is JSON of kilobytes (the Box bounds grow with the observation size)
+_MAX_NPY_HEADER_BYTES = 65536 + 16  # a .npy entry is its header (at most 64 KiB, numpy's limit) plus the data
 
 
 class BatchFileError(ValueError):
@@ -165,6 +173,7 @@ def save_batch(batch: Batch, path: str | os.PathLike, *, task_id: str, task_vers
         "extra": {} if extra is None else extra,
     }
     try:
+        header[_HEADER_SHA256] = _header_digest(header)
         text = json.dumps(header, allow_nan=False, sort_keys=True)
     except (TypeError, ValueError) as e:
         raise TypeError(
@@ -184,24 +193,13 @@ def save_batch(batch: Batch, path: str | os.PathLike, *, task_id: str, task_vers
     return path
 
 
-def _read(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
-    """Every entry of the file and its parsed header, or BatchFileError."""
-    if not path.is_file():
-        raise FileNotFoundError(f"batch file {path} does not exist")
-    try:
-        npz = np.load(path, allow_pickle=False)
-        if not isinstance(npz, np.lib.npyio.NpzFile):
-            raise BatchFileError(f"{path}: not a batch file (a bare .npy array, not an .npz archive)")
-        with npz:
-            names = set(npz.files)
-            if _HEADER not in names:
-                raise BatchFileError(f"{path}: not a batch file (no header entry)")
-            entries = {name: npz[name] for name in sorted(names)}
-    except BatchFileError:
-        raise
-    except Exception as e:  # noqa: BLE001  (a garbled archive fails in many ways: zip, zlib, npy; all mean "corrupted")
-        raise BatchFileError(f"{path}: unreadable or corrupted ({type(e).__name__}: {e})") from None
-    raw = entries.pop(_HEADER)
+def _header_digest(header: dict[str, Any]) -> str:
+    """The header's own checksum: SHA-256 of its JSON (keys sorted) without the ``header_sha256`` key."""
+    body = {k: v for k, v in header.items() if k != _HEADER_SHA256}
+    return hashlib.sha256(json.dumps(body, allow_nan=False, sort_keys=True).encode()).hexdigest()
+
+
+def _parse_header(path: Path, raw: np.ndarray) -> dict[str, Any]:
     try:
         if raw.dtype.kind != "U" or raw.shape != ():
             raise ValueError(f"header entry is a {raw.dtype} array of shape {raw.shape}, not a JSON string")
@@ -210,6 +208,107 @@ def _read(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
             raise TypeError("header is not a JSON object")
     except (TypeError, ValueError) as e:
         raise BatchFileError(f"{path}: corrupted header ({e})") from None
+    return header
+
+
+def _entry_bytes(meta: Any) -> int | None:
+    """The data bytes of the array a header's ``arrays`` record describes, or None if it describes none."""
+    if not isinstance(meta, dict) or not isinstance(meta.get("shape"), list) or not isinstance(meta.get("dtype"), str):
+        return None
+    if not all(is_integer(n, 0) for n in meta["shape"]):
+        return None
+    try:
+        itemsize = np.dtype(meta["dtype"]).itemsize
+    except (TypeError, ValueError):
+        return None
+    return math.prod(meta["shape"]) * itemsize
+
+
+def _check_directory(path: Path, zf: zipfile.ZipFile) -> dict[str, zipfile.ZipInfo]:
+    """The archive's entries by name, after the checks its zip directory allows without inflating anything."""
+    infos: dict[str, zipfile.ZipInfo] = {}
+    for info in zf.infolist():
+        if info.filename in infos:
+            raise BatchFileError(f"{path}: not a batch file (two entries named {info.filename!r})")
+        infos[info.filename] = info
+    if f"{_HEADER}.npy" not in infos:
+        raise BatchFileError(f"{path}: not a batch file (no header entry)")
+    expected = {f"{name}.npy" for name in FIELDS} | {f"{_HEADER}.npy"}
+    unexpected = sorted(n.removesuffix(".npy") for n in set(infos) - expected)
+    if unexpected:
+        raise BatchFileError(f"{path}: unexpected array(s) {unexpected} (a batch file holds only {[*FIELDS]} "
+                             "and its header)")  # fmt: skip
+    missing = sorted(n.removesuffix(".npy") for n in expected - set(infos))
+    if missing:
+        raise BatchFileError(f"{path}: missing array(s) {missing}")
+    size = infos[f"{_HEADER}.npy"].file_size
+    if size > _MAX_HEADER_BYTES:
+        raise BatchFileError(f"{path}: not a batch file (its header entry holds {size} bytes; a header has at most "
+                             f"{_MAX_HEADER_BYTES})")  # fmt: skip
+    return infos
+
+
+def _check_sizes(path: Path, infos: dict[str, zipfile.ZipInfo], header: dict[str, Any]) -> None:
+    """Every array entry holds what the header records for it (data plus a .npy header), before it is inflated."""
+    recorded = header["arrays"]
+    for name in FIELDS:
+        info, want = infos[f"{name}.npy"], _entry_bytes(recorded.get(name))
+        if want is None:
+            raise BatchFileError(f"{path}: corrupted header (no record of array {name!r})")
+        if not want <= info.file_size <= want + _MAX_NPY_HEADER_BYTES:
+            raise BatchFileError(f"{path}: entry '{name}.npy' holds {info.file_size} bytes, but the header records "
+                                 f"a {recorded[name]['dtype']} {recorded[name]['shape']} array of {want} bytes")  # fmt: skip
+
+
+def _read_entry(zf: zipfile.ZipFile, info: zipfile.ZipInfo) -> np.ndarray:
+    with zf.open(info) as fh:
+        return np.lib.format.read_array(fh, allow_pickle=False)
+
+
+def _open(path: Path) -> tuple[zipfile.ZipFile, dict[str, zipfile.ZipInfo], dict[str, Any]]:
+    """The open archive, its entries by name and its parsed header; only the header entry is inflated."""
+    if not path.is_file():
+        raise FileNotFoundError(f"batch file {path} does not exist")
+    zf = None
+    try:
+        if not zipfile.is_zipfile(path):
+            with open(path, "rb") as fh:
+                bare = fh.read(6) == b"\x93NUMPY"
+            raise BatchFileError(f"{path}: not a batch file (a bare .npy array, not an .npz archive)" if bare else
+                                 f"{path}: unreadable or corrupted (BadZipFile: not a zip archive)")  # fmt: skip
+        zf = zipfile.ZipFile(path)
+        infos = _check_directory(path, zf)
+        raw = _read_entry(zf, infos[f"{_HEADER}.npy"])
+    except BatchFileError:
+        if zf is not None:
+            zf.close()
+        raise
+    except Exception as e:  # noqa: BLE001  (a garbled archive fails in many ways: zip, zlib, npy; all mean "corrupted")
+        if zf is not None:
+            zf.close()
+        raise BatchFileError(f"{path}: unreadable or corrupted ({type(e).__name__}: {e})") from None
+    try:
+        header = _parse_header(path, raw)
+    except BatchFileError:
+        zf.close()
+        raise
+    return zf, infos, header
+
+
+def _read(path: Path) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Every entry of the file and its header (checked: `_check_header`, sizes), or BatchFileError.
+
+    Names, sizes and the header are checked before any array is inflated, so a small file that
+    would inflate to gigabytes (a zip bomb) is refused at the cost of reading its directory.
+    """
+    zf, infos, header = _open(path)
+    with zf:
+        _check_header(path, header)
+        _check_sizes(path, infos, header)
+        try:
+            entries = {name: _read_entry(zf, infos[f"{name}.npy"]) for name in FIELDS}
+        except Exception as e:  # noqa: BLE001  (as in _open)
+            raise BatchFileError(f"{path}: unreadable or corrupted ({type(e).__name__}: {e})") from None
     return entries, header
 
 
@@ -227,29 +326,38 @@ def _check_header(path: Path, header: dict[str, Any]) -> None:
             raise BatchFileError(f"{path}: corrupted header (no {key!r})")
     if not isinstance(header["arrays"], dict):
         raise BatchFileError(f"{path}: corrupted header ('arrays' is not an object)")
+    if _HEADER_SHA256 in header and header[_HEADER_SHA256] != _header_digest(header):
+        raise BatchFileError(f"{path}: the header fails its SHA-256 check (edited or corrupted)")
 
 
 def read_header(path: str | os.PathLike) -> dict[str, Any]:
-    """The header of a batch file (format checked; the arrays are read but not verified)."""
+    """The header of a batch file (format, checksum and entry sizes checked; the arrays are not read)."""
     path = Path(path)
-    _, header = _read(path)
-    _check_header(path, header)
+    zf, infos, header = _open(path)
+    with zf:
+        _check_header(path, header)
+        _check_sizes(path, infos, header)
     return header
 
 
 def load_batch(path: str | os.PathLike, *, expect_task_id: str | None = None,
-               expect_task_version: int | None = None) -> tuple[Batch, dict[str, Any]]:  # fmt: skip
+               expect_task_version: int | None = None,
+               require_header_checksum: bool = False) -> tuple[Batch, dict[str, Any]]:  # fmt: skip
     """Read and verify a batch file written by `save_batch`.
 
-    Checks, in order: the archive reads (zip structure, CRCs, ``.npy`` headers, no pickles);
-    the header is a batch header of a known format version; the task is the expected one;
-    exactly the expected arrays are present with the recorded and the required dtypes and
-    shapes; every array's SHA-256 matches the header; the arrays form a valid `Batch`.
+    Checks, in order: the archive's directory (exactly the expected entries, a header entry of
+    sane size), then its header (a batch header of a known format version, its own SHA-256 where
+    it has one), then each entry's size against the header's record, all before any array is
+    inflated; then the arrays read (zip CRCs, ``.npy`` headers, no pickles); the task is the
+    expected one; the arrays have the recorded and the required dtypes and shapes; every array's
+    SHA-256 matches the header; the arrays form a valid `Batch`.
 
     Args:
         path: the file.
         expect_task_id: if given, the task id the file must have been collected on.
         expect_task_version: if given, the task version it must have.
+        require_header_checksum: refuse a header without ``header_sha256`` (files written before
+            it existed have none; a run directory's batch always has one).
 
     Returns:
         ``(batch, header)``, the header as the parsed JSON dict.
@@ -260,19 +368,14 @@ def load_batch(path: str | os.PathLike, *, expect_task_id: str | None = None,
     """
     path = Path(path)
     entries, header = _read(path)
-    _check_header(path, header)
+    if require_header_checksum and _HEADER_SHA256 not in header:
+        raise BatchFileError(f"{path}: the header has no {_HEADER_SHA256} (not written by this library, or edited)")
     if expect_task_id is not None and header["task_id"] != expect_task_id:
         raise BatchFileError(f"{path}: collected on task {header['task_id']!r}, expected {expect_task_id!r}")
     if expect_task_version is not None and header["task_version"] != expect_task_version:
         raise BatchFileError(f"{path}: collected on {header['task_id']} version {header['task_version']!r}, "
                              f"expected version {expect_task_version}")  # fmt: skip
     recorded = header["arrays"]
-    missing = [k for k in FIELDS if k not in entries]
-    if missing:
-        raise BatchFileError(f"{path}: missing array(s) {missing}")
-    unexpected = sorted(set(entries) - set(FIELDS))
-    if unexpected:
-        raise BatchFileError(f"{path}: unexpected array(s) {unexpected}")
     for name, dtype in FIELDS.items():
         arr, meta = entries[name], recorded.get(name)
         if not isinstance(meta, dict):
