@@ -2,9 +2,12 @@
 
 A recording holds the model's geometry once (static), every moving body's pose per frame, and
 the learner's side of each step as time series, with a default blueprint that puts the 3D view
-beside the plots. It is written straight to a file by its own `rerun.RecordingStream` (never
-the global one, no viewer, no GL, no display), so a headless training run writes recordings
-and several can be written in one process. View one with ``rerun FILE.rrd``.
+beside the plots. It is logged by its own `rerun.RecordingStream` (never the global one, no
+viewer, no GL, no display) into memory and written to its file in one go when it is closed, so
+a headless training run writes recordings, several can be written in one process, and a failed
+write (a full disk) raises `OSError` like any other file write. (Rerun's own file writer only
+logs a failed write, leaves the file without its footer, and can then hang the process.) View
+one with ``rerun FILE.rrd``.
 
 Timelines: ``step`` (sequence: the frame index, 0 for the start state) and ``sim_time``
 (duration, seconds of MuJoCo time, ``data.time``).
@@ -59,6 +62,7 @@ from brl_mujoco.validation import check_integer, is_integer
 
 __all__ = [
     "RecordingVerificationError",
+    "RecordingWriteError",
     "RolloutRecorder",
     "entity_path",
     "read_component",
@@ -78,6 +82,10 @@ _INFINITE_PLANE_EXTENTS = 5.0
 
 class RecordingVerificationError(RuntimeError):
     """`rerun rrd verify` rejected a recording (its output is in the message)."""
+
+
+class RecordingWriteError(OSError):
+    """A recording written to disk that does not verify (`verify_recording`): it must not be kept."""
 
 
 def entity_path(*parts: str) -> str:
@@ -220,11 +228,12 @@ class RolloutRecorder:
     """Writes one rollout of a MuJoCo model to a Rerun ``.rrd`` file.
 
     The geometry is logged at construction; call `log_step` once per frame and `close` (or use
-    the recorder as a context manager) to finish the file: a file that was not closed lacks its
-    footer and fails `verify_recording`.
+    the recorder as a context manager) to write the file: the recording is held in memory until
+    then, and a recorder that was not closed writes nothing.
 
     Args:
-        path: The ``.rrd`` file to write (its folder is created; an existing file is replaced).
+        path: The ``.rrd`` file to write when closed (its folder is created at construction; an
+            existing file is replaced).
         model: The MuJoCo model whose bodies and geoms are drawn.
         application_id: Rerun application id (recordings with the same id share blueprints).
         recording_name: Name shown in the viewer's recording list (default: the file stem).
@@ -262,7 +271,8 @@ class RolloutRecorder:
         # Only our two timelines: wall-clock and tick timelines would make files differ run to run.
         rec.set_log_time_enabled(False)
         rec.set_log_tick_enabled(False)
-        rec.save(self.path, default_blueprint=_default_blueprint())
+        self._memory = rec.memory_recording()  # as `rec.save(path, default_blueprint=...)` would, in memory
+        rec.send_blueprint(_default_blueprint(), make_active=False, make_default=True)
         rec.send_recording_name(recording_name or self.path.stem)
 
         self._bodies = [_name(model, mujoco.mjtObj.mjOBJ_BODY, b, "body") for b in range(model.nbody)]
@@ -426,12 +436,20 @@ class RolloutRecorder:
         return self._frames
 
     def close(self) -> None:
-        """Flush and finish the file (writes its footer). Closing twice does nothing."""
+        """Finish the recording (its footer included) and write it to `path`. Closing twice does nothing.
+
+        Raises:
+            OSError: The file could not be written (a full disk, a read-only folder); it may then
+                be partly written, so write to a temporary name and move it into place after.
+        """
         if self._rec is None:
             return
         rec, self._rec = self._rec, None
         rec.flush()
-        rec.disconnect()  # finalizes the file sink: footer and manifest
+        data = self._memory.drain_as_bytes()  # the stream, its footer and manifest
+        rec.disconnect()
+        with open(self.path, "wb") as fh:
+            fh.write(data)
 
     def __enter__(self) -> Self:
         return self

@@ -2,6 +2,10 @@
 
 Both write a Rerun ``.rrd`` file atomically (`brl_mujoco.record.record_rollout`); `brl train
 --record-every` and `brl replay` put them in the run directory's ``recordings/`` folder.
+
+A recording is written to a temporary name, checked with ``rerun rrd verify`` and only then
+moved into place: a failed write (`OSError`, a full disk) or a file that does not verify
+(`brl_mujoco.record.RecordingWriteError`) leaves the file it would have replaced as it was.
 """
 
 from __future__ import annotations
@@ -9,6 +13,7 @@ from __future__ import annotations
 import json
 import math
 import os
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -19,7 +24,37 @@ from brl_mujoco.data import Batch
 from brl_mujoco.data.atomic import atomic_path
 from brl_mujoco.rundir import RunDir, RunDirError
 
-__all__ = ["episode_recording_path", "record_policy", "record_training_episode"]
+__all__ = [
+    "episode_recording_path",
+    "record_policy",
+    "record_training_episode",
+    "recording_is_complete",
+]
+
+
+def recording_is_complete(path: str | os.PathLike[str]) -> bool:
+    """Whether `path` is a recording that `rerun rrd verify` accepts (footer included)."""
+    from brl_mujoco.record import RecordingVerificationError, verify_recording
+
+    try:
+        verify_recording(path)
+    except (OSError, RecordingVerificationError):
+        return False
+    return True
+
+
+def _write_verified(path: str | os.PathLike[str], write: Callable[[Path], dict[str, Any]]) -> dict[str, Any]:
+    """`write(tmp)` a recording to a temporary beside `path`, verify it, and only then move it onto `path`."""
+    from brl_mujoco.record import RecordingVerificationError, RecordingWriteError, verify_recording
+
+    with atomic_path(path) as tmp:
+        result = write(tmp)
+        try:
+            verify_recording(tmp)
+        except (FileNotFoundError, RecordingVerificationError) as e:
+            raise RecordingWriteError(f"{path}: the recording came out incomplete, so it replaced nothing "
+                                      f"({' '.join(str(e).split())})") from None  # fmt: skip
+    return result
 
 
 def episode_recording_path(run: RunDir, episode: int) -> Path:
@@ -38,6 +73,7 @@ def record_training_episode(
 
     Raises:
         RunDirError: there is no such episode in `batch`.
+        OSError: the recording could not be written whole (`path` is left as it was).
     """
     import gymnasium as gym
 
@@ -54,16 +90,15 @@ def record_training_episode(
         obs, _ = env.reset(seed=seed)
         same_start = bool(np.array_equal(np.asarray(obs, dtype=np.float32), ep.obs[0]))
         actions = iter(ep.action.tolist())
-        with atomic_path(path) as tmp:
-            result = record_rollout(
-                env,
-                lambda _obs: next(actions),
-                tmp,
-                seed=seed,
-                initial_state=None if same_start else ep.obs[0].astype(float),
-                max_steps=len(ep),
-                config=json.loads(config.to_json()),
-            )
+        result = _write_verified(path, lambda tmp: record_rollout(
+            env,
+            lambda _obs: next(actions),
+            tmp,
+            seed=seed,
+            initial_state=None if same_start else ep.obs[0].astype(float),
+            max_steps=len(ep),
+            config=json.loads(config.to_json()),
+        ))  # fmt: skip
     finally:
         env.close()
     result["path"] = str(path)
@@ -81,6 +116,7 @@ def record_policy(config: ExperimentConfig, fqi: Any, path: str | os.PathLike[st
 
     Raises:
         RunDirError: `start` is not an evaluation start index.
+        OSError: the recording could not be written whole (`path` is left as it was).
     """
     import gymnasium as gym
 
@@ -102,17 +138,16 @@ def record_policy(config: ExperimentConfig, fqi: Any, path: str | os.PathLike[st
         return held["action"]
 
     try:
-        with atomic_path(path) as tmp:
-            result = record_rollout(
-                env,
-                greedy,
-                tmp,
-                seed=config.seed,
-                initial_state=starts[start],
-                max_steps=spec.evaluation.horizon,
-                q_function=lambda obs: (fqi.q_values(obs), fqi.q_std(obs)),
-                config=json.loads(config.to_json()),
-            )
+        result = _write_verified(path, lambda tmp: record_rollout(
+            env,
+            greedy,
+            tmp,
+            seed=config.seed,
+            initial_state=starts[start],
+            max_steps=spec.evaluation.horizon,
+            q_function=lambda obs: (fqi.q_values(obs), fqi.q_std(obs)),
+            config=json.loads(config.to_json()),
+        ))  # fmt: skip
     finally:
         env.close()
     result["path"] = str(path)

@@ -2,7 +2,9 @@
 
 from __future__ import annotations
 
+import errno
 import json
+import os
 
 import gymnasium as gym
 import mujoco
@@ -281,6 +283,19 @@ def test_bad_input_is_rejected(tmp_path):
     with pytest.raises(TypeError, match="brl_mujoco environment"):
         record_rollout(gym.make("CartPole-v1"), random_policy(2), tmp_path / "gym.rrd")
     env.close()
+
+
+@pytest.mark.skipif(not os.path.exists("/dev/full"), reason="needs /dev/full (every write fails with ENOSPC)")
+def test_a_failed_write_raises_like_any_file_write():
+    """Rerun's own file writer only logs a full disk (and leaves a file without its footer); the
+    recorder writes the finished recording itself, so the failure is an OSError with its errno."""
+    env = gym.make("brl/MountainCar-v0")
+    try:
+        with pytest.raises(OSError) as info:
+            record_rollout(env, random_policy(2), "/dev/full", seed=0, max_steps=5)
+    finally:
+        env.close()
+    assert info.value.errno == errno.ENOSPC
 
 
 def test_verify_rejects_broken_files(tmp_path):

@@ -6,6 +6,7 @@ here, so a process killed at any moment leaves each file either as it was or com
 
 from __future__ import annotations
 
+import contextlib
 import os
 import secrets
 from collections.abc import Iterator
@@ -37,18 +38,23 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
 
     The temporary name is hidden and keeps `path`'s suffix (writers such as Rerun and matplotlib
     look at it). On an exception, or a kill, `path` keeps its old content. Creates the folder.
+    An `OSError` (a full disk, a read-only folder) is re-raised naming `path`, with its errno.
     """
     path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
     tmp = path.with_name(f"{TMP_PREFIX}{os.getpid()}-{secrets.token_hex(4)}-{path.name}")
     try:
+        path.parent.mkdir(parents=True, exist_ok=True)
         yield tmp
         if tmp.is_file():
             with open(tmp, "rb+") as fh:
                 os.fsync(fh.fileno())
         os.replace(tmp, path)
-    except BaseException:
-        tmp.unlink(missing_ok=True)
+    except BaseException as error:
+        with contextlib.suppress(OSError):  # a read-only folder: there is no temporary to remove
+            tmp.unlink(missing_ok=True)
+        if isinstance(error, OSError) and error.errno is not None and error.filename in (None, os.fspath(tmp)):
+            # Name the file being saved, not its temporary (or nothing, for a failed write or fsync).
+            raise OSError(error.errno, error.strerror or str(error), os.fspath(path)) from error
         raise
     fsync_dir(path.parent)
 
