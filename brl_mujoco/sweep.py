@@ -281,6 +281,10 @@ def parse_sweep(text: str, name: str = "<string>", overrides: Mapping[str, Any] 
     points: list[tuple[str, LearnerConfig]] = []
     unavailable = []
     for label, table in learners.items():
+        folder = _SAFE.sub("_", label)
+        if not folder or folder.startswith("."):  # "", ".", "..", hidden names: not a cell folder of its own
+            raise _err(name, f"learners.{label}", "a learner label names its cells' folder (runs/<EnvId>/<label>/), "
+                       "so it must be a non-empty name that does not start with '.'; e.g. [learners.nfq-small]")  # fmt: skip
         found = _learner_points(name, label, table)
         if found is None:
             unavailable.append(label)
