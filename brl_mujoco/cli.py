@@ -10,6 +10,7 @@ result as an uninterrupted run. The run directory's layout is documented in `brl
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import math
 import signal
@@ -22,7 +23,6 @@ from typing import Annotated, Any, NoReturn
 import typer
 
 from brl_mujoco.config import DEFAULT_LEARNER
-from brl_mujoco.validation import is_integer
 
 app = typer.Typer(
     name="brl",
@@ -138,10 +138,11 @@ def _build_config(task: str, learner: str, episodes: int, seed: int, eval_every:
         config = ExperimentConfig.from_json(json.dumps(raw))
     except (TypeError, ValueError) as e:
         _fail(f"--set: {e}")
-    for name, low in (("episodes", 1), ("eval_every", 1), ("seed", 0)):
-        value = getattr(config, name)
-        if not is_integer(value, low):
-            _fail(f"{name} must be an integer >= {low}, got {value!r}")
+    from brl_mujoco.rundir import config_problem
+
+    problem = config_problem(config)  # episodes and eval_every in 1..10**6, 0 <= seed < 2**32
+    if problem is not None:
+        _fail(problem)
     return config
 
 
@@ -190,6 +191,45 @@ def _make_experiment(config: Any, learner: str = "") -> Any:
         exp.close()
         _fail(f"bad regressor settings for {what}: {type(e).__name__}: {e}")
     return exp
+
+
+# -- file-system errors ----------------------------------------------------------------------------
+_OS_HINTS = {
+    errno.ENOSPC: "the disk is full: free some space",
+    errno.EDQUOT: "the disk quota is spent: free some space",
+    errno.EROFS: "it is on a read-only file system: choose a writable folder",
+    errno.ENAMETOOLONG: "a name in a path may have at most 255 bytes (NAME_MAX) and a path at most 4095",
+    errno.EACCES: "no permission: choose a folder you may write to",
+    errno.EPERM: "not permitted: choose a folder you may write to",
+    errno.EIO: "the disk reported an input/output error",
+}
+
+
+def _os_error_text(e: OSError, name_file: bool = True) -> str:
+    """One line for an `OSError`: the file, what happened, the errno's name, and what to do."""
+    if e.errno is None:  # already a sentence (e.g. replay's RecordingWriteError)
+        return " ".join(str(e).split())
+    where = f"{e.filename}: " if name_file and e.filename is not None else ""
+    hint = _OS_HINTS.get(e.errno)
+    return f"{where}{e.strerror or e} [{errno.errorcode.get(e.errno, e.errno)}]" + (f"; {hint}" if hint else "")
+
+
+@contextlib.contextmanager
+def _file_errors(run: Any = None) -> Iterator[None]:
+    """An `OSError` inside (a full disk, a read-only folder, a name too long) as a one-line error.
+
+    Every save is atomic, so the files already saved are as they were. `run`: a callable giving
+    the run directory being trained, if any, to say how to continue it.
+    """
+    try:
+        yield
+    except OSError as e:
+        text = _os_error_text(e)
+        current = run() if run is not None else None
+        with contextlib.suppress(OSError):
+            if current is not None and current.config_path.is_file():
+                text += f"; the files saved before are intact: then continue with brl train --resume {current.path}"
+        _fail(text)
 
 
 # -- interrupts ----------------------------------------------------------------------------------
@@ -375,85 +415,103 @@ def train(
     recordings/ (best-policy.rrd: open with `rerun FILE.rrd`) and best_policy/. Ctrl-C stops
     after the last finished episode's checkpoint (exit 130); --resume continues to the same result.
     """
-    from brl_mujoco.rundir import RunDir, RunDirError
+    from brl_mujoco.rundir import MAX_EPISODES, RunDir, RunDirError
 
     settings = settings or []
     quiet = _progress_disabled(progress)
-    if resume is not None:
-        if out is not None and out != resume:
-            _fail(f"give either --out (a new run) or --resume (an existing one), not both ({out} vs {resume})")
-        try:
-            run = RunDir.open(resume)
-        except RunDirError as e:
-            _fail(str(e))
-        config = run.read_config()
-        conflicts = _resume_conflicts(
-            config, task, learner, {"episodes": episodes, "seed": seed, "eval_every": eval_every}, settings
-        )
-        if conflicts:
-            _fail(
-                f"--resume {run.path}: options conflict with the run's config.json ({'; '.join(conflicts)}); "
-                "omit them to continue the run as it was"
-            )
-        try:
-            checkpoint = run.load_checkpoint(config)
-        except RunDirError as e:
-            _fail(str(e))
-        if record_every is None:
-            record_every = int(checkpoint.options.get("record_every", 0))
-        exp = _make_experiment(config)
-        run.clean_temporaries()
-        if checkpoint.episodes:
-            replaying = checkpoint.regressors is None
-            _echo_err(
-                f"resuming {run.path} after episode {checkpoint.episodes}"
-                + (" (replaying the FQI updates to rebuild the Q-function)" if replaying else ""),
-                quiet,
-            )
+    if record_every is not None and record_every > MAX_EPISODES:
+        _fail(f"--record-every must be an integer in 0..{MAX_EPISODES} (0: none), got {record_every}")
+    run: Any = None
+    with _file_errors(lambda: run):
+        if resume is not None:
+            if out is not None and out != resume:
+                _fail(f"give either --out (a new run) or --resume (an existing one), not both ({out} vs {resume})")
             try:
-                run.restore(exp, checkpoint)
-            except (ValueError, TypeError) as e:
+                run = RunDir.open(resume)
+                config = run.read_config()
+                options = run.read_options()
+            except RunDirError as e:
+                _fail(str(e))
+            conflicts = _resume_conflicts(
+                config, task, learner, {"episodes": episodes, "seed": seed, "eval_every": eval_every}, settings
+            )
+            if record_every is not None and record_every != options["record_every"]:
+                conflicts.append(f"record_every {record_every!r} vs the run's {options['record_every']!r}")
+            if conflicts:
+                _fail(
+                    f"--resume {run.path}: options conflict with the run's config.json and options.json "
+                    f"({'; '.join(conflicts)}); omit them to continue the run as it was"
+                )
+            try:  # config.json and options.json never change; the checkpoint is read under the lock
+                run.lock()  # one `brl train` at a time; released when this process ends, however it ends
+                checkpoint = run.load_checkpoint(config)
+            except RunDirError as e:
+                _fail(str(e))
+            exp = _make_experiment(config)
+            try:
+                run.clean_temporaries()
+                if checkpoint.episodes:
+                    replaying = checkpoint.regressors is None
+                    _echo_err(
+                        f"resuming {run.path} after episode {checkpoint.episodes}"
+                        + (" (replaying the FQI updates to rebuild the Q-function)" if replaying else ""),
+                        quiet,
+                    )
+                    try:
+                        run.restore(exp, checkpoint)
+                    except (ValueError, TypeError) as e:
+                        _fail(f"{run.state_path}: corrupt checkpoint, it does not restore ({type(e).__name__}: {e})")
+                    run.refresh_derived(exp)
+            except BaseException:
                 exp.close()
-                _fail(f"{run.state_path}: corrupt checkpoint, it does not restore ({type(e).__name__}: {e})")
-            run.refresh_derived(exp)
-    else:
-        if task is None:
-            _fail("missing TASK (e.g. brl/MountainCar-v0; see `brl list`), or --resume RUN to continue a run")
-        task_id = _resolve_task(task)
-        learner = learner or DEFAULT_LEARNER
-        values = {
-            k: (v if v is not None else _TRAIN_DEFAULTS[k])
-            for k, v in {"episodes": episodes, "seed": seed, "eval_every": eval_every}.items()
-        }
-        config = _build_config(task_id, learner, values["episodes"], values["seed"], values["eval_every"], settings)
-        if out is None:
-            out = Path("runs") / f"{task_id.split('/', 1)[1]}-{learner}-seed{config.seed}"
+                raise
+        else:
+            if task is None:
+                _fail("missing TASK (e.g. brl/MountainCar-v0; see `brl list`), or --resume RUN to continue a run")
+            task_id = _resolve_task(task)
+            learner = learner or DEFAULT_LEARNER
+            values = {
+                k: (v if v is not None else _TRAIN_DEFAULTS[k])
+                for k, v in {"episodes": episodes, "seed": seed, "eval_every": eval_every}.items()
+            }
+            config = _build_config(task_id, learner, values["episodes"], values["seed"], values["eval_every"], settings)
+            if out is None:
+                out = Path("runs") / f"{task_id.split('/', 1)[1]}-{learner}-seed{config.seed}"
+            try:
+                RunDir(out).check_new()
+            except RunDirError as e:
+                _fail(str(e))
+            except OSError as e:  # a name too long, a folder that cannot be read
+                _fail(f"--out {out}: {_os_error_text(e, name_file=False)}")
+            exp = _make_experiment(config, learner)
+            try:
+                run = RunDir.create(out, config, {"record_every": record_every or 0}, lock=True)
+            except RunDirError as e:
+                exp.close()
+                _fail(str(e))
+            except BaseException:
+                exp.close()
+                raise
         try:
-            RunDir(out).check_new()
-        except RunDirError as e:
-            _fail(str(e))
-        exp = _make_experiment(config, learner)
-        try:
-            run = RunDir.create(out, config)
-        except RunDirError as e:
+            summary = _train_loop(run, exp, quiet)
+        finally:
             exp.close()
-            _fail(str(e))
-        record_every = record_every or 0
-    try:
-        summary = _train_loop(run, exp, record_every, quiet)
-    finally:
-        exp.close()
     typer.echo(json.dumps(summary, indent=2))
 
 
-def _train_loop(run: Any, exp: Any, record_every: int, quiet: bool) -> dict[str, Any]:
+def _train_loop(run: Any, exp: Any, quiet: bool) -> dict[str, Any]:
     from tqdm import tqdm
 
-    from brl_mujoco.replay import episode_recording_path, record_policy, record_training_episode
+    from brl_mujoco.replay import (
+        episode_recording_path,
+        record_policy,
+        record_training_episode,
+        recording_is_complete,
+    )
     from brl_mujoco.rundir import best_q_function, snapshot_regressors
 
     config = exp.config
-    options = {"record_every": record_every}
+    record_every = run.options["record_every"]  # options.json: written with config.json, so a resume keeps it
     interrupts = _Interrupts()
 
     def record_episode(k: int) -> None:
@@ -464,9 +522,10 @@ def _train_loop(run: Any, exp: Any, record_every: int, quiet: bool) -> dict[str,
 
     try:
         with interrupts.installed():
-            if record_every:  # recordings a kill may have cut short, for episodes already done
+            if record_every:  # recordings a kill (or a full disk, before) left missing or incomplete
                 for k in range(record_every, exp.episode + 1, record_every):
-                    if not episode_recording_path(run, k).is_file():
+                    path = episode_recording_path(run, k)
+                    if not (path.is_file() and recording_is_complete(path)):
                         with interrupts.deferred():
                             record_episode(k)
             with tqdm(
@@ -493,7 +552,7 @@ def _train_loop(run: Any, exp: Any, record_every: int, quiet: bool) -> dict[str,
                 def episode_done(m: Any) -> None:
                     fqi_bar.pop().close()
                     with interrupts.deferred():
-                        run.save_episode(exp, options)
+                        run.save_episode(exp)
                         if record_every and m.episode % record_every == 0:
                             record_episode(m.episode)
                     bar.update(1)
@@ -552,7 +611,8 @@ def _best_policy_experiment(run: Any) -> Any:
     from brl_mujoco.rundir import RunDirError
 
     try:
-        _, exp, _ = run.load_best_policy()
+        with _file_errors():
+            _, exp, _ = run.load_best_policy()
     except RunDirError as e:
         _fail(str(e))
     return exp
@@ -562,7 +622,8 @@ def _open_run(path: Path) -> Any:
     from brl_mujoco.rundir import RunDir, RunDirError
 
     try:
-        return RunDir.open(path)
+        with _file_errors():
+            return RunDir.open(path)
     except RunDirError as e:
         _fail(str(e))
 
@@ -676,6 +737,8 @@ def replay(
                 typer.echo(f"warning: the replay of episode {episode} differs from the saved episode", err=True)
     except RunDirError as e:
         _fail(str(e))
+    except OSError as e:  # a full disk, a read-only folder: the file it would have replaced is kept
+        _fail(_os_error_text(e))
     typer.echo(str(path))
 
 

@@ -4,6 +4,8 @@ Layout::
 
     RUN/
       config.json           the resolved ExperimentConfig (ExperimentConfig.from_json round-trips it)
+      options.json          the run's options that are not in its config (``record_every``)
+      .lock                 held (fcntl.flock) by the `brl train` using the folder; holds its PID
       batch.npz             the batch F so far (brl_mujoco.data.save_batch: checksummed, no pickle)
       checkpoint/
         state.json          the commit point: episodes done, their metrics, the FQI losses, the
@@ -24,7 +26,16 @@ Atomicity: every file is written to a hidden temporary name in its own folder an
 place with ``os.replace``, so a run killed at any moment leaves each file either as it was or
 complete. Weight files carry the episode in their name and ``state.json`` names (and hashes)
 the ones it uses, so the checkpoint is consistent however the writes interleave with a kill;
-files no state refers to are removed after the state is committed.
+files no state refers to are removed after the state is committed. `create` writes
+``state.json`` (after 0 episodes) and ``options.json`` before ``config.json``, the mark of a
+run directory, so a run directory always has its state.
+
+Integrity: ``state.json`` records the SHA-256 of ``config.json``, of ``options.json`` and of
+its own content (``state_sha256``), and ``batch.npz``'s header carries its own checksum; a
+resume refuses any of them edited, and a missing ``state.json``. Nothing outside the run
+directory is read or deleted: ``checkpoint/``, ``recordings/`` and ``best_policy/`` must not
+be symbolic links, and the files ``state.json`` and ``policy.json`` name must be plain names
+of their folder.
 
 Regressors with no pickle-free state (scikit-learn's ExtraTrees and GPs) are not saved: on
 resume the Q-function is rebuilt by replaying the FQI updates over the saved batch's episode
@@ -35,12 +46,14 @@ batch of the episodes it was learned from, and loading it replays those updates.
 
 from __future__ import annotations
 
+import contextlib
 import copy
 import dataclasses
 import hashlib
 import json
 import math
 import os
+import re
 from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
@@ -53,8 +66,11 @@ from brl_mujoco.data.atomic import TMP_PREFIX, atomic_path, atomic_write_bytes, 
 from brl_mujoco.experiment import EpisodeMetrics, Experiment
 from brl_mujoco.learn.fqi import FittedQIteration
 from brl_mujoco.metrics_file import METRIC_COLUMNS, format_metrics_csv
+from brl_mujoco.validation import is_integer
 
 __all__ = [
+    "MAX_EPISODES",
+    "MAX_SEED",
     "Checkpoint",
     "RunDir",
     "RunDirError",
@@ -62,11 +78,20 @@ __all__ = [
     "atomic_write_bytes",
     "atomic_write_text",
     "best_q_function",
+    "check_options",
+    "config_problem",
     "snapshot_regressors",
 ]
 
-CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "brl_mujoco.checkpoint", 1
+CHECKPOINT_FORMAT, CHECKPOINT_VERSION = "brl_mujoco.checkpoint", 2  # 2: digests of config, options and itself
 POLICY_FORMAT, POLICY_VERSION = "brl_mujoco.best_policy", 1
+OPTIONS_FORMAT, OPTIONS_VERSION = "brl_mujoco.run_options", 1
+LOCK_NAME = ".lock"
+MAX_SEED = 2**32 - 1  # seeds reach numpy's RandomState (scikit-learn's random_state): 0 <= seed < 2**32
+MAX_EPISODES = 10**6  # a budget far beyond any run (each episode is refitted on the whole batch)
+DEFAULT_OPTIONS: dict[str, Any] = {"record_every": 0}
+_STATE_FILE = re.compile(r"(q|best)-\d{6}\.safetensors")
+_POLICY_FILE = {"weights": re.compile(r"weights-\d{6}\.safetensors"), "replay": re.compile(r"batch-\d{6}\.npz")}
 
 
 class RunDirError(ValueError):
@@ -75,6 +100,32 @@ class RunDirError(ValueError):
 
 def _sha256(data: bytes) -> str:
     return hashlib.sha256(data).hexdigest()
+
+
+def _json_digest(obj: dict[str, Any], without: str) -> str:
+    """SHA-256 of `obj`'s JSON (keys sorted) without its key `without`: a JSON file's checksum of itself."""
+    body = {k: v for k, v in obj.items() if k != without}
+    return _sha256(json.dumps(body, sort_keys=True, allow_nan=False).encode())
+
+
+def config_problem(config: ExperimentConfig) -> str | None:
+    """Why `config`'s budget or seed is out of range for a run, or None (`brl train` and `read_config` check it)."""
+    for name, low, high in (("episodes", 1, MAX_EPISODES), ("eval_every", 1, MAX_EPISODES), ("seed", 0, MAX_SEED)):
+        value = getattr(config, name)
+        if not is_integer(value, low) or value > high:
+            why = " (numpy's 32-bit seeds: 0 <= seed < 2**32)" if name == "seed" else ""
+            return f"{name} must be an integer in {low}..{high}{why}, got {value!r}"
+    return None
+
+
+def check_options(options: Any, where: str = "options") -> dict[str, Any]:
+    """The run options (`DEFAULT_OPTIONS`'s keys: ``record_every``, an integer in 0..MAX_EPISODES) checked."""
+    if not isinstance(options, dict) or set(options) != set(DEFAULT_OPTIONS):
+        raise ValueError(f"{where}: expected the keys {sorted(DEFAULT_OPTIONS)}, got {options!r}")
+    every = options["record_every"]
+    if not is_integer(every, 0) or every > MAX_EPISODES:
+        raise ValueError(f"{where}: record_every must be an integer in 0..{MAX_EPISODES}, got {every!r}")
+    return {"record_every": int(every)}
 
 
 # -- weights -------------------------------------------------------------------------------------
@@ -106,18 +157,25 @@ def _encode_weights(regressors: Sequence[Any]) -> tuple[list[dict[str, Any]], by
     return configs, save(tensors)
 
 
-def _decode_weights(configs: list[dict[str, Any]], data: bytes) -> list[Any]:
+def _decode_weights(configs: list[dict[str, Any]], data: bytes, name: str) -> list[Any]:
+    """The regressors of a weights file; ValueError (naming `name`) where they do not load as described."""
     from safetensors.numpy import load
 
     cls = _neural_class()
     if cls is None:
         raise RunDirError("these weights need torch (brl_mujoco.learn.neural), which does not import")
-    tensors = load(data)
-    regressors = []
-    for i, config in enumerate(configs):
-        prefix = f"{i}."
-        arrays = {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
-        regressors.append(cls.from_state(config, arrays))
+    if not isinstance(configs, list) or not all(isinstance(c, dict) for c in configs):
+        raise ValueError(f"the regressors of {name} are not a list of objects")
+    try:
+        tensors = load(data)
+        regressors = []
+        for i, config in enumerate(configs):
+            prefix = f"{i}."
+            arrays = {k[len(prefix) :]: v for k, v in tensors.items() if k.startswith(prefix)}
+            regressors.append(cls.from_state(config, arrays))
+    except Exception as e:  # noqa: BLE001  (torch's RuntimeError for a shape, safetensors' errors, bad keys: all "does not load")
+        raise ValueError(f"{name} does not load into the networks described beside it ({type(e).__name__}: "
+                         f"{' '.join(str(e).split())[:300]})") from None  # fmt: skip
     return regressors
 
 
@@ -189,6 +247,8 @@ class RunDir:
     def __init__(self, path: str | os.PathLike[str]):
         self.path = Path(path)
         self.config_path = self.path / "config.json"
+        self.options_path = self.path / "options.json"
+        self.lock_path = self.path / LOCK_NAME
         self.batch_path = self.path / "batch.npz"
         self.checkpoint_dir = self.path / "checkpoint"
         self.state_path = self.checkpoint_dir / "state.json"
@@ -198,25 +258,63 @@ class RunDir:
         self.best_dir = self.path / "best_policy"
         self.best_recording = self.recordings_dir / "best-policy.rrd"
         self._curve_of: tuple[int, int] | None = None  # (episodes, evaluations) last drawn by this process
+        self._digests: dict[str, str] | None = None  # of config.json and options.json, as this process found them
+        self._options: dict[str, Any] | None = None  # options.json's, as this process found them
+        self._lock_fd: int | None = None
 
     # -- creation and opening ------------------------------------------------------------------
     @classmethod
-    def create(cls, path: str | os.PathLike[str], config: ExperimentConfig) -> RunDir:
-        """Make a new run directory holding `config.json`.
+    def create(cls, path: str | os.PathLike[str], config: ExperimentConfig, options: dict[str, Any] | None = None,
+               *, lock: bool = False) -> RunDir:  # fmt: skip
+        """Make a new run directory: ``checkpoint/state.json`` (0 episodes), ``options.json``, then ``config.json``.
+
+        Args:
+            path: the folder (absent or empty).
+            config: the run's configuration.
+            options: the run options (`DEFAULT_OPTIONS` where not given).
+            lock: hold the folder's lock (`lock`) from before anything is written.
 
         Raises:
-            RunDirError: `path` exists and is not an empty folder.
+            RunDirError: `path` exists and is not an empty folder, or another process holds its lock.
+            OSError: a file could not be written (what was written is removed again).
         """
         run = cls(path)
         run.check_new()
-        for folder in (run.path, run.checkpoint_dir, run.recordings_dir, run.best_dir):
-            folder.mkdir(parents=True, exist_ok=True)
-        atomic_write_text(run.config_path, config.to_json() + "\n")
+        options = check_options({**DEFAULT_OPTIONS, **(options or {})})
+        created = not run.path.exists()
+        run.path.mkdir(parents=True, exist_ok=True)
+        made: list[Path] = []
+        try:
+            if lock:
+                run.lock()
+            run.check_new()  # again, under the lock: no other process made a run here meanwhile
+            for folder in (run.checkpoint_dir, run.recordings_dir, run.best_dir):
+                folder.mkdir(exist_ok=True)
+                made.append(folder)
+            options_text = json.dumps({"format": OPTIONS_FORMAT, "version": OPTIONS_VERSION, **options},
+                                      indent=1, sort_keys=True) + "\n"  # fmt: skip
+            config_text = config.to_json() + "\n"
+            run._digests = {"config": _sha256(config_text.encode()), "options": _sha256(options_text.encode())}
+            run._options = options
+            for target, write in ((run.state_path, lambda: run._write_state(_first_state(options))),
+                                  (run.options_path, lambda: atomic_write_text(run.options_path, options_text)),
+                                  (run.config_path, lambda: atomic_write_text(run.config_path, config_text))):  # fmt: skip
+                made.append(target)
+                write()
+        except BaseException:
+            for target in reversed(made):  # nothing half made is left behind
+                with contextlib.suppress(OSError):
+                    target.rmdir() if target.is_dir() else target.unlink(missing_ok=True)
+            if created:
+                run.unlock(remove=True)
+                with contextlib.suppress(OSError):
+                    run.path.rmdir()
+            raise
         return run
 
     def check_new(self) -> None:
-        """Raise RunDirError unless the folder is free for a new run (absent or empty)."""
-        if self.path.exists() and (not self.path.is_dir() or any(self.path.iterdir())):
+        """Raise RunDirError unless the folder is free for a new run (absent or empty, a lock file aside)."""
+        if self.path.exists() and (not self.path.is_dir() or any(p.name != LOCK_NAME for p in self.path.iterdir())):
             what = "a run directory" if self.config_path.is_file() else "not empty"
             raise RunDirError(
                 f"{self.path} already exists and is {what}; resume it with --resume {self.path} or choose another --out"
@@ -224,34 +322,166 @@ class RunDir:
 
     @classmethod
     def open(cls, path: str | os.PathLike[str]) -> RunDir:
-        """An existing run directory (its config is checked by `read_config`).
+        """An existing run directory: its layout, its config, and the config against the checkpoint's digest.
 
         Raises:
-            RunDirError: `path` is not a folder with a readable ``config.json``.
+            RunDirError: `path` is not a folder with a readable ``config.json``; ``checkpoint/``,
+                ``recordings/`` or ``best_policy/`` is a symbolic link (or not a folder);
+                ``config.json`` or ``options.json`` changed since ``state.json`` was written.
         """
         run = cls(path)
         if not run.path.is_dir():
             raise RunDirError(f"{run.path} is not a run directory (no such folder); `brl train --out DIR` makes one")
         if not run.config_path.is_file():
             raise RunDirError(f"{run.path} is not a run directory (no config.json); `brl train --out DIR` makes one")
+        run._check_layout()
         run.read_config()
+        run._check_against_state()
         return run
 
+    def _check_layout(self) -> None:
+        """Refuse sub-folders that are links (or not folders): their files are read, replaced and deleted."""
+        for folder in (self.checkpoint_dir, self.recordings_dir, self.best_dir):
+            if folder.is_symlink():
+                raise RunDirError(
+                    f"{folder} is a symbolic link (to {os.readlink(folder)}); a run directory's checkpoint/, "
+                    "recordings/ and best_policy/ must be folders of its own, as `brl train` made them"
+                )
+            if folder.exists() and not folder.is_dir():
+                raise RunDirError(f"{folder} is not a folder; a run directory's {folder.name}/ must be one")
+        for file in (self.config_path, self.options_path, self.batch_path, self.state_path):
+            self._inside(file)
+
+    def _inside(self, path: Path) -> Path:
+        """`path`, or RunDirError if it resolves (through links) outside the run directory."""
+        if not path.resolve().is_relative_to(self.path.resolve()):
+            raise RunDirError(f"{path} resolves to {path.resolve()}, outside the run directory {self.path}; "
+                              "a run directory's files must be its own")  # fmt: skip
+        return path
+
+    def _unlink_inside(self, path: Path) -> None:
+        """Delete `path` (a file of this run), never a file that resolves outside the run directory."""
+        if path.parent != self.path and path.parent.is_symlink():  # a linked sub-folder: not ours to clean
+            return
+        if path.parent.resolve().is_relative_to(self.path.resolve()):
+            path.unlink(missing_ok=True)
+
     def read_config(self) -> ExperimentConfig:
-        """The run's `ExperimentConfig` from ``config.json``."""
+        """The run's `ExperimentConfig` from ``config.json`` (its budget and seed in range: `config_problem`)."""
         try:
-            return ExperimentConfig.from_json(self.config_path.read_text())
+            config = ExperimentConfig.from_json(self._inside(self.config_path).read_text())
         except (OSError, ValueError, TypeError, KeyError, AttributeError) as e:
             raise RunDirError(f"{self.config_path}: not a valid ExperimentConfig ({type(e).__name__}: {e})") from None
+        problem = config_problem(config)
+        if problem is not None:
+            raise RunDirError(f"{self.config_path}: {problem}")
+        return config
+
+    def read_options(self) -> dict[str, Any]:
+        """The run options from ``options.json`` (`DEFAULT_OPTIONS`'s keys)."""
+        if not self.options_path.is_file():
+            raise RunDirError(f"{self.options_path} is missing (`brl train` writes it with config.json); "
+                              "this run directory cannot be resumed as it was")  # fmt: skip
+        try:
+            raw = json.loads(self._inside(self.options_path).read_text())
+            if not isinstance(raw, dict) or raw.get("format") != OPTIONS_FORMAT:
+                raise ValueError("not a brl_mujoco run options file")
+            if raw.get("version") != OPTIONS_VERSION:
+                raise ValueError(f"version {raw.get('version')!r}, this library reads {OPTIONS_VERSION}")
+            return check_options({k: v for k, v in raw.items() if k not in ("format", "version")})
+        except (OSError, ValueError) as e:
+            raise RunDirError(f"{self.options_path}: corrupt run options ({type(e).__name__}: {e})") from None
+
+    def _file_digests(self) -> dict[str, str]:
+        """SHA-256 of config.json and options.json as this process first read them (what its states record)."""
+        if self._digests is None:
+            self._digests = {
+                key: _sha256(path.read_bytes()) if path.is_file() else ""
+                for key, path in (("config", self.config_path), ("options", self.options_path))
+            }
+        return self._digests
+
+    def _read_state(self) -> dict[str, Any]:
+        """``state.json``, checked against its own digest (ValueError, OSError otherwise)."""
+        state = json.loads(self._inside(self.state_path).read_text())
+        if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
+            raise ValueError("not a brl_mujoco checkpoint")
+        if state.get("version") != CHECKPOINT_VERSION:
+            raise ValueError(f"checkpoint version {state.get('version')!r}, this library reads {CHECKPOINT_VERSION}")
+        if state.get("state_sha256") != _json_digest(state, "state_sha256"):
+            raise ValueError("edited or corrupt: its content does not match its state_sha256")
+        return state
+
+    def _check_against_state(self, state: dict[str, Any] | None = None) -> None:
+        """RunDirError if config.json or options.json is not the file the checkpoint was written with.
+
+        Without `state`, only where ``state.json`` reads and verifies (`load_checkpoint` reports it otherwise).
+        """
+        if state is None:
+            try:
+                state = self._read_state()
+            except (OSError, ValueError):
+                return
+        digests = self._file_digests()
+        for key, path in (("config", self.config_path), ("options", self.options_path)):
+            if state.get(f"{key}_sha256") != digests[key]:
+                what = "missing" if not digests[key] else "changed since the checkpoint was written"
+                raise RunDirError(
+                    f"{path} is {what} (its SHA-256 is not the one {self.state_path.name} records); "
+                    "restore it, or start a new run with --out"
+                )
+
+    # -- the lock ------------------------------------------------------------------------------
+    def lock(self) -> None:
+        """Hold the run directory's lock until `unlock` or the end of this process (a kill included).
+
+        ``fcntl.flock`` on ``RUN/.lock``, which then holds this process's PID.
+
+        Raises:
+            RunDirError: another process holds it (the message names its PID).
+            OSError: the lock file cannot be made (a read-only folder).
+        """
+        if self._lock_fd is not None:
+            return
+        try:
+            import fcntl
+        except ImportError:  # no flock (Windows): no lock
+            return
+        fd = os.open(
+            self.lock_path, os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_CLOEXEC", 0), 0o644
+        )
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+        except OSError:
+            holder = os.read(fd, 64).decode("ascii", "replace").strip()
+            os.close(fd)
+            pid = f"PID {holder}" if holder.isdigit() else "PID unknown"
+            raise RunDirError(
+                f"{self.path} is in use by another `brl train` ({pid}); wait for it to end, or stop it, and run again"
+            ) from None
+        with contextlib.suppress(OSError):  # a full disk: the lock holds all the same
+            os.ftruncate(fd, 0)
+            os.write(fd, f"{os.getpid()}\n".encode())
+        self._lock_fd = fd
+
+    def unlock(self, remove: bool = False) -> None:
+        """Release the lock (and delete the lock file, with `remove`: only for a folder about to go)."""
+        if self._lock_fd is None:
+            return
+        fd, self._lock_fd = self._lock_fd, None
+        if remove:
+            with contextlib.suppress(OSError):
+                self.lock_path.unlink()
+        os.close(fd)
 
     def clean_temporaries(self) -> None:
         """Remove the temporary files a killed run left behind (they never replaced anything)."""
         for folder in (self.path, self.checkpoint_dir, self.recordings_dir, self.best_dir):
             if folder.is_dir():
                 for tmp in folder.glob(f"{TMP_PREFIX}*"):
-                    tmp.unlink(missing_ok=True)
+                    self._unlink_inside(tmp)
                 for tmp in folder.glob(".*.npz.*.tmp"):  # save_batch's own temporaries
-                    tmp.unlink(missing_ok=True)
+                    self._unlink_inside(tmp)
 
     # -- saving after an episode ---------------------------------------------------------------
     def save_episode(self, exp: Experiment, options: dict[str, Any] | None = None) -> None:
@@ -259,8 +489,11 @@ class RunDir:
 
         Order: batch, checkpoint weights, ``state.json`` (the commit point), then the files derived
         from it (metrics, curve, best policy), which `refresh_derived` rewrites on resume if a kill
-        came between.
+        came between. The state records the run's options from ``options.json``; `options`, if
+        given, must be those.
         """
+        if options is not None and check_options({**DEFAULT_OPTIONS, **options}) != self.options:
+            raise ValueError(f"save_episode: options {options} are not the run's {self.options} ({self.options_path})")
         env = exp.env
         save_batch(
             exp.batch,
@@ -272,10 +505,24 @@ class RunDir:
             seed=exp.config.seed,
             extra={"episodes": exp.episode},
         )
-        self._save_state(exp, options or {})
+        self._save_state(exp)
         self.refresh_derived(exp, evaluated=not math.isnan(exp.metrics[-1].mean_test_cost))
 
-    def _save_state(self, exp: Experiment, options: dict[str, Any]) -> None:
+    @property
+    def options(self) -> dict[str, Any]:
+        """The run options (``options.json``; `DEFAULT_OPTIONS` for a folder without one)."""
+        if self._options is None:
+            self._options = self.read_options() if self.options_path.is_file() else dict(DEFAULT_OPTIONS)
+        return self._options
+
+    def _write_state(self, state: dict[str, Any]) -> None:
+        """Write ``state.json`` with the digests of config.json and options.json, and its own."""
+        digests = self._file_digests()
+        state = {**state, "config_sha256": digests["config"], "options_sha256": digests["options"]}
+        state["state_sha256"] = _json_digest(state, "state_sha256")
+        atomic_write_text(self.state_path, json.dumps(state, indent=1, sort_keys=True, allow_nan=False) + "\n")
+
+    def _save_state(self, exp: Experiment) -> None:
         k = exp.episode
         state: dict[str, Any] = {
             "format": CHECKPOINT_FORMAT,
@@ -285,7 +532,7 @@ class RunDir:
             "batch_transitions": len(exp.batch),
             "metrics": _metrics_to_json(exp.metrics),
             "losses": list(exp.fqi.losses_),
-            "options": options,
+            "options": self.options,
             "best_episode": None if exp.best is None else exp.best.episode,
             "q": {"kind": "replay"},
             "best": {"kind": "replay"},
@@ -307,10 +554,10 @@ class RunDir:
                     atomic_write_bytes(path, data)
                 state[key] = {"kind": "weights", "file": name, "sha256": _sha256(data), "regressors": configs}
                 keep.add(name)
-        atomic_write_text(self.state_path, json.dumps(state, indent=1, sort_keys=True, allow_nan=False) + "\n")
+        self._write_state(state)
         for old in self.checkpoint_dir.glob("*.safetensors"):  # only now are older weights unreferenced
             if old.name not in keep:
-                old.unlink(missing_ok=True)
+                self._unlink_inside(old)
 
     def refresh_derived(self, exp: Experiment, evaluated: bool = True) -> None:
         """Rewrite metrics.csv, and where needed the learning curve and ``best_policy/``."""
@@ -395,7 +642,7 @@ class RunDir:
         atomic_write_text(self.best_dir / "policy.json", json.dumps(policy, indent=1, sort_keys=True) + "\n")
         for other in [*self.best_dir.glob("weights-*.safetensors"), *self.best_dir.glob("batch-*.npz")]:
             if other.name != name:  # unreferenced only now
-                other.unlink(missing_ok=True)
+                self._unlink_inside(other)
 
     def load_best_policy(self) -> tuple[ExperimentConfig, Experiment, EpisodeMetrics]:
         """The best policy as an `Experiment` whose ``fqi`` is that policy's Q-function.
@@ -407,6 +654,7 @@ class RunDir:
             RunDirError: no best policy yet, or a corrupt one.
         """
         config = self.read_config()
+        self._check_layout()
         path = self.best_dir / "policy.json"
         if not path.is_file():
             raise RunDirError(
@@ -414,21 +662,35 @@ class RunDir:
                 "finished an evaluated episode; resume it with `brl train --resume`"
             )
         try:
-            policy = json.loads(path.read_text())
+            policy = json.loads(self._inside(path).read_text())
+            if not isinstance(policy, dict):
+                raise TypeError("not a JSON object")
             if policy.get("format") != POLICY_FORMAT or policy.get("version") != POLICY_VERSION:
                 raise ValueError(f"format {policy.get('format')!r} version {policy.get('version')!r}")
-            data = (self.best_dir / policy["file"]).read_bytes()
+            kind, name = policy.get("kind"), policy.get("file")
+            if kind not in _POLICY_FILE:
+                raise ValueError(f"kind {kind!r}, expected one of {sorted(_POLICY_FILE)}")
+            if not isinstance(name, str) or not _POLICY_FILE[kind].fullmatch(name):
+                raise ValueError(f"file {name!r} is not a file name of best_policy/ (for kind {kind!r}: "
+                                 f"{_POLICY_FILE[kind].pattern.replace(chr(92), '')})")  # fmt: skip
+            file = self._inside(self.best_dir / name)
+            data = file.read_bytes()
             if _sha256(data) != policy["sha256"]:
-                raise ValueError(f"{policy['file']} does not match its checksum")
+                raise ValueError(f"{name} does not match its checksum")
             best = _metrics_from_json([policy["metrics"]])[0]
+        except RunDirError:
+            raise
         except (OSError, ValueError, KeyError, TypeError) as e:
-            raise RunDirError(f"{self.best_dir}: corrupt best policy ({type(e).__name__}: {e})") from None
+            raise RunDirError(f"{path}: corrupt best policy ({type(e).__name__}: {e})") from None
+        if policy.get("config") != json.loads(config.to_json()):
+            raise RunDirError(f"{self.config_path} is not the configuration the best policy was learned with "
+                              f"({path} records another): was config.json edited? restore it")  # fmt: skip
         exp = Experiment(config)
         try:
-            if policy["kind"] == "weights":
-                exp.fqi.regressors_ = _decode_weights(policy["regressors"], data)
+            if kind == "weights":
+                exp.fqi.regressors_ = _decode_weights(policy["regressors"], data, name)
             else:
-                batch, _ = load_batch(self.best_dir / policy["file"], expect_task_id=config.task)
+                batch, _ = load_batch(file, expect_task_id=config.task)
                 exp.restore(
                     batch,
                     [
@@ -438,35 +700,49 @@ class RunDir:
                 )
         except (OSError, ValueError, KeyError, TypeError) as e:
             exp.close()
-            raise RunDirError(f"{self.best_dir}: corrupt best policy ({type(e).__name__}: {e})") from None
+            raise RunDirError(f"{path}: corrupt best policy ({type(e).__name__}: {e})") from None
         return config, exp, best
 
     # -- resuming ------------------------------------------------------------------------------
     def load_checkpoint(self, config: ExperimentConfig) -> Checkpoint:
-        """Read and verify the checkpoint (no checkpoint yet: zero episodes).
+        """Read and verify the checkpoint (after 0 episodes for a run not yet past its first).
+
+        Checks ``state.json`` against its own digest, config.json and options.json against the
+        digests it records, ``batch.npz`` (its header's checksum, seed and episodes included)
+        against the state's batch digest, and the weight files against their hashes.
 
         Raises:
-            RunDirError: a corrupt or inconsistent checkpoint, naming the file and the problem.
+            RunDirError: a missing, corrupt or inconsistent checkpoint, naming the file and the problem.
         """
         if not self.state_path.is_file():
-            return Checkpoint(0, None, [], [], None, None, {})
+            raise RunDirError(
+                f"{self.state_path} is missing: a run directory keeps its commit point there from its creation "
+                "on, and without it the saved episodes cannot be trusted; restore it, or start a new run with --out"
+            )
         where = self.state_path
         try:
-            state = json.loads(self.state_path.read_text())
-            if not isinstance(state, dict) or state.get("format") != CHECKPOINT_FORMAT:
-                raise ValueError("not a brl_mujoco checkpoint")
-            if state.get("version") != CHECKPOINT_VERSION:
-                raise ValueError(
-                    f"checkpoint version {state.get('version')!r}, this library reads {CHECKPOINT_VERSION}"
-                )
+            state = self._read_state()
+            self._check_against_state(state)
+            options = self.read_options()
             k = state["episodes"]
             metrics = _metrics_from_json(state["metrics"])
             if not isinstance(k, int) or len(metrics) != k or [m.episode for m in metrics] != list(range(1, k + 1)):
                 raise ValueError(f"{k!r} episodes but metrics for episodes {[m.episode for m in metrics]}")
+            if k == 0:
+                return Checkpoint(0, None, [], [], None, None, options)
             where = self.batch_path
-            batch, _ = load_batch(self.batch_path, expect_task_id=config.task)
-            if batch.real().n_episodes < k:
-                raise ValueError(f"holds {batch.real().n_episodes} episodes, the checkpoint needs {k}")
+            from brl_mujoco.envs.registry import get_spec
+
+            batch, header = load_batch(self._inside(self.batch_path), expect_task_id=config.task,
+                                       expect_task_version=get_spec(config.task).version,
+                                       require_header_checksum=True)  # fmt: skip
+            if header.get("seed") != config.seed:
+                raise ValueError(f"its header records seed {header.get('seed')!r}, config.json {config.seed}")
+            extra, real = header.get("extra"), batch.real().n_episodes
+            if not isinstance(extra, dict) or extra.get("episodes") != real:
+                raise ValueError(f"its header records episodes {extra!r}, its arrays hold {real}")
+            if real < k:
+                raise ValueError(f"holds {real} episodes, the checkpoint needs {k}")
             # A kill after the batch was saved and before the state: the batch is one episode ahead.
             batch = _leading_rows(batch, state["batch_transitions"])
             if batch.digest() != state["batch_digest"]:
@@ -478,12 +754,15 @@ class RunDir:
                 if entry["kind"] != "weights":
                     weights[key] = None
                     continue
-                data = (self.checkpoint_dir / entry["file"]).read_bytes()
+                name = entry.get("file")
+                if not isinstance(name, str) or not _STATE_FILE.fullmatch(name):
+                    raise ValueError(f"file {name!r} is not a file name of checkpoint/ (q-<E>.safetensors, "
+                                     "best-<E>.safetensors)")  # fmt: skip
+                data = self._inside(self.checkpoint_dir / name).read_bytes()
                 if _sha256(data) != entry["sha256"]:
-                    raise ValueError(f"{entry['file']} does not match its checksum")
-                weights[key] = _decode_weights(entry["regressors"], data)
+                    raise ValueError(f"{name} does not match its checksum")
+                weights[key] = _decode_weights(entry["regressors"], data, name)
             losses = [float(x) for x in state["losses"]]
-            options = dict(state.get("options") or {})
         except RunDirError:
             raise
         except FileNotFoundError as e:
@@ -506,6 +785,13 @@ class RunDir:
         )
         if progress is not None:
             progress(checkpoint.episodes)
+
+
+def _first_state(options: dict[str, Any]) -> dict[str, Any]:
+    """``state.json`` of a new run: 0 episodes (a resume starts at episode 1, with these options)."""
+    return {"format": CHECKPOINT_FORMAT, "version": CHECKPOINT_VERSION, "episodes": 0, "batch_digest": None,
+            "batch_transitions": 0, "metrics": [], "losses": [], "options": options, "best_episode": None,
+            "q": {"kind": "none"}, "best": {"kind": "none"}}  # fmt: skip
 
 
 def _leading_rows(batch: Batch, n: Any) -> Batch:

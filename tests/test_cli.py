@@ -68,6 +68,18 @@ def stop_after_first_episode(proc: subprocess.Popen[str], run: Path, sig: int) -
     proc.send_signal(sig)
 
 
+def kill_before_first_checkpoint(proc: subprocess.Popen[str], run: Path) -> None:
+    """SIGKILL once the run directory exists, before its first episode is committed."""
+    deadline = time.monotonic() + 90
+    while not (run / "config.json").is_file():
+        assert proc.poll() is None, proc.communicate()
+        assert time.monotonic() < deadline, "no run directory within 90 s"
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGKILL)
+    proc.wait(timeout=60)
+    assert saved_episodes(run) == 0, "the kill came after the first checkpoint"
+
+
 def learning_columns(run: Path) -> list[dict[str, float]]:
     """metrics.csv without the wall-clock column (the one thing a resumed run may differ in)."""
     return [{k: v for k, v in row.items() if k != "wall_seconds"} for row in read_metrics_csv(run / "metrics.csv")]
@@ -76,17 +88,16 @@ def learning_columns(run: Path) -> list[dict[str, float]]:
 @pytest.fixture(scope="module")
 def runs(tmp_path_factory):
     root = tmp_path_factory.mktemp("runs")
-    ref, interrupted, killed = root / "ref", root / "sigint", root / "sigkill"
-    procs = {
-        name: start("train", *TINY, "--out", path)
-        for name, path in (("ref", ref), ("sigint", interrupted), ("sigkill", killed))
-    }
-    stop_after_first_episode(procs["sigint"], interrupted, signal.SIGINT)
-    stop_after_first_episode(procs["sigkill"], killed, signal.SIGKILL)
+    paths = {name: root / name for name in ("ref", "sigint", "sigkill", "sigkill-early")}
+    procs = {name: start("train", *TINY, "--out", path) for name, path in paths.items()}
+    kill_before_first_checkpoint(procs["sigkill-early"], paths["sigkill-early"])  # --record-every must survive it
+    stop_after_first_episode(procs["sigint"], paths["sigint"], signal.SIGINT)
+    stop_after_first_episode(procs["sigkill"], paths["sigkill"], signal.SIGKILL)
     out = {name: (p.wait(timeout=120), *p.communicate()) for name, p in procs.items()}
-    resumed = {name: start("train", "--resume", path) for name, path in (("sigint", interrupted), ("sigkill", killed))}
+    stopped = ("sigint", "sigkill", "sigkill-early")
+    resumed = {name: start("train", "--resume", paths[name]) for name in stopped}
     out.update({f"{name}-resumed": (p.wait(timeout=120), *p.communicate()) for name, p in resumed.items()})
-    return {"ref": ref, "sigint": interrupted, "sigkill": killed, "out": out}
+    return {**paths, "out": out}
 
 
 def test_train_writes_a_complete_run_directory(runs):
@@ -155,8 +166,9 @@ def test_recordings_verify_and_hold_the_expected_entities(runs):
     assert episode["/series/cost"]["rows"] == rows[1]["transitions"] - rows[0]["transitions"]
 
 
-@pytest.mark.parametrize("name", ["sigint", "sigkill"])
+@pytest.mark.parametrize("name", ["sigint", "sigkill", "sigkill-early"])
 def test_resume_after_interrupt_reaches_the_same_result(runs, name):
+    """Resumed runs end as the uninterrupted one, options included (sigkill-early: before the first checkpoint)."""
     ref, run = runs["ref"], runs[name]
     rc, _, stderr = runs["out"][name]
     if name == "sigint":
@@ -174,7 +186,7 @@ def test_resume_after_interrupt_reaches_the_same_result(runs, name):
         assert names and names == sorted(p.name for p in (run / d).glob("*.safetensors"))
         for n in names:
             assert (ref / d / n).read_bytes() == (run / d / n).read_bytes(), n
-    assert (run / "recordings" / "episode-0002.rrd").is_file() and (run / "recordings" / "best-policy.rrd").is_file()
+    assert sorted(p.name for p in (run / "recordings").glob("*.rrd")) == ["best-policy.rrd", "episode-0002.rrd"]
 
 
 def test_best_policy_loads_and_reproduces_its_evaluation(runs):
@@ -258,7 +270,10 @@ def test_bad_input_fails_with_exit_2_and_touches_nothing(runs, tmp_path):
     bench_dir = tmp_path / "benchmarks"
     bench_dir.mkdir()
     (bench_dir / "tiny.py").write_text("import json, sys\nprint(json.dumps({'ok': True, 'args': sys.argv[1:]}))\n")
-    snapshot = {d: {p: p.read_bytes() for p in d.rglob("*") if p.is_file()} for d in (ref, corrupt, bad_weights)}
+    def saved(d: Path) -> dict[Path, bytes]:  # the lock file aside, which a `brl train` rewrites with its PID
+        return {p: p.read_bytes() for p in d.rglob("*") if p.is_file() and p.name != ".lock"}
+
+    snapshot = {d: saved(d) for d in (ref, corrupt, bad_weights)}
     cases = {
         "task": (["train", "brl/NoSuchTask-v0"], ["unknown task", "brl/MountainCar-v0"]),
         "learner": (["train", TASK, "--learner", "sarsa"], ["unknown learner", "nfq-qbatch"]),
@@ -272,6 +287,10 @@ def test_bad_input_fails_with_exit_2_and_touches_nothing(runs, tmp_path):
         "corrupt": (["train", "--resume", str(corrupt)], ["corrupt checkpoint", "state.json"]),
         "weights": (["train", "--resume", str(bad_weights)], ["corrupt checkpoint", "checksum"]),
         "conflict": (["train", "--resume", str(ref), "--episodes", "5"], ["conflict", "episodes"]),
+        "record-every": (["train", "--resume", str(ref), "--record-every", "3"], ["conflict", "record_every 3", "2"]),
+        "seed-range": (["train", TASK, "--seed", str(10**26)], ["seed", "4294967295", str(10**26)]),
+        "episodes-range": (["train", TASK, "--episodes", "9" * 23], ["episodes", "1000000"]),
+        "long-out": (["train", *TINY, "--out", str(tmp_path / ("x" * 300))], ["--out", "File name too long", "255"]),
         "evaluate": (["evaluate", str(not_a_run)], ["not a run directory"]),
         "replay": (["replay", str(ref), "--episode", "9"], ["no training episode 9", "1..3"]),
         "bench": (["bench", "nope", "--dir", str(bench_dir)], ["unknown benchmark", "tiny"]),
@@ -289,7 +308,7 @@ def test_bad_input_fails_with_exit_2_and_touches_nothing(runs, tmp_path):
     assert bench_ok.returncode == 0, stderr
     assert json.loads(stdout) == {"ok": True, "args": ["--quick"]}
     for d, files in snapshot.items():
-        assert {p: p.read_bytes() for p in d.rglob("*") if p.is_file()} == files, d
+        assert saved(d) == files, d
     assert not (tmp_path / "runs").exists() and list(not_a_run.iterdir()) == []
 
 
