@@ -44,7 +44,7 @@ class _View:
 
 
 # States chosen to show what each task is about: the car partway up the left slope, poles
-# swung out to the side (the cart-pole's floor hides a pole hanging below the rail), the
+# swung out to the side (a pole at an angle shows the task better than one hanging straight), the
 # soccer robot turned from its target heading (seen from above, so the target's heading bar
 # shows beside the robot), away from its target, or facing a rolling ball.
 _VIEWS: dict[str, _View] = {
