@@ -1,5 +1,5 @@
 <!-- CAMBADA-style RoboCup Middle Size League robot, FIFA size-5 ball and an 18 m x 12 m field.
-     Facts and measured modelling choices: ../shared/BENCHMARKS.md section 2.
+     Facts and modelling choices: brl_mujoco/envs/domains/soccer.py.
 
      Frames: world x, y on the floor (z up), field centre at the origin; the robot's forward
      axis is its body x (heading 0 = world +x), the grabber in front.

@@ -1,4 +1,4 @@
-"""Greedy evaluation on a task's fixed evaluation start states (BENCHMARKS.md section 3).
+"""Greedy evaluation on a task's fixed evaluation start states (docs/evaluation.md).
 
 All start states run at once in the native vector environment, with one batched policy
 call per step. Test costs are CLS2's: ``step_cost`` (1) for every step outside X+ and

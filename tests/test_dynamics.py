@@ -1,4 +1,4 @@
-"""The MuJoCo models are the physical systems of BENCHMARKS.md's equations.
+"""The MuJoCo models are the physical systems of CLS2's equations.
 
 Each model's trajectories are compared with its reference ODE integrated accurately
 (scipy's DOP853 at rtol 1e-10 with a step cap), from random start states under random

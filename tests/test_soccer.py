@@ -1,6 +1,6 @@
 """Soccer robot: drive, ball, grabber, task conformance and the hand-coded controllers.
 
-Expected figures (assets/soccer_robot.xml, 2 ms implicitfast, BENCHMARKS.md section 2):
+Expected figures (assets/soccer_robot.xml, 2 ms implicitfast):
 - body-frame velocity commands tracked within 5% in steady state; the command layer's
   1.4 m/s^2 limit holds, so a stop from 2 m/s takes v^2 / 2a = 1.43 m;
 - a ball rolling at 3 m/s decelerates at a = 3 mu_roll g / (5 r) = 0.455 m/s^2 (thin shell,

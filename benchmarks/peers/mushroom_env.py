@@ -1,6 +1,6 @@
 """CLS2's mountain car as a MushroomRL `Environment`, for MushroomRL's own evaluation loop.
 
-The equations are CLS2's (shared/BENCHMARKS.md section 1), written here in numpy because the
+The equations are CLS2's (as brl_mujoco/envs/domains/mountain_car.py states them), written here in numpy because the
 peer side imports nothing of brl_mujoco: hill H(s) = s^2 + s (s < 0), s / sqrt(1 + 5 s^2)
 (s >= 0); RK4 with 10 substeps per 0.05 s control period; actions F in {-4, +4}; X+ s >= 0.7,
 X- s <= -1.2, both terminal. It exists to time MushroomRL's ``Core.evaluate`` on the same task

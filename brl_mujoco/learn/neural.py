@@ -26,7 +26,7 @@ weighted by ``sample_weight``. Arithmetic is float64 by default (``dtype="float3
 precision for speed): float64 keeps predictions independent of batch size and row order to
 rounding, which is what scikit-learn's invariance checks compare.
 
-torch is imported here and nowhere else in the package (DESIGN.md), so ``import brl_mujoco``
+torch is imported here and nowhere else in the package, so ``import brl_mujoco``
 never loads it; import this module explicitly or lazily.
 """
 

@@ -1,6 +1,6 @@
 """CLS2 mountain car: a point mass on the hill H(s) under gravity, pushed along the track.
 
-H(s) = s^2 + s for s < 0 and s / sqrt(1 + 5 s^2) for s >= 0 (BENCHMARKS.md section 1). The
+H(s) = s^2 + s for s < 0 and s / sqrt(1 + 5 s^2) for s >= 0 (CLS2's hill). The
 car has slide joints x (the position s) and z (the height); the equality `hill` holds z on
 H(x). MuJoCo's joint equality is a fixed quartic, and H is neither polynomial nor smooth at
 0, so `substep` re-centres the constraint on the car's current position before every physics

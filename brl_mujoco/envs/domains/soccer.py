@@ -1,6 +1,6 @@
 """CAMBADA-style soccer robot with a FIFA size-5 ball (assets/soccer_robot.xml).
 
-Frames and conventions (BENCHMARKS.md section 2):
+Frames and conventions:
 
 - The task target is fixed in the world: position at the origin, heading 0 (world +x). The
   robot is placed relative to it, so the features (everything in the robot frame) describe
