@@ -12,11 +12,14 @@ The hill drawn here is decoration: it has no contacts.
 <mujoco model="mountain_car">
   <include file="common/materials.xml"/>
   <compiler angle="radian"/>
-  <!-- RK4 at 5 ms (10 substeps per 0.05 s control period, as CLS2) with a stiff constraint:
-       against the accurately integrated CLS2 equation the error is about 1e-4 in position and
-       3e-3 in velocity over 60 steps of random pushes (tests/test_dynamics.py). -->
-  <option timestep="0.005" integrator="RK4" gravity="0 0 -9.81">
-    <flag contact="disable" refsafe="disable"/>
+  <!-- RK4 at 5 ms (10 substeps per 0.05 s control period, as CLS2) with a stiff constraint,
+       within the position and velocity bounds of tests/test_dynamics.py against the accurately
+       integrated CLS2 equation. Each car has one equality row, independent of every other car's
+       (the vector env packs hundreds into one model): PGS solves such rows exactly and more
+       cheaply than Newton, and island discovery, which would make each car its own island,
+       costs more per step than it saves. -->
+  <option timestep="0.005" integrator="RK4" solver="PGS" gravity="0 0 -9.81">
+    <flag contact="disable" refsafe="disable" island="disable"/>
   </option>
   <worldbody>
     <light name="light" pos="0 -2 3" dir="0 1 -1"/>

@@ -161,3 +161,32 @@ def test_state_features_round_trip(task):
     states = rng.uniform(spec.start.low, spec.start.high, size=(20, spec.n_features))
     qpos, qvel = features.to_physics(states)
     np.testing.assert_allclose(features.from_physics(qpos, qvel), states, atol=1e-12)
+
+
+def test_mountain_car_crosses_the_kink_at_speed():
+    """H'' jumps from 2 to 0 at s = 0: cars started near it at 1-1.6 m/s either way and pushed at
+    random (10 runs, 60 steps) cross it often and stay within the bounds of the random runs."""
+    rng = np.random.default_rng(45)
+    starts = np.column_stack([rng.uniform(-0.3, 0.1, 10), rng.choice([-1, 1], 10) * rng.uniform(1.0, 1.6, 10)])
+    actions = rng.integers(0, 2, (10, 60))
+    refs = integrate(mountain_car_ode, starts, np.array([-4.0, 4.0])[actions.T], 0.05)
+    crossings = 0
+    for i, (start, acts) in enumerate(zip(starts, actions)):
+        states, _ = simulate("brl/MountainCar-v0", start, acts)
+        ref = refs[: len(states), i]
+        crossings += np.count_nonzero(np.diff(np.sign(ref[:, 0])))
+        assert np.abs(states[:, 0] - ref[:, 0]).max() <= 1e-3
+        assert np.abs(states[:, 2] - ref[:, 1]).max() <= 1e-2
+    assert crossings >= 15  # the runs do cross s = 0, again and again
+
+
+def test_mountain_car_at_rest_on_the_valley_floor_stays_there():
+    """A car at rest on the valley floor (s = -0.5, where H' = 0) with no push stays there, on the hill."""
+    env = brl_mujoco.load("brl/MountainCar-v0")
+    env.task.initial_state = np.array([-0.5, 0.0])
+    env.reset()
+    p = env.physics
+    p.data.ctrl[:] = 0.0
+    p.step(200)
+    assert abs(p.position() + 0.5) < 1e-9 and abs(p.velocity()) < 1e-9
+    assert abs(p.height() - hill(-0.5)) < 1e-6

@@ -131,3 +131,18 @@ def test_truncation_follows_max_episode_steps_with_horizon_winning():
     assert steps_to_truncation(make("brl/MountainCar-v0", 2, horizon=320, max_episode_steps=40)) == 320
     with pytest.raises(ValueError, match="max_episode_steps must be an integer >= 1"):
         make("brl/MountainCar-v0", 2, max_episode_steps=0)
+
+
+def test_mountain_car_chunks_lay_the_same_tracks():
+    """The hill constraint is re-centred per chunk before every physics step: 1, 2 or 3 chunks give the same copies."""
+    runs = []
+    for threads in (1, 2, 3):
+        venv = make("brl/MountainCar-v0", 7, n_threads=threads)
+        obs, _ = venv.reset(seed=5)
+        out = [obs]
+        for k in range(40):
+            out.append(venv.step(np.arange(7) * k % 2)[0])
+        runs.append(np.array(out))
+    np.testing.assert_array_equal(runs[0], runs[1])
+    np.testing.assert_array_equal(runs[0], runs[2])
+    assert np.ptp(runs[0][:, :, 0]) > 0.1  # the cars moved
