@@ -1,10 +1,14 @@
 """Recordings of a run: a training episode replayed from the saved batch, the best policy's rollout.
 
-Both write a Rerun ``.rrd`` file atomically (`brl_mujoco.record.record_rollout`); `brl train
---record-every` and `brl replay` put them in the run directory's ``recordings/`` folder.
+Both write a Rerun ``.rrd`` file (`brl_mujoco.record.record_rollout`), or, to a path ending in
+``.mp4``, a video of the same rollout filmed by `brl_mujoco.gallery.TaskCamera` (`VIDEO_WIDTH`
+x `VIDEO_HEIGHT`, H.264, one frame per control step at the task's real-time rate; it needs the
+``video`` extra's imageio-ffmpeg). `brl train --record-every` and `brl replay [--video]` put
+them in the run directory's ``recordings/`` folder.
 
-A recording is written to a temporary name, checked with ``rerun rrd verify`` and only then
-moved into place: a failed write (`OSError`, a full disk) or a file that does not verify
+A recording is written to a temporary name, checked (``rerun rrd verify``; a video is decoded
+whole and must hold every frame at its size) and only then moved into place: a failed write
+(`OSError`, a full disk) or a file that does not check out
 (`brl_mujoco.record.RecordingWriteError`) leaves the file it would have replaced as it was.
 """
 
@@ -14,6 +18,7 @@ import json
 import math
 import os
 from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -25,11 +30,23 @@ from brl_mujoco.data.atomic import atomic_path
 from brl_mujoco.rundir import RunDir, RunDirError
 
 __all__ = [
+    "VIDEO_HEIGHT",
+    "VIDEO_SUFFIX",
+    "VIDEO_WIDTH",
+    "VideoUnavailableError",
     "episode_recording_path",
     "record_policy",
     "record_training_episode",
     "recording_is_complete",
+    "verify_video",
 ]
+
+VIDEO_SUFFIX = ".mp4"  # a recording path ending so is written as a video
+VIDEO_WIDTH, VIDEO_HEIGHT = 320, 240  # frame size of a video (multiples of 16, as H.264 wants)
+
+
+class VideoUnavailableError(RuntimeError):
+    """Writing a video needs the ``video`` extra (imageio-ffmpeg), which is not installed."""
 
 
 def recording_is_complete(path: str | os.PathLike[str]) -> bool:
@@ -43,18 +60,132 @@ def recording_is_complete(path: str | os.PathLike[str]) -> bool:
     return True
 
 
-def _write_verified(path: str | os.PathLike[str], write: Callable[[Path], dict[str, Any]]) -> dict[str, Any]:
-    """`write(tmp)` a recording to a temporary beside `path`, verify it, and only then move it onto `path`."""
+def _write_verified(
+    path: str | os.PathLike[str],
+    write: Callable[[Path], dict[str, Any]],
+    verify: Callable[[Path, dict[str, Any]], None] | None = None,
+) -> dict[str, Any]:
+    """`write(tmp)` a recording to a temporary beside `path`, check it, and only then move it onto `path`.
+
+    `verify(tmp, result)` raises `RecordingVerificationError` on a bad file (default: ``rerun rrd verify``).
+    """
     from brl_mujoco.record import RecordingVerificationError, RecordingWriteError, verify_recording
 
     with atomic_path(path) as tmp:
         result = write(tmp)
         try:
-            verify_recording(tmp)
+            if verify is None:
+                verify_recording(tmp)
+            else:
+                verify(tmp, result)
         except (FileNotFoundError, RecordingVerificationError) as e:
             raise RecordingWriteError(f"{path}: the recording came out incomplete, so it replaced nothing "
                                       f"({' '.join(str(e).split())})") from None  # fmt: skip
     return result
+
+
+def _imageio_ffmpeg() -> Any:
+    """The imageio_ffmpeg module, or `VideoUnavailableError` naming the extra to install."""
+    try:
+        import imageio_ffmpeg
+    except ImportError:
+        raise VideoUnavailableError(
+            'writing an .mp4 video needs imageio-ffmpeg: pip install "brl_mujoco[video]"'
+        ) from None
+    return imageio_ffmpeg
+
+
+def verify_video(
+    path: str | os.PathLike[str], frames: int, width: int = VIDEO_WIDTH, height: int = VIDEO_HEIGHT
+) -> None:
+    """Check that the video at `path` decodes whole to `frames` frames of `width` x `height` pixels.
+
+    Raises:
+        FileNotFoundError: If `path` does not exist.
+        RecordingVerificationError: If it does not decode, or holds other frames.
+        VideoUnavailableError: imageio-ffmpeg is not installed.
+    """
+    from brl_mujoco.record import RecordingVerificationError
+
+    ffmpeg = _imageio_ffmpeg()
+    path = Path(path)
+    if not path.is_file():
+        raise FileNotFoundError(f"no video at {path}")
+    reader = ffmpeg.read_frames(str(path))
+    try:
+        size = next(reader)["size"]
+        count = sum(1 for _ in reader)
+    except (OSError, RuntimeError, StopIteration, KeyError) as e:  # what imageio-ffmpeg raises for a bad file
+        raise RecordingVerificationError(f"ffmpeg could not decode {path}: {e}") from None
+    finally:
+        reader.close()
+    if tuple(size) != (width, height) or count != frames:
+        raise RecordingVerificationError(f"{path} decodes to {count} frames of {size[0]}x{size[1]}, "
+                                         f"not {frames} of {width}x{height}")  # fmt: skip
+
+
+@dataclass
+class _Rollout:
+    """One rollout of a run, as both kinds of recording play it: the environment, the policy, the start."""
+
+    env: Any
+    policy: Callable[[np.ndarray], Any]
+    seed: int | None
+    initial_state: Any
+    max_steps: int
+    q_function: Callable[[np.ndarray], Any] | None = None
+
+
+def _film(rollout: _Rollout, path: Path) -> dict[str, Any]:
+    """Play `rollout` as `record_rollout` does, writing each state's frame to the video `path`.
+
+    Frame ``t`` shows state ``s_t`` (frame 0 the start state), as in a Rerun recording.
+    """
+    from brl_mujoco.gallery import TaskCamera
+
+    ffmpeg = _imageio_ffmpeg()
+    env, base = rollout.env, rollout.env.unwrapped
+    options = None if rollout.initial_state is None else {"initial_state": rollout.initial_state}
+    obs, _ = env.reset(seed=rollout.seed, options=options)
+    camera = TaskCamera(env, VIDEO_WIDTH, VIDEO_HEIGHT)
+    writer = ffmpeg.write_frames(str(path), (VIDEO_WIDTH, VIDEO_HEIGHT), fps=1 / base.task_spec.control_period,
+                                 codec="libx264", ffmpeg_log_level="error")  # fmt: skip
+    writer.send(None)  # starts ffmpeg
+    steps, total_cost, entered = 0, 0.0, None
+    terminated = truncated = False
+    try:
+        writer.send(camera.render())
+        while not (terminated or truncated or steps >= rollout.max_steps):
+            obs, _, terminated, truncated, info = env.step(rollout.policy(obs))
+            total_cost += float(info["cost"])
+            entered = info.get("entered")
+            steps += 1
+            writer.send(camera.render())
+    finally:
+        writer.close()
+    return {"steps": steps, "frames": steps + 1, "total_cost": total_cost, "entered": entered,
+            "terminated": bool(terminated), "truncated": bool(truncated), "sim_time": float(base.physics.data.time),
+            "path": str(path)}  # fmt: skip
+
+
+def _play(rollout: _Rollout, path: str | os.PathLike[str], config: ExperimentConfig) -> dict[str, Any]:
+    """Write `rollout` to `path`, checked and atomically: a video for an .mp4 path, else a Rerun recording."""
+    if Path(path).suffix == VIDEO_SUFFIX:
+        _imageio_ffmpeg()  # a missing extra fails before anything runs
+        return _write_verified(path, lambda tmp: _film(rollout, tmp),
+                               lambda tmp, result: verify_video(tmp, result["frames"]))  # fmt: skip
+    from brl_mujoco.record import record_rollout
+
+    return _write_verified(path, lambda tmp: record_rollout(
+        rollout.env,
+        rollout.policy,
+        tmp,
+        seed=rollout.seed,
+        initial_state=rollout.initial_state,
+        max_steps=rollout.max_steps,
+        q_function=rollout.q_function,
+        config=json.loads(config.to_json()),
+    ))  # fmt: skip
 
 
 def episode_recording_path(run: RunDir, episode: int) -> Path:
@@ -67,18 +198,19 @@ def record_training_episode(
 ) -> dict[str, Any]:
     """Record training episode `episode` (1-based) of a run by replaying it through the environment.
 
-    The environment is reset with the episode's own seed (which restores its start state, and
-    the noise of a stochastic twin) and stepped with the saved actions. The result's
-    ``"matches"`` says whether the replay reproduced the saved start observation and costs.
+    `path` ending in ``.mp4`` gets a video, any other a Rerun recording. The environment is
+    reset with the episode's own seed (which restores its start state, and the noise of a
+    stochastic twin) and stepped with the saved actions. The result's ``"matches"`` says
+    whether the replay reproduced the saved start observation and costs.
 
     Raises:
         RunDirError: there is no such episode in `batch`.
         OSError: the recording could not be written whole (`path` is left as it was).
+        VideoUnavailableError: `path` ends in ``.mp4`` and imageio-ffmpeg is not installed.
     """
     import gymnasium as gym
 
     from brl_mujoco.experiment import episode_seed
-    from brl_mujoco.record import record_rollout
 
     episodes = list(batch.real().episodes())
     if not 1 <= episode <= len(episodes):
@@ -90,15 +222,8 @@ def record_training_episode(
         obs, _ = env.reset(seed=seed)
         same_start = bool(np.array_equal(np.asarray(obs, dtype=np.float32), ep.obs[0]))
         actions = iter(ep.action.tolist())
-        result = _write_verified(path, lambda tmp: record_rollout(
-            env,
-            lambda _obs: next(actions),
-            tmp,
-            seed=seed,
-            initial_state=None if same_start else ep.obs[0].astype(float),
-            max_steps=len(ep),
-            config=json.loads(config.to_json()),
-        ))  # fmt: skip
+        start = None if same_start else ep.obs[0].astype(float)
+        result = _play(_Rollout(env, lambda _obs: next(actions), seed, start, len(ep)), path, config)
     finally:
         env.close()
     result["path"] = str(path)
@@ -114,14 +239,16 @@ def record_training_episode(
 def record_policy(config: ExperimentConfig, fqi: Any, path: str | os.PathLike[str], start: int = 0) -> dict[str, Any]:
     """Record the greedy policy of `fqi` from evaluation start state `start`, with its Q-values.
 
+    `path` ending in ``.mp4`` gets a video (without the Q-values), any other a Rerun recording.
+
     Raises:
         RunDirError: `start` is not an evaluation start index.
         OSError: the recording could not be written whole (`path` is left as it was).
+        VideoUnavailableError: `path` ends in ``.mp4`` and imageio-ffmpeg is not installed.
     """
     import gymnasium as gym
 
     from brl_mujoco.envs.registry import get_spec
-    from brl_mujoco.record import record_rollout
 
     spec = get_spec(config.task)
     starts = spec.evaluation.start_states
@@ -138,16 +265,9 @@ def record_policy(config: ExperimentConfig, fqi: Any, path: str | os.PathLike[st
         return held["action"]
 
     try:
-        result = _write_verified(path, lambda tmp: record_rollout(
-            env,
-            greedy,
-            tmp,
-            seed=config.seed,
-            initial_state=starts[start],
-            max_steps=spec.evaluation.horizon,
-            q_function=lambda obs: (fqi.q_values(obs), fqi.q_std(obs)),
-            config=json.loads(config.to_json()),
-        ))  # fmt: skip
+        rollout = _Rollout(env, greedy, config.seed, starts[start], spec.evaluation.horizon,
+                           q_function=lambda obs: (fqi.q_values(obs), fqi.q_std(obs)))  # fmt: skip
+        result = _play(rollout, path, config)
     finally:
         env.close()
     result["path"] = str(path)

@@ -1,7 +1,8 @@
-"""The task gallery: one captioned, non-blank frame per deterministic task, written atomically."""
+"""The task gallery: one captioned, non-blank frame per deterministic task, and an animated GIF per task family."""
 
 from __future__ import annotations
 
+import itertools
 import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before dm_control is imported anywhere
@@ -10,9 +11,19 @@ import gymnasium as gym
 import matplotlib.image as mpimg
 import numpy as np
 import pytest
+from PIL import Image, ImageSequence
 
 import brl_mujoco
-from brl_mujoco.gallery import COLUMNS, LABEL_HEIGHT, render_task_gallery
+from brl_mujoco.cli import main
+from brl_mujoco.gallery import (
+    COLUMNS,
+    GIF_FRAME_SECONDS,
+    GIF_HOLD_SECONDS,
+    LABEL_HEIGHT,
+    gif_path,
+    render_task_gallery,
+    render_task_gifs,
+)
 
 # The gallery's tile order (the README's task table).
 ORDER = ("MountainCar", "PendulumSwingup", "CartPoleBalance", "CartPoleSwingup", "RobotRotate", "RobotDribble",
@@ -64,4 +75,51 @@ def test_gallery_needs_mujoco_gl(monkeypatch, tmp_path):
     monkeypatch.delenv("MUJOCO_GL", raising=False)
     with pytest.raises(RuntimeError, match="MUJOCO_GL"):
         render_task_gallery(tmp_path / "tasks.png")
-    assert not (tmp_path / "tasks.png").exists()
+    with pytest.raises(RuntimeError, match="MUJOCO_GL"):
+        render_task_gifs(tmp_path)
+    assert list(tmp_path.iterdir()) == []
+
+
+def gif_frames(path) -> tuple[list[np.ndarray], list[int]]:
+    """The decoded RGB frames of a GIF and how long each is shown (ms)."""
+    with Image.open(path) as im:
+        pairs = [(np.asarray(f.convert("RGB")), f.info["duration"]) for f in ImageSequence.Iterator(im)]
+    return [f for f, _ in pairs], [d for _, d in pairs]
+
+
+def test_brl_gallery_writes_an_animated_gif_the_same_each_time(tmp_path, capsys, gl_available):
+    out = tmp_path / "images"
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_:
+        main(["gallery", "--out", str(out), "--task", "MountainCar"])
+    printed = capsys.readouterr().out.split()
+    gif = out / "MountainCar.gif"
+    assert exit_.value.code == 0 and printed == [str(gif)]
+    assert [p.name for p in out.iterdir()] == ["MountainCar.gif"], "a temporary file (or tasks.png) was written"
+    assert gif_path(out, "brl/MountainCarStochastic-v0") == gif  # a stochastic twin shares its family's GIF
+
+    frames, durations = gif_frames(gif)
+    assert len(frames) >= 5 and all(f.shape == (180, 240, 3) for f in frames)  # the default size
+    assert gif.stat().st_size < 500_000
+    # The car moves: consecutive frames differ (the GIF writer merges equal ones), the last is far from the first.
+    assert all(not np.array_equal(a, b) for a, b in itertools.pairwise(frames))
+    assert (np.abs(frames[0].astype(int) - frames[-1]).max(axis=-1) > 30).sum() > 20
+    # Real time: a frame every GIF_FRAME_SECONDS (the last step may come sooner), then the end held.
+    assert all(0 < d <= round(1000 * GIF_FRAME_SECONDS) for d in durations[:-1])
+    assert durations[:-2] == [round(1000 * GIF_FRAME_SECONDS)] * (len(durations) - 2)
+    assert durations[-1] == round(1000 * GIF_HOLD_SECONDS)
+
+    again = render_task_gifs(tmp_path / "again", ["brl/MountainCar-v0"])
+    assert again == [tmp_path / "again" / "MountainCar.gif"] and again[0].read_bytes() == gif.read_bytes()
+
+
+def test_brl_gallery_rejects_an_unknown_task_before_writing(tmp_path, capsys):
+    capsys.readouterr()
+    with pytest.raises(SystemExit) as exit_:
+        main(["gallery", "--out", str(tmp_path / "images"), "--task", "Nope"])
+    err = capsys.readouterr().err
+    assert exit_.value.code == 2 and err.startswith("brl gallery: error: unknown task 'Nope'")
+    assert "brl/MountainCar-v0" in err and not (tmp_path / "images").exists()
+    with pytest.raises(ValueError, match="unknown task 'Nope'"):
+        render_task_gifs(tmp_path / "images", ["Nope"])
+    assert not (tmp_path / "images").exists()
