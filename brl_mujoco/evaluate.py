@@ -76,8 +76,16 @@ class Evaluator:
         self.env = gym.make_vec(task, num_envs=len(self.start_states), vectorization_mode="vector_entry_point",
                                 horizon=self.horizon)  # fmt: skip
 
-    def __call__(self, policy: Callable[[np.ndarray], np.ndarray]) -> EvaluationResult:
-        """Run `policy(obs (m, d)) -> actions (m,)` (the m running episodes) from every start until each ends."""
+    def __call__(self, policy: Callable[[np.ndarray], np.ndarray],
+                 on_step: Callable[[int, int], None] | None = None) -> EvaluationResult:  # fmt: skip
+        """Run `policy(obs (m, d)) -> actions (m,)` (the m running episodes) from every start until each ends.
+
+        Args:
+            policy: the greedy policy, called on the observations of the running episodes.
+            on_step: called as ``on_step(steps, ended)`` after each control step: the steps taken
+                so far (at most `horizon`) and how many of the starts' episodes have ended (a
+                progress display; it sees the rollout, it does not change it).
+        """
         spec, n = self.spec, len(self.start_states)
         obs, _ = self.env.reset(seed=self.seed, options={"initial_state": self.start_states})
         active = np.ones(n, dtype=bool)
@@ -101,6 +109,8 @@ class Evaluator:
             failure |= ended & (entered == FAILURE)
             success |= ended & (entered == GOAL)
             active &= ~ended
+            if on_step is not None:
+                on_step(t, int(n - active.sum()))
         cost = np.where(failure, spec.evaluation.failure_cost, cost)
         return EvaluationResult(cost, success, failure, steps)
 

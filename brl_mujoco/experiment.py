@@ -93,7 +93,8 @@ class Experiment:
 
     def run_episode(self, snapshot: Callable[[FittedQIteration], Any] | None = None,
                     evaluate: bool | None = None,
-                    on_iteration: Callable[[int, float], None] | None = None) -> EpisodeMetrics:  # fmt: skip
+                    on_iteration: Callable[[int, float], None] | None = None,
+                    on_evaluation_step: Callable[[int, int], None] | None = None) -> EpisodeMetrics:  # fmt: skip
         """Collect one episode, refit, evaluate; returns (and keeps) the episode's metrics.
 
         Args:
@@ -101,6 +102,7 @@ class Experiment:
                 kept as `best_state` (the CLI saves the policy's weights there).
             evaluate: evaluate this episode (default: every `eval_every` episodes and the last).
             on_iteration: called as ``on_iteration(i, loss)`` after each fitted-Q iteration.
+            on_evaluation_step: the evaluation's progress, as `Evaluator`'s ``on_step(steps, ended)``.
         """
         start = time.perf_counter()
         k = self.episode
@@ -113,7 +115,7 @@ class Experiment:
         self.fqi.update(self.batch.decisions(self.config.action_repeat, self.config.gamma), on_iteration=on_iteration)
         if evaluate is None:
             evaluate = (k + 1) % self.config.eval_every == 0 or k + 1 == self.config.episodes
-        result = self.evaluator(GreedyPolicy(self.fqi)) if evaluate else None
+        result = self.evaluator(GreedyPolicy(self.fqi), on_step=on_evaluation_step) if evaluate else None
         self._wall += time.perf_counter() - start
         real = int(len(self.batch) - self.batch.n_synthetic)
         m = EpisodeMetrics(
@@ -195,7 +197,8 @@ class Experiment:
 
     def run(self, on_episode: Callable[[EpisodeMetrics], None] | None = None, *,
             snapshot: Callable[[FittedQIteration], Any] | None = None,
-            before_episode: Callable[[Experiment], Callable[[int, float], None] | None] | None = None) -> list[EpisodeMetrics]:  # fmt: skip
+            before_episode: Callable[[Experiment], Callable[[int, float], None] | None] | None = None,
+            on_evaluation_step: Callable[[int, int], None] | None = None) -> list[EpisodeMetrics]:  # fmt: skip
         """Run the remaining episodes of the budget: the growing-batch loop of `brl train`, sweeps and benchmarks.
 
         Args:
@@ -203,10 +206,11 @@ class Experiment:
             snapshot: as in `run_episode`.
             before_episode: called with this experiment before each episode; what it returns (if
                 anything) is that episode's `run_episode` ``on_iteration`` (the CLI's fitted-Q bar).
+            on_evaluation_step: as in `run_episode`, for every evaluation (the CLI's evaluation bar).
         """
         while not self.finished:
             on_iteration = before_episode(self) if before_episode is not None else None
-            m = self.run_episode(snapshot=snapshot, on_iteration=on_iteration)
+            m = self.run_episode(snapshot=snapshot, on_iteration=on_iteration, on_evaluation_step=on_evaluation_step)
             if on_episode is not None:
                 on_episode(m)
         return self.metrics

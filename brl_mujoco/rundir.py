@@ -13,7 +13,10 @@ Layout::
         q-<E>.safetensors   the Q-function after episode E (neural learners only)
         best-<E>.safetensors  the best policy's Q-function (neural learners only)
       metrics.csv           one row per episode (`brl_mujoco.metrics_file`)
-      learning_curve.png    evaluation cost vs episodes and vs interaction seconds
+      learning_curve.png    evaluation cost (log axis, the task's limit) and success rate vs episodes
+                            and vs interaction seconds, the first solved episode marked
+      learning_curve.rrd    the same curve as Rerun series on an ``episode`` timeline
+                            (`brl_mujoco.learning_curve`); open with ``rerun learning_curve.rrd``
       recordings/*.rrd      best-policy.rrd (the best policy from the first evaluation start),
                             episode-<K>.rrd (training episodes, ``--record-every``, ``brl replay``);
                             written by `brl_mujoco.replay`
@@ -65,6 +68,12 @@ from brl_mujoco.data import Batch, BatchFileError, load_batch, save_batch
 from brl_mujoco.data.atomic import TMP_PREFIX, atomic_path, atomic_write_bytes, atomic_write_text
 from brl_mujoco.experiment import EpisodeMetrics, Experiment
 from brl_mujoco.learn.fqi import FittedQIteration
+from brl_mujoco.learning_curve import (
+    learning_curve_figure,
+    learning_curve_title,
+    task_limit,
+    write_learning_curve_recording,
+)
 from brl_mujoco.metrics_file import METRIC_COLUMNS, format_metrics_csv
 from brl_mujoco.validation import is_integer
 
@@ -254,6 +263,7 @@ class RunDir:
         self.state_path = self.checkpoint_dir / "state.json"
         self.metrics_path = self.path / "metrics.csv"
         self.curve_path = self.path / "learning_curve.png"
+        self.curve_recording = self.path / "learning_curve.rrd"
         self.recordings_dir = self.path / "recordings"
         self.best_dir = self.path / "best_policy"
         self.best_recording = self.recordings_dir / "best-policy.rrd"
@@ -560,11 +570,14 @@ class RunDir:
                 self._unlink_inside(old)
 
     def refresh_derived(self, exp: Experiment, evaluated: bool = True) -> None:
-        """Rewrite metrics.csv, and where needed the learning curve and ``best_policy/``."""
+        """Rewrite metrics.csv, and where needed the learning curve (PNG and recording) and ``best_policy/``."""
         self.write_metrics(exp.metrics)
         drawn = (len(exp.metrics), sum(not math.isnan(m.mean_test_cost) for m in exp.metrics))
-        if (evaluated and self._curve_of != drawn) or not self.curve_path.is_file():
-            self.write_learning_curve(exp.metrics, title=f"{exp.config.task}  seed {exp.config.seed}")
+        missing = not (self.curve_path.is_file() and self.curve_recording.is_file())
+        if (evaluated and self._curve_of != drawn) or missing:
+            title, limit = learning_curve_title(exp.config), task_limit(exp.config.task)
+            self.write_learning_curve(exp.metrics, title=title, limit=limit)
+            self.write_learning_curve_recording(exp.metrics, title=title, limit=limit)
             self._curve_of = drawn
         if exp.best is not None and self._saved_best_episode() != exp.best.episode:
             self.save_best_policy(exp)
@@ -573,26 +586,24 @@ class RunDir:
         """``metrics.csv``: a header of `METRIC_COLUMNS`, one row per episode (`brl_mujoco.metrics_file`)."""
         atomic_write_text(self.metrics_path, format_metrics_csv(metrics))
 
-    def write_learning_curve(self, metrics: Sequence[EpisodeMetrics], title: str = "") -> None:
-        """``learning_curve.png``: mean evaluation cost against episodes and interaction seconds."""
-        from matplotlib.backends.backend_agg import FigureCanvasAgg
-        from matplotlib.figure import Figure  # no pyplot: no global backend or figure state
-
-        rows = [m for m in metrics if not math.isnan(m.mean_test_cost)]
-        fig = Figure(figsize=(10, 4), dpi=100, layout="constrained")
-        FigureCanvasAgg(fig)
-        for ax, key, label in zip(
-            fig.subplots(1, 2), ("episode", "interaction_seconds"), ("episodes", "interaction time [s]")
-        ):
-            ax.plot([getattr(m, key) for m in rows], [m.mean_test_cost for m in rows], "o-", ms=3)
-            ax.set_xlabel(label)
-            ax.set_ylabel("mean evaluation cost (lower is better)")
-            ax.grid(alpha=0.3)
-            if not rows:
-                ax.text(0.5, 0.5, "no evaluation yet", ha="center", va="center", transform=ax.transAxes)
-        fig.suptitle(title)
+    def write_learning_curve(self, metrics: Sequence[EpisodeMetrics], *, title: str = "",
+                             limit: float | None = None) -> None:  # fmt: skip
+        """``learning_curve.png``: `brl_mujoco.learning_curve.learning_curve_figure` of `metrics`."""
+        fig = learning_curve_figure(metrics, title=title, limit=limit)
         with atomic_path(self.curve_path) as tmp:
             fig.savefig(tmp, format="png")
+
+    def write_learning_curve_recording(self, metrics: Sequence[EpisodeMetrics], *, title: str = "",
+                                       limit: float | None = None) -> None:  # fmt: skip
+        """``learning_curve.rrd``: the same curve as Rerun series (`brl_mujoco.learning_curve`), verified.
+
+        Raises:
+            OSError: it could not be written whole (the file it would have replaced is kept).
+        """
+        from brl_mujoco.replay import _write_verified  # replay imports this module: imported here
+
+        _write_verified(self.curve_recording,
+                        lambda tmp: write_learning_curve_recording(metrics, tmp, title=title, limit=limit))  # fmt: skip
 
     # -- the best policy -----------------------------------------------------------------------
     def _saved_best_episode(self) -> int | None:

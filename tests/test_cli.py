@@ -106,7 +106,9 @@ def test_train_writes_a_complete_run_directory(runs):
     assert rc == 0, stderr
     summary = json.loads(stdout)
     assert summary["episodes"] == 3 and summary["run"] == str(ref)
-    assert stderr == ""  # no progress bars when stderr is not a terminal
+    # Off a terminal: one plain line per episode, no bars (tests/test_progress.py checks what the lines say).
+    episodes = [line.split("  ")[0] for line in stderr.splitlines()]
+    assert episodes == ["episode 1/3", "episode 2/3", "episode 3/3"], stderr
 
     text = (ref / "config.json").read_text()
     config = ExperimentConfig.from_json(text)

@@ -71,7 +71,8 @@ def brl(*args: str | Path, inject: dict[str, str] | None = None) -> tuple[int, s
 
 def assert_one_line_error(command: str, result: tuple[int, str, str], *needles: str) -> None:
     rc, _, stderr = result
-    lines = stderr.strip().splitlines()
+    # Off a terminal `brl train` prints a line per finished episode; the error is the one line after them.
+    lines = [line for line in stderr.strip().splitlines() if not re.match(r"episode \d+/\d+  ", line)]
     assert rc == 2, (rc, stderr)
     assert len(lines) == 1 and lines[0].startswith(f"brl {command}: error: "), stderr
     for needle in needles:
@@ -200,10 +201,11 @@ def test_resume_rerecords_recordings_that_fail_verification(runs, tmp_path):
 
 
 def test_an_injected_enospc_at_any_save_is_one_line_and_the_run_resumes(runs, tmp_path):
-    """ENOSPC at the N-th file saved: a run of TINY saves 19 (3 creating it, 8 and 5 after its two episodes,
+    """ENOSPC at the N-th file saved: a run of TINY saves 21 (3 creating it, 9 and 6 after its two episodes,
     episode 2's recording, the best policy's, metrics.csv); N = 1 its first state, 7 episode 1's state, 9
-    its learning curve, 17 episode 2's recording, 18 the best policy's recording."""
-    points = (1, 7, 9, 17, 18)
+    its learning curve, 10 its learning-curve recording, 19 episode 2's recording, 20 the best policy's
+    recording."""
+    points = (1, 7, 9, 10, 19, 20)
     paths = {n: tmp_path / f"fail-at-{n}" for n in points}
     procs = {n: start("train", *TINY, "--out", path, inject={"BRL_TEST_UNDER": str(path), "BRL_TEST_FAIL_AT": str(n),
                                                              "BRL_TEST_ERRNO": "ENOSPC"})
