@@ -16,6 +16,7 @@ import math
 import signal
 import subprocess
 import sys
+import time
 from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated, Any, NoReturn
@@ -339,6 +340,7 @@ def train(
         typer.Option(
             "--learner",
             "-l",
+            metavar="NAME",
             help=f"A learner of `brl list`, or a learner file (.toml). (default: {DEFAULT_LEARNER})",
             show_default=False,
         ),
@@ -346,7 +348,12 @@ def train(
     episodes: Annotated[
         int | None,
         typer.Option(
-            "--episodes", "-n", min=1, show_default=False, help=f"Episodes to collect. (default: {DEFAULT_EPISODES})"
+            "--episodes",
+            "-n",
+            min=1,
+            metavar="N",
+            show_default=False,
+            help=f"Episodes to collect. (default: {DEFAULT_EPISODES})",
         ),
     ] = None,
     seed: Annotated[
@@ -355,6 +362,7 @@ def train(
             "--seed",
             "-s",
             min=0,
+            metavar="S",
             show_default=False,
             help="Seed: the run is a pure function of its config. (default: 0)",
         ),
@@ -364,9 +372,10 @@ def train(
         typer.Option(
             "--out",
             "-o",
+            metavar="DIR",
             show_default=False,
             file_okay=False,
-            help="New run directory. (default: runs/NAME-LEARNER-seedS)",
+            help="New run directory. (default: runs/TASK-NAME-seedS)",
         ),
     ] = None,
     record_every: Annotated[
@@ -374,19 +383,26 @@ def train(
         typer.Option(
             "--record-every",
             min=0,
+            metavar="K",
             show_default=False,
             help="Also record every K-th training episode (0: none). (default: 0)",
         ),
     ] = None,
     resume: Annotated[
         Path | None,
-        typer.Option("--resume", show_default=False, help="Continue the run in this directory from its checkpoint."),
+        typer.Option(
+            "--resume",
+            metavar="RUN",
+            show_default=False,
+            help="Continue the run in this directory from its checkpoint.",
+        ),
     ] = None,
     eval_every: Annotated[
         int | None,
         typer.Option(
             "--eval-every",
             min=1,
+            metavar="K",
             show_default=False,
             help="Evaluate every K episodes (and after the last). (default: 1)",
         ),
@@ -397,28 +413,31 @@ def train(
             "--set",
             metavar="KEY=VALUE",
             show_default=False,
-            help="Override a config value (repeatable; JSON values), e.g. "
-            "learner.regressor.n_epochs=20, learner.exploration.epsilon=0.2, "
-            "stop_when_solved=true.",
+            help="Override a value of the run's config.json (repeatable; dotted keys, JSON values), "
+            "e.g. stop_when_solved=true.",
         ),
     ] = None,
     progress: Annotated[
         bool | None,
         typer.Option(
-            "--progress/--no-progress", show_default=False, help="Progress bars. (default: when stderr is a terminal)"
+            "--progress/--no-progress",
+            show_default=False,
+            help="Progress: bars on a terminal, else one line per episode; --progress: bars; --no-progress: none.",
         ),
     ] = None,
 ) -> None:
     """Train a learner on a task (growing batch: collect, refit, evaluate), writing a run directory.
 
-    The run directory holds config.json, batch.npz, checkpoint/, metrics.csv, learning_curve.png,
-    recordings/ (best-policy.rrd: open with `rerun FILE.rrd`) and best_policy/. Ctrl-C stops
-    after the last finished episode's checkpoint (exit 130); --resume continues to the same result.
+    The run directory holds config.json, batch.npz, checkpoint/, metrics.csv, learning_curve.png
+    and .rrd, recordings/ (best-policy.rrd: open with `rerun FILE.rrd`) and best_policy/. Ctrl-C
+    stops after the last finished episode's checkpoint (exit 130); --resume continues to the same
+    result. Prints a JSON summary on stdout; progress goes to stderr.
     """
     from brl_mujoco.rundir import MAX_EPISODES, RunDir, RunDirError
 
     settings = settings or []
-    quiet = _progress_disabled(progress)
+    mode = _train_progress_mode(progress)
+    quiet = mode == "none"
     if record_every is not None and record_every > MAX_EPISODES:
         _fail(f"--record-every must be an integer in 0..{MAX_EPISODES} (0: none), got {record_every}")
     run: Any = None
@@ -493,15 +512,92 @@ def train(
                 exp.close()
                 raise
         try:
-            summary = _train_loop(run, exp, quiet)
+            summary = _train_loop(run, exp, mode)
         finally:
             exp.close()
     typer.echo(json.dumps(summary, indent=2))
 
 
-def _train_loop(run: Any, exp: Any, quiet: bool) -> dict[str, Any]:
-    from tqdm import tqdm
+def _train_progress_mode(progress: bool | None) -> str:
+    """What `brl train` shows on stderr: ``bars`` (a terminal, or --progress), ``lines`` or ``none`` (--no-progress)."""
+    if progress is None:
+        return "bars" if sys.stderr.isatty() else "lines"
+    return "bars" if progress else "none"
 
+
+def _episode_line(m: Any, episodes: int, best: float, seconds: float) -> str:
+    """The progress line of one episode off a terminal (``-`` for an episode not evaluated)."""
+    evaluated = not math.isnan(m.mean_test_cost)
+    test = f"{m.mean_test_cost:.4g}" if evaluated else "-"
+    success = f"{100 * m.success_rate:.0f}%" if evaluated else "-"
+    best_text = f"{best:.4g}" if not math.isnan(best) else "-"
+    return (f"episode {m.episode}/{episodes}  transitions {m.transitions}  test cost {test}  success {success}  "
+            f"best {best_text}  {seconds:.1f} s")  # fmt: skip
+
+
+class _TrainProgress:
+    """`brl train`'s progress on stderr, in its `mode`: tqdm bars (episodes, each episode's fitted-Q
+    iterations and evaluation steps), one `_episode_line` per finished episode, or nothing."""
+
+    def __init__(self, exp: Any, mode: str) -> None:
+        from tqdm import tqdm
+
+        self.exp, self.mode, self.tqdm = exp, mode, tqdm
+        self.bar = tqdm(total=exp.config.episodes, initial=exp.episode, desc=exp.config.task, unit="episode",
+                        disable=mode != "bars", dynamic_ncols=True)  # fmt: skip
+        self.inner: Any = None  # the running episode's bar below it: fitted-Q, then the evaluation
+        self.evaluating = False
+        self.started = time.perf_counter()
+
+    def _inner_bar(self, total: int, desc: str, unit: str) -> Any:
+        self.close_inner()
+        self.inner = self.tqdm(total=total, desc=desc, unit=unit, leave=False, disable=self.mode != "bars",
+                               dynamic_ncols=True)  # fmt: skip
+        return self.inner
+
+    def before_episode(self, exp: Any) -> Any:
+        """`Experiment.run`'s ``before_episode``: starts the episode's clock and fitted-Q bar."""
+        self.started = time.perf_counter()
+        fits = getattr(exp.fqi, "fits_per_update", lambda n_episodes: 1)(exp.batch.n_episodes + 1)
+        bar = self._inner_bar(exp.config.learner.iterations_per_episode * fits, "  fitted-Q", "iter")
+
+        def iteration_done(i: int, loss: float) -> None:
+            bar.update(1)
+            bar.set_postfix(loss=f"{loss:.3g}")
+
+        return iteration_done
+
+    def evaluation_step(self, steps: int, ended: int) -> None:
+        """`Experiment.run`'s ``on_evaluation_step``: the evaluation bar (steps of the evaluation horizon)."""
+        if self.mode != "bars":
+            return
+        evaluator = self.exp.evaluator
+        if not self.evaluating:
+            self._inner_bar(evaluator.horizon, "  evaluation", "step")
+            self.evaluating = True
+        self.inner.set_postfix(ended=f"{ended}/{len(evaluator.start_states)}", refresh=False)
+        self.inner.update(steps - self.inner.n)
+
+    def episode_done(self, m: Any) -> None:
+        """After the episode is saved: the episodes' bar, or its line."""
+        self.close_inner()
+        best = self.exp.best.mean_test_cost if self.exp.best else float("nan")
+        if self.mode == "lines":
+            typer.echo(_episode_line(m, self.exp.config.episodes, best, time.perf_counter() - self.started), err=True)
+        self.bar.update(1)
+        self.bar.set_postfix(cost=f"{m.episode_cost:.3g}", test=f"{m.mean_test_cost:.4g}", best=f"{best:.4g}")
+
+    def close_inner(self) -> None:
+        if self.inner is not None:
+            self.inner.close()
+        self.inner, self.evaluating = None, False
+
+    def close(self) -> None:
+        self.close_inner()
+        self.bar.close()
+
+
+def _train_loop(run: Any, exp: Any, mode: str) -> dict[str, Any]:
     from brl_mujoco.replay import (
         episode_recording_path,
         record_policy,
@@ -511,6 +607,7 @@ def _train_loop(run: Any, exp: Any, quiet: bool) -> dict[str, Any]:
     from brl_mujoco.rundir import best_q_function, snapshot_regressors
 
     config = exp.config
+    quiet = mode == "none"
     record_every = run.options["record_every"]  # options.json: written with config.json, so a resume keeps it
     interrupts = _Interrupts()
 
@@ -528,42 +625,21 @@ def _train_loop(run: Any, exp: Any, quiet: bool) -> dict[str, Any]:
                     if not (path.is_file() and recording_is_complete(path)):
                         with interrupts.deferred():
                             record_episode(k)
-            with tqdm(
-                total=config.episodes,
-                initial=exp.episode,
-                desc=config.task,
-                unit="episode",
-                disable=quiet,
-                dynamic_ncols=True,
-            ) as bar:
-                fqi_bar: list[Any] = []  # the running episode's fitted-Q bar
+            progress = _TrainProgress(exp, mode)
 
-                def before_episode(exp: Any) -> Any:
-                    fits = getattr(exp.fqi, "fits_per_update", lambda n_episodes: 1)(exp.batch.n_episodes + 1)
-                    fqi_bar[:] = [tqdm(total=config.learner.iterations_per_episode * fits, desc="  fitted-Q",
-                                       unit="iter", leave=False, disable=quiet, dynamic_ncols=True)]  # fmt: skip
+            def episode_done(m: Any) -> None:
+                progress.close_inner()
+                with interrupts.deferred():
+                    run.save_episode(exp)
+                    if record_every and m.episode % record_every == 0:
+                        record_episode(m.episode)
+                progress.episode_done(m)
 
-                    def iteration_done(i: int, loss: float) -> None:
-                        fqi_bar[0].update(1)
-                        fqi_bar[0].set_postfix(loss=f"{loss:.3g}")
-
-                    return iteration_done
-
-                def episode_done(m: Any) -> None:
-                    fqi_bar.pop().close()
-                    with interrupts.deferred():
-                        run.save_episode(exp)
-                        if record_every and m.episode % record_every == 0:
-                            record_episode(m.episode)
-                    bar.update(1)
-                    best = exp.best.mean_test_cost if exp.best else float("nan")
-                    bar.set_postfix(cost=f"{m.episode_cost:.3g}", test=f"{m.mean_test_cost:.4g}", best=f"{best:.4g}")
-
-                try:
-                    exp.run(episode_done, snapshot=snapshot_regressors, before_episode=before_episode)
-                finally:
-                    for b in fqi_bar:  # interrupted inside an episode
-                        b.close()
+            try:
+                exp.run(episode_done, snapshot=snapshot_regressors, before_episode=progress.before_episode,
+                        on_evaluation_step=progress.evaluation_step)  # fmt: skip
+            finally:  # also when interrupted inside an episode
+                progress.close()
             with interrupts.deferred():
                 if exp.best is not None:
                     q = best_q_function(exp)
@@ -596,6 +672,7 @@ def _train_loop(run: Any, exp: Any, quiet: bool) -> dict[str, Any]:
         "solved_at_episode": exp.solved_at.episode if exp.solved_at else None,
         "recording": str(run.best_recording) if best else None,
         "learning_curve": str(run.curve_path),
+        "learning_curve_recording": str(run.curve_recording),
         "metrics": str(run.metrics_path),
     }
 
@@ -700,27 +777,43 @@ def replay(
             "-o",
             dir_okay=False,
             show_default=False,
-            help="The .rrd file to write. (default: RUN/recordings/...)",
+            help="The .rrd file (.mp4 with --video) to write. (default: RUN/recordings/...)",
         ),
     ] = None,
+    video: Annotated[
+        bool,
+        typer.Option(
+            "--video", help='Write an mp4 video of the same rollout instead (pip install "brl_mujoco[video]").'
+        ),
+    ] = False,
 ) -> None:
     """Write a Rerun recording of a training episode (replayed from the saved batch) or of the best policy.
 
-    Prints the recording's path; open it with `rerun PATH`.
+    Prints the recording's path; open it with `rerun PATH` (a `--video` with any video player).
     """
     from brl_mujoco.data import BatchFileError, load_batch
-    from brl_mujoco.replay import episode_recording_path, record_policy, record_training_episode
+    from brl_mujoco.gallery import RenderError
+    from brl_mujoco.replay import (
+        VIDEO_SUFFIX,
+        VideoUnavailableError,
+        episode_recording_path,
+        record_policy,
+        record_training_episode,
+    )
     from brl_mujoco.rundir import RunDirError
 
     if (episode is None) == (not best):
         _fail("give exactly one of --episode K (a training episode) or --best (the best policy)")
+    suffix = VIDEO_SUFFIX if video else ".rrd"
+    if out is not None and out.suffix != suffix:
+        _fail(f"--out {out}: a {'video' if video else 'recording'} file must end in {suffix}"
+              + ("" if video else f" (an {VIDEO_SUFFIX} video: add --video)"))  # fmt: skip
     run = _open_run(run_dir)
     config = run.read_config()
-    if out is not None and out.suffix != ".rrd":
-        _fail(f"--out {out}: a recording file must end in .rrd")
     try:
         if best:
-            path = out or (run.best_recording if start == 0 else run.recordings_dir / f"best-policy-start{start}.rrd")
+            default = run.best_recording if start == 0 else run.recordings_dir / f"best-policy-start{start}.rrd"
+            path = out or default.with_suffix(suffix)
             exp = _best_policy_experiment(run)
             try:
                 record_policy(config, exp.fqi, path, start=start)
@@ -731,15 +824,183 @@ def replay(
                 batch, _ = load_batch(run.batch_path, expect_task_id=config.task)
             except (FileNotFoundError, BatchFileError) as e:
                 _fail(f"{run.path}: no usable batch.npz ({e})")
-            path = out or episode_recording_path(run, episode)
+            path = out or episode_recording_path(run, episode).with_suffix(suffix)
             result = record_training_episode(config, batch, episode, path)
             if not result["matches"]:
                 typer.echo(f"warning: the replay of episode {episode} differs from the saved episode", err=True)
-    except RunDirError as e:
+    except (RunDirError, VideoUnavailableError, RenderError) as e:
         _fail(str(e))
     except OSError as e:  # a full disk, a read-only folder: the file it would have replaced is kept
         _fail(_os_error_text(e))
     typer.echo(str(path))
+
+
+@app.command()
+def gallery(
+    out: Annotated[Path, typer.Option("--out", "-o", file_okay=False, help="The folder to write to.")] = Path(
+        "docs/images"
+    ),
+    tasks: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--task",
+            "-t",
+            metavar="TASK",
+            show_default=False,
+            help="Write only this task's GIF, and not tasks.png (a name or id; repeatable). (default: every picture)",
+        ),
+    ] = None,
+) -> None:
+    """Render the README's pictures: tasks.png (a still of every task) and an animated GIF of each task family.
+
+    Writes OUT/tasks.png and a GIF per task (OUT/MountainCar.gif, ...): a few seconds of the task
+    under a simple controller (the robot tasks' hand-coded ones); prints the files written. The same command writes the
+    same files again on the same machine. Needs a GL backend (MUJOCO_GL=egl or osmesa headless).
+    """
+    from brl_mujoco.gallery import RenderError, render_task_gallery, render_task_gifs
+
+    chosen = None if tasks is None else [_resolve_task(t) for t in tasks]  # bad names fail before anything is written
+    try:
+        with _file_errors():
+            written = [] if chosen is not None else [render_task_gallery(out / "tasks.png")]
+            written += render_task_gifs(out, chosen)
+    except RenderError as e:
+        _fail(str(e))
+    for path in written:
+        typer.echo(str(path))
+
+
+_DATA_PATH_HELP = "Minari's datasets root. (default: MINARI_DATASETS_PATH, else ~/.minari/datasets)"
+
+
+def _minari_path(dataset_id: str, data_path: Path | None) -> Path:
+    """The folder of Minari dataset `dataset_id` under the root, or a one-line error stating the id rule."""
+    from brl_mujoco.data.minari_io import minari_dataset_path
+
+    try:
+        return minari_dataset_path(dataset_id, data_path=data_path)
+    except ValueError as e:
+        _fail(str(e))
+
+
+def _error_text(e: Exception) -> str:
+    """An exception's message on one line, without the library function's ``name: `` prefix."""
+    text = " ".join(str(e).split())
+    for prefix in ("export_minari: ", "load_minari: ", "save_batch: "):
+        text = text.removeprefix(prefix)
+    return text
+
+
+@app.command("export")
+def export_command(
+    run_dir: Annotated[Path, typer.Argument(metavar="RUN", help="A run directory written by `brl train`.")],
+    dataset_id: Annotated[
+        str,
+        typer.Option(
+            "--minari",
+            metavar="NAME",
+            show_default=False,
+            help="The Minari dataset id to write, (namespace/)name-vN, e.g. brl/mountaincar-nfq-v0.",
+        ),
+    ],
+    data_path: Annotated[
+        Path | None, typer.Option("--data-path", file_okay=False, show_default=False, help=_DATA_PATH_HELP)
+    ] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace an existing dataset of that id.")] = False,
+) -> None:
+    """Export the run's batch.npz as a Minari dataset; prints JSON (dataset, path, episodes, steps).
+
+    The dataset's env spec is the task's, so `minari.load_dataset(NAME).recover_environment()`
+    builds the brl_mujoco environment; `brl import NAME` gives the batch file back.
+    """
+    from brl_mujoco.data import BatchFileError, load_batch
+    from brl_mujoco.data.minari_io import export_minari
+
+    path = _minari_path(dataset_id, data_path)
+    run = _open_run(run_dir)
+    config = run.read_config()
+    try:
+        batch, header = load_batch(run.batch_path, expect_task_id=config.task, require_header_checksum=True)
+    except FileNotFoundError:
+        _fail(f"{run.path} has no batch.npz yet (a run writes it after its first episode)")
+    except BatchFileError as e:
+        _fail(f"{run.path}: no usable batch.npz ({e})")
+    if path.exists() and not force:
+        _fail(f"Minari dataset {dataset_id!r} already exists at {path}; choose another name or version, "
+              "or add --force to replace it")  # fmt: skip
+    try:
+        with _file_errors():
+            dataset = export_minari(
+                batch, dataset_id, config.task, data_path=data_path, seed=header["seed"], extra=header["extra"],
+                overwrite=force, algorithm_name=config.learner.name,
+                description=f"Episodes of `brl train` on {config.task} with learner {config.learner.name}, "
+                            f"seed {config.seed}: costs as negative rewards.",
+            )  # fmt: skip
+    except (ImportError, TypeError, ValueError) as e:
+        _fail(_error_text(e))
+    summary = {"dataset": dataset_id, "path": str(path), "task": config.task,
+               "episodes": dataset.total_episodes, "steps": dataset.total_steps}  # fmt: skip
+    typer.echo(json.dumps(summary, indent=2))
+
+
+@app.command("import")
+def import_command(
+    dataset_id: Annotated[
+        str,
+        typer.Argument(
+            metavar="NAME", help="A Minari dataset id under the datasets root, e.g. brl/mountaincar-nfq-v0."
+        ),
+    ],
+    out: Annotated[
+        Path, typer.Option("--out", "-o", dir_okay=False, show_default=False, help="The batch file to write (.npz).")
+    ],
+    data_path: Annotated[
+        Path | None, typer.Option("--data-path", file_okay=False, show_default=False, help=_DATA_PATH_HELP)
+    ] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace an existing --out file.")] = False,
+) -> None:
+    """Import a Minari dataset of a brl_mujoco environment as a batch file; prints JSON (file, task, episodes, transitions).
+
+    The file has the format of a run's batch.npz (`brl_mujoco.data.load_batch` reads it); a
+    dataset `brl export` wrote comes back with the run's seed, episode ids and header.
+    """
+    import gymnasium as gym
+
+    from brl_mujoco.data import save_batch
+    from brl_mujoco.data.minari_io import load_minari
+    from brl_mujoco.envs.registry import get_spec, list_tasks
+
+    path = _minari_path(dataset_id, data_path)
+    if out.suffix != ".npz":
+        _fail(f"--out {out}: a batch file must end in .npz")
+    if not out.parent.is_dir():
+        _fail(f"--out {out}: its folder {out.parent} does not exist")
+    if out.exists() and not force:
+        _fail(f"--out {out} already exists; choose another file, or add --force to replace it")
+    try:
+        batch, header = load_minari(dataset_id, data_path=data_path,
+                                    expect_task_ids=[t.env_id for t in list_tasks()])  # fmt: skip
+    except FileNotFoundError:
+        _fail(f"no Minari dataset {dataset_id!r} at {path} (the datasets root is --data-path, else "
+              "MINARI_DATASETS_PATH, else ~/.minari/datasets)")  # fmt: skip
+    except (ImportError, TypeError, ValueError) as e:
+        _fail(_error_text(e))
+    except (OSError, KeyError) as e:  # an unreadable HDF5 file or metadata
+        _fail(f"{path}: not a readable Minari dataset ({type(e).__name__}: {_error_text(e)})")
+    task = header["task_id"]
+    env = gym.make(task)
+    try:
+        with _file_errors():
+            save_batch(batch, out, task_id=task, task_version=get_spec(task).version,
+                       observation_space=env.observation_space, action_space=env.action_space,
+                       seed=header["seed"], extra=header["extra"])  # fmt: skip
+    except (TypeError, ValueError) as e:
+        _fail(f"Minari dataset {dataset_id!r} cannot be saved as a batch of {task}: {_error_text(e)}")
+    finally:
+        env.close()
+    summary = {"file": str(out), "dataset": dataset_id, "task": task,
+               "episodes": batch.n_episodes, "transitions": len(batch)}  # fmt: skip
+    typer.echo(json.dumps(summary, indent=2))
 
 
 def _benchmarks_dir() -> Path:
@@ -789,6 +1050,19 @@ def bench(
         raise typer.Exit(status)
 
 
+def _print_estimate(quick: bool, sweep_file: Path | None, workers: int | None, timings: Path | None) -> None:
+    """`brl reproduce --estimate`: the sweep's projection (brl_mujoco.sweep_estimate) as JSON."""
+    from brl_mujoco.sweep import sweeps_dir
+    from brl_mujoco.sweep_estimate import estimate_sweep
+
+    path = sweep_file if sweep_file is not None else sweeps_dir() / ("quick.toml" if quick else "full.toml")
+    try:
+        projection = estimate_sweep(path, timings, workers=workers)
+    except ValueError as e:  # a bad sweep file (SweepFileError), missing or malformed timings
+        _fail(str(e))
+    typer.echo(json.dumps(projection.to_dict(), indent=2))
+
+
 @app.command()
 def reproduce(
     quick: Annotated[
@@ -805,7 +1079,7 @@ def reproduce(
     ] = Path("runs/reproduce"),
     workers: Annotated[
         int | None,
-        typer.Option("--workers", "-j", min=1, show_default=False, help="Parallel runs. (default: all cores)"),
+        typer.Option("--workers", "-j", min=1, metavar="N", show_default=False, help="Parallel runs. (default: all cores)"),
     ] = None,
     ray_address: Annotated[
         str | None,
@@ -838,11 +1112,31 @@ def reproduce(
             "--results",
             dir_okay=False,
             show_default=False,
-            help="The results file to write. (default: benchmarks/results/reproduce-SWEEP.json; then `brl docs`)",
+            help="The results file to write, then `brl docs`. (default: reproduce-SWEEP.json in benchmarks/results/)",
+        ),
+    ] = None,
+    estimate: Annotated[
+        bool,
+        typer.Option(
+            "--estimate", help="Print the sweep's projected core-hours and wall hours (at --workers) and run nothing."
+        ),
+    ] = False,
+    timings: Annotated[
+        Path | None,
+        typer.Option(
+            "--timings",
+            dir_okay=False,
+            show_default=False,
+            help="The per-episode timings --estimate reads. (default: speed.json in benchmarks/results/)",
         ),
     ] = None,
 ) -> None:
     """Run the results sweep (brl_mujoco.sweep.reproduce): its table, plots, results.md and results file."""
+    if estimate:
+        _print_estimate(quick, sweep_file, workers, timings)
+        return
+    if timings is not None:
+        _fail("--timings is read by --estimate only")
     from tqdm import tqdm
 
     from brl_mujoco import sweep

@@ -94,8 +94,42 @@ def _sweep_summary(record: Mapping[str, Any]) -> list[str]:
     return [origin, "", table]
 
 
+def _table(columns: list[str], rows: list[list[Any]]) -> list[str]:
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    return lines + ["| " + " | ".join(_fmt(v) if not isinstance(v, str) else v for v in row) + " |" for row in rows]
+
+
+def _sb3_section(record: Mapping[str, Any]) -> list[str]:
+    """`benchmarks/sb3_reward.py`: greedy episode length of DQN under each reward, against a random policy."""
+    rows = []
+    for steps, budget in record["budgets"].items():
+        for reward, result in budget["dqn"].items():
+            rows.append([steps, f"DQN, reward={reward!r}", result["mean_steps"], result["failure_rate"]])
+        rows.append([steps, "random policy", budget["random"]["mean_steps"], budget["random"]["failure_rate"]])
+    intro = (f"{record['task']}, {record['seeds']} seeds x {record['episodes']} greedy episodes (horizon "
+             f"{record['horizon']}), Stable-Baselines3 {record['dqn_defaults']['stable_baselines3']} DQN defaults "
+             f"(gamma {record['dqn_defaults']['gamma']}, target_update_interval "
+             f"{record['dqn_defaults']['target_update_interval']}).")
+    return [*_provenance(record), "", intro, "",
+            *_table(["training steps", "agent", "mean episode steps", "failure rate"], rows)]  # fmt: skip
+
+
+def _env_speed_section(record: Mapping[str, Any]) -> list[str]:
+    """`benchmarks/env_speed.py`: step cost of each API and the vector env against `mujoco.rollout`."""
+    sizes = [str(n) for n in record["vector_sizes"]]
+    rows = []
+    for task, t in record["tasks"].items():
+        rows.append([task, t["physics_step_us"], t["dm_control_step_us"], t["gymnasium_step_us"],
+                     t["shimmy_step_us"], *(t["vector"][n]["vector_over_rollout"] for n in sizes)])  # fmt: skip
+    columns = ["task", "physics us/step", "dm_control us/step", "Gymnasium us/step", "Shimmy us/step",
+               *(f"vector / rollout, {n} copies" for n in sizes)]  # fmt: skip
+    return [*_provenance(record), "", *_table(columns, rows)]
+
+
 #: How each kind of results file is shown; a results file of another kind is listed with its provenance.
-RENDERERS: dict[str, Callable[[Mapping[str, Any]], list[str]]] = {"reproduce": _sweep_section}
+RENDERERS: dict[str, Callable[[Mapping[str, Any]], list[str]]] = {
+    "reproduce": _sweep_section, "sb3_reward": _sb3_section, "env_speed": _env_speed_section,
+}  # fmt: skip
 
 
 def results_section(results: Mapping[str, Mapping[str, Any]], heading: str = "###", *, brief: bool = False) -> str:

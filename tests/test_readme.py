@@ -118,3 +118,12 @@ def test_the_quick_start_names_files_a_run_writes(tiny_run: Path) -> None:
     assert named, "README.md names no file of runs/quickstart/"
     for relative in named:
         assert (tiny_run / relative).is_file(), f"README.md names runs/quickstart/{relative}; a run has no such file"
+
+
+def test_the_python_api_example_runs(tmp_path: Path) -> None:
+    block = README.read_text().split("## Python API", 1)[1].split("```python\n", 1)[1].split("```", 1)[0]
+    assert block.count("episodes=10") == 1, "README.md's Python example no longer trains 10 episodes"
+    script = block.replace("episodes=10", "episodes=1") + "\nassert len(metrics) == 1 and env.spec.max_episode_steps\n"
+    done = subprocess.run([sys.executable, "-c", script], cwd=tmp_path, capture_output=True, text=True, timeout=300,
+                          env=ENV, check=False)  # fmt: skip
+    assert done.returncode == 0, done.stderr
