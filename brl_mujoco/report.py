@@ -39,7 +39,9 @@ def tasks_table() -> str:
     for spec in shipped_specs():
         ids = f"`{spec.env_id()}`" + (f" / `{spec.env_id(True)}`" if spec.noise is not None else "")
         starts = len(spec.evaluation.start_states)
-        source = "a shipped file" if "=" not in spec.evaluation.source else f"seed {spec.evaluation.source.split()[0][5:]}"
+        source = (
+            "a shipped file" if "=" not in spec.evaluation.source else f"seed {spec.evaluation.source.split()[0][5:]}"
+        )
         lines.append(f"| {ids} | {spec.summary} | {', '.join(spec.features)} | {spec.n_actions} | "
                      f"{spec.control_period:g} s x {spec.horizon} | {starts} ({source}) |")  # fmt: skip
     return "\n".join(lines)
@@ -57,7 +59,9 @@ def learners_table() -> str:
         elif lc.model is not None and lc.model.lookahead is not None:
             model += " (lookahead)"
         gate = lc.acceptance.model if lc.acceptance is not None else ""
-        lines.append(f"| `{name}` | {lc.description} | {lc.regressor.type} | {lc.update_rule.type} | {model} | {gate} |")
+        lines.append(
+            f"| `{name}` | {lc.description} | {lc.regressor.type} | {lc.update_rule.type} | {model} | {gate} |"
+        )
     return "\n".join(lines)
 
 
@@ -106,10 +110,12 @@ def _sb3_section(record: Mapping[str, Any]) -> list[str]:
         for reward, result in budget["dqn"].items():
             rows.append([steps, f"DQN, reward={reward!r}", result["mean_steps"], result["failure_rate"]])
         rows.append([steps, "random policy", budget["random"]["mean_steps"], budget["random"]["failure_rate"]])
-    intro = (f"{record['task']}, {record['seeds']} seeds x {record['episodes']} greedy episodes (horizon "
-             f"{record['horizon']}), Stable-Baselines3 {record['dqn_defaults']['stable_baselines3']} DQN defaults "
-             f"(gamma {record['dqn_defaults']['gamma']}, target_update_interval "
-             f"{record['dqn_defaults']['target_update_interval']}).")
+    intro = (
+        f"{record['task']}, {record['seeds']} seeds x {record['episodes']} greedy episodes (horizon "
+        f"{record['horizon']}), Stable-Baselines3 {record['dqn_defaults']['stable_baselines3']} DQN defaults "
+        f"(gamma {record['dqn_defaults']['gamma']}, target_update_interval "
+        f"{record['dqn_defaults']['target_update_interval']})."
+    )
     return [*_provenance(record), "", intro, "",
             *_table(["training steps", "agent", "mean episode steps", "failure rate"], rows)]  # fmt: skip
 
@@ -126,9 +132,62 @@ def _env_speed_section(record: Mapping[str, Any]) -> list[str]:
     return [*_provenance(record), "", *_table(columns, rows)]
 
 
+def _speed_section(record: Mapping[str, Any]) -> list[str]:
+    """`benchmarks/speed.py`: each measured ratio or time against its target, and each sweep's projection."""
+    targets, rows = record["targets"], []
+    a, b, c, d = (record.get(k) or {} for k in "abcd")
+    if "evaluator_over_numpy" in a:
+        rows.append([f"(a) evaluator / NumPy RK4, {a['starts']} mountain-car starts ({a['policy']})",
+                     a["evaluator_over_numpy"]["wall"], f"<= {targets['evaluator_over_numpy_max']:g}"])  # fmt: skip
+    if "one_fit" in b:
+        for n, fit in b["one_fit"].items():
+            rows.append([f"(b) NFQ fit / minimal torch loop, {n} samples", fit["fit_over_minimal"]["wall"],
+                         f"<= {targets['fit_over_minimal_max']:g}"])  # fmt: skip
+        for n, five in b["five_networks"].items():
+            rows.append([f"(b) 5 networks at once / one, {n} samples", five["five_at_once_1_threads_over_one"]["wall"],
+                         f"<= {targets['five_over_one_max']:g}"])  # fmt: skip
+    if "wall_s" in c:
+        rows.append([f"(c) `{c['command']}`, s (median of {c['runs']})", c["wall_s"],
+                     f"<= {targets['main_job_seconds_max']:g}"])  # fmt: skip
+    lines = [*_provenance(record), "", *_table(["measure", "figure", "target"], rows)]
+    projections = [[name, p["cells"], p["timed_cells"], p["core_hours"], p["workers"], p["wall_hours"],
+                    "yes" if p["complete"] else "no (a lower bound)"] for name, p in d.get("projection", {}).items()]  # fmt: skip
+    if projections:
+        episodes = " and ".join(map(str, d["episodes"]))
+        note = f"(d) projected from one timed episode of every learner on every task at {episodes} episodes:"
+        lines += ["", note, "",
+                  *_table(["sweep", "cells", "timed", "core-hours", "workers", "wall hours", "complete"],
+                          projections)]  # fmt: skip
+    return lines
+
+
+def _limits_section(record: Mapping[str, Any]) -> list[str]:
+    """`benchmarks/limits.py`: each task's oracle (the best mean test cost with the true model) and references."""
+    rows = []
+    for task, entry in record["tasks"].items():
+        oracle = entry["oracle"]
+        others = [f"{name.replace('_', ' ')} {_fmt(e['mean_cost'])}" for name, e in entry.items()
+                  if name in ("hand_coded", "base_policy", "planner") and e is not oracle and e["mean_cost"] != oracle["mean_cost"]]  # fmt: skip
+        reference = oracle.get("reference_limit")
+        check = f"{reference:g} ({oracle['evaluator_vs_reference']:+.2%})" if reference is not None else ""
+        if "grid_shape" in oracle:
+            how = f"value iteration, {' x '.join(map(str, oracle['grid_shape']))} grid"
+        elif "depth" in oracle:
+            how = f"MPC planner (depth {oracle['depth']}, block {oracle['block']}, tail {oracle['tail']})"
+        else:
+            how = oracle.get("chosen", oracle["method"]).replace("_", " ")
+        rows.append([f"`{task}`", f"{oracle['mean_cost']:.3f}", oracle["success_rate"], how, check,
+                     "; ".join(others)])  # fmt: skip
+    columns = ["task", "oracle mean test cost", "success", "how", "published limit (oracle vs it)", "others"]
+    note = ("Every figure is the evaluator's, on the task's fixed evaluation starts (a twin: over its noise seeds). "
+            "A planner's figure is an upper bound on the limit, at the budget recorded in the file.")  # fmt: skip
+    return [*_provenance(record), "", note, "", *_table(columns, rows)]
+
+
 #: How each kind of results file is shown; a results file of another kind is listed with its provenance.
 RENDERERS: dict[str, Callable[[Mapping[str, Any]], list[str]]] = {
-    "reproduce": _sweep_section, "sb3_reward": _sb3_section, "env_speed": _env_speed_section,
+    "reproduce": _sweep_section, "sb3_reward": _sb3_section, "env_speed": _env_speed_section, "speed": _speed_section,
+    "limits": _limits_section,
 }  # fmt: skip
 
 
@@ -169,8 +228,10 @@ def _replace_blocks(text: str, blocks: Mapping[str, str], path: Path) -> str:
 
 
 def _results_page(blocks: Mapping[str, str]) -> str:
-    intro = ("Generated by `brl docs` from `benchmarks/results/*.json`; each section names the command, commit "
-             "and machine that produced it.")
+    intro = (
+        "Generated by `brl docs` from `benchmarks/results/*.json`; each section names the command, commit "
+        "and machine that produced it."
+    )
     return "\n".join(["# Benchmark results", "", intro, "", begin_marker("results"), blocks["results"],
                       end_marker("results"), ""])  # fmt: skip
 
