@@ -106,8 +106,11 @@ def learning_curve_figure(metrics: Sequence[EpisodeMetrics], *, title: str = "",
     from matplotlib.ticker import FuncFormatter, MaxNLocator, SymmetricalLogLocator
 
     rows, solved = _evaluated(metrics), first_solved(metrics)
-    fig = Figure(figsize=(10, 6), dpi=100, layout="constrained")
+    fig = Figure(figsize=(10, 6), dpi=100)
     FigureCanvasAgg(fig)
+    # Fixed margins: the figure is redrawn after every evaluated episode, and a constrained
+    # layout would cost more than drawing it.
+    fig.subplots_adjust(left=0.1, right=0.98, top=0.92, bottom=0.09, hspace=0.08, wspace=0.28)
     axes = fig.subplots(2, 2, sharex="col", height_ratios=[2, 1])
     for column, (key, label) in enumerate((("episode", "episodes"), ("interaction_seconds", "interaction time [s]"))):
         cost_ax, success_ax = axes[0, column], axes[1, column]
