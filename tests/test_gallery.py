@@ -7,7 +7,6 @@ import os
 
 os.environ.setdefault("MUJOCO_GL", "egl")  # before dm_control is imported anywhere
 
-import gymnasium as gym
 import matplotlib.image as mpimg
 import numpy as np
 import pytest
@@ -28,19 +27,6 @@ from brl_mujoco.gallery import (
 # The gallery's tile order (the README's task table).
 ORDER = ("MountainCar", "PendulumSwingup", "CartPoleBalance", "CartPoleSwingup", "RobotRotate", "RobotDribble",
          "RobotReceivePass")  # fmt: skip
-
-
-@pytest.fixture(scope="module")
-def gl_available() -> None:
-    """Skip where no GL backend renders at all (as test_envs' render test does)."""
-    env = gym.make("brl/MountainCar-v0", render_mode="rgb_array", width=32, height=24)
-    env.reset(seed=0)
-    try:
-        env.render()
-    except Exception as e:  # noqa: BLE001  (each backend fails differently)
-        pytest.skip(f"no GL backend: {e}")
-    finally:
-        env.close()
 
 
 def test_gallery_tiles_one_visible_frame_per_deterministic_task(tmp_path, gl_available):

@@ -145,15 +145,6 @@ def test_missing_minari_is_a_clear_import_error(batch, tmp_path, monkeypatch):
 
 
 # -- `brl export` and `brl import` on a real run ---------------------------------------------------
-def brl(capsys, *args: str | Path) -> tuple[int, str, str]:
-    """`brl ARGS` in this process: (exit status, stdout, stderr)."""
-    capsys.readouterr()
-    with pytest.raises(SystemExit) as exit_:
-        main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return exit_.value.code, out, err
-
-
 def files(*folders: Path) -> dict[Path, bytes]:
     return {p: p.read_bytes() for f in folders if f.exists() for p in sorted(f.rglob("*")) if p.is_file()}
 
@@ -219,11 +210,11 @@ def test_brl_export_gives_a_dataset_minaris_loader_reads_as_the_runs_batch(run, 
         env.close()
 
 
-def test_brl_import_of_the_export_gives_back_the_runs_batch_file(run, datasets, tmp_path, monkeypatch, capsys):
+def test_brl_import_of_the_export_gives_back_the_runs_batch_file(run, datasets, tmp_path, monkeypatch, brl_in_process):
     root, _ = datasets
     out = tmp_path / "imported.npz"
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))  # no --data-path: the variable picks the root
-    code, stdout, err = brl(capsys, "import", RUN_DATASET, "--out", out)
+    code, stdout, err = brl_in_process("import", RUN_DATASET, "--out", out)
     assert code == 0, err
     batch, header = load_batch(out, expect_task_id=RUN_TASK, require_header_checksum=True)
     run_batch, run_header = load_batch(run / "batch.npz")
@@ -234,7 +225,7 @@ def test_brl_import_of_the_export_gives_back_the_runs_batch_file(run, datasets, 
     assert out.read_bytes() == (run / "batch.npz").read_bytes()  # one format: the very same file
 
 
-def test_brl_import_of_another_tools_dataset_of_our_env(tmp_path, capsys):
+def test_brl_import_of_another_tools_dataset_of_our_env(tmp_path, brl_in_process):
     from minari.data_collector.episode_buffer import EpisodeBuffer
 
     root = tmp_path / "root"
@@ -246,7 +237,7 @@ def test_brl_import_of_another_tools_dataset_of_our_env(tmp_path, capsys):
         mp.setenv("MINARI_DATASETS_PATH", str(root))
         with pytest.warns(UserWarning):  # minari's own nagging about missing metadata
             minari.create_dataset_from_buffers("tool/pendulum-v2", buffers, env=RUN_TASK)
-    code, stdout, err = brl(capsys, "import", "tool/pendulum-v2", "--out", tmp_path / "b.npz", "--data-path", root)
+    code, stdout, err = brl_in_process("import", "tool/pendulum-v2", "--out", tmp_path / "b.npz", "--data-path", root)
     assert code == 0, err
     batch, header = load_batch(tmp_path / "b.npz", expect_task_id=RUN_TASK)
     assert header["seed"] is None and header["extra"] == {"minari_dataset": "tool/pendulum-v2"}
@@ -255,11 +246,11 @@ def test_brl_import_of_another_tools_dataset_of_our_env(tmp_path, capsys):
     assert json.loads(stdout)["transitions"] == 7
 
 
-def test_brl_export_force_replaces_an_existing_dataset(run, tmp_path, capsys):
+def test_brl_export_force_replaces_an_existing_dataset(run, tmp_path, brl_in_process):
     root = tmp_path / "root"
     old = Batch.from_episode(np.zeros((3, 2), np.float32), np.array([0, 1]), np.array([0.5, 0.5]), terminal=True)
     export_minari(old, RUN_DATASET, RUN_TASK, data_path=root)
-    code, _, err = brl(capsys, "export", run, "--minari", RUN_DATASET, "--data-path", root, "--force")
+    code, _, err = brl_in_process("export", run, "--minari", RUN_DATASET, "--data-path", root, "--force")
     assert code == 0, err
     replaced, _ = load_minari(RUN_DATASET, data_path=root)
     assert replaced == load_batch(run / "batch.npz")[0]
@@ -288,14 +279,14 @@ ERRORS = {  # argv after `brl` ({run}, {root}, {existing}, {new} filled in), nee
 
 
 @pytest.mark.parametrize(("argv", "needles"), list(ERRORS.values()), ids=list(ERRORS))
-def test_bad_input_is_one_line_exit_2_and_nothing_written(argv, needles, run, datasets, tmp_path, capsys):
+def test_bad_input_is_one_line_exit_2_and_nothing_written(argv, needles, run, datasets, tmp_path, brl_in_process):
     root, _ = datasets
     existing = tmp_path / "existing.npz"
     existing.write_bytes(b"keep me")
     new = tmp_path / "new.npz"
     before = files(root, tmp_path, run)
     names = {"run": run, "root": root, "existing": existing, "new": new}
-    code, stdout, err = brl(capsys, *[a.format(**names) for a in argv])
+    code, stdout, err = brl_in_process(*[a.format(**names) for a in argv])
     lines = err.strip().splitlines()
     assert code == 2 and stdout == "", (code, stdout, err)
     assert len(lines) == 1 and lines[0].startswith(f"brl {argv[0]}: error: "), err
@@ -305,8 +296,8 @@ def test_bad_input_is_one_line_exit_2_and_nothing_written(argv, needles, run, da
     assert not new.exists() and not (tmp_path / "new.npz.txt").exists()
 
 
-def test_brl_export_without_minari_names_the_install(run, tmp_path, monkeypatch, capsys):
+def test_brl_export_without_minari_names_the_install(run, tmp_path, monkeypatch, brl_in_process):
     monkeypatch.setitem(sys.modules, "minari", None)  # import minari now raises ImportError
-    code, _, err = brl(capsys, "export", run, "--minari", "brl/x-v0", "--data-path", tmp_path / "root")
+    code, _, err = brl_in_process("export", run, "--minari", "brl/x-v0", "--data-path", tmp_path / "root")
     assert code == 2 and err.count("\n") == 1 and "pip install 'brl_mujoco[minari]'" in err
     assert not (tmp_path / "root" / "brl").exists()

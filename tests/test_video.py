@@ -27,28 +27,6 @@ from brl_mujoco.rundir import RunDir
 TASK = "brl/CartPoleBalance-v0"  # a policy after one episode drops the pole within a second: a short video
 
 
-@pytest.fixture(scope="module")
-def gl_available() -> None:
-    """Skip where no GL backend renders at all (as test_envs' render test does)."""
-    env = gym.make("brl/MountainCar-v0", render_mode="rgb_array", width=32, height=24)
-    env.reset(seed=0)
-    try:
-        env.render()
-    except Exception as e:  # noqa: BLE001  (each backend fails differently)
-        pytest.skip(f"no GL backend: {e}")
-    finally:
-        env.close()
-
-
-def brl(capsys, *args: str | Path) -> tuple[int, str, str]:
-    """`brl ARGS` in this process: (exit status, stdout, stderr)."""
-    capsys.readouterr()
-    with pytest.raises(SystemExit) as exit_:
-        main([str(a) for a in args])
-    out, err = capsys.readouterr()
-    return exit_.value.code, out, err
-
-
 def moving(frames: np.ndarray) -> bool:
     """Whether a body moved between the first frame and the last: pixels changed beyond compression noise."""
     return int((np.abs(frames[0].astype(int) - frames[-1]).max(axis=-1) > 30).sum()) >= 5
@@ -130,9 +108,9 @@ def test_replay_best_video_films_the_recorded_rollout(run, best_video, tmp_path)
     assert sorted(p.name for p in path.parent.iterdir()) == ["best-policy.mp4", "best-policy.rrd"]
 
 
-def test_replay_episode_video_has_a_frame_per_state(run, tmp_path, capsys, gl_available):
+def test_replay_episode_video_has_a_frame_per_state(run, tmp_path, brl_in_process, gl_available):
     out_path = tmp_path / "episode-1.mp4"
-    code, out, err = brl(capsys, "replay", run, "--episode", "1", "--video", "--out", out_path)
+    code, out, err = brl_in_process("replay", run, "--episode", "1", "--video", "--out", out_path)
     assert code == 0 and "differs" not in err, err
     assert out.strip() == str(out_path)
     batch, _ = load_batch(run / "batch.npz")
@@ -183,10 +161,10 @@ def test_a_failed_or_broken_video_replaces_nothing(run, best_video, tmp_path):
         verify_video(cut, frames)
 
 
-def test_replay_video_without_the_extra_is_one_line(run, tmp_path, capsys, monkeypatch):
+def test_replay_video_without_the_extra_is_one_line(run, tmp_path, brl_in_process, monkeypatch):
     monkeypatch.setitem(sys.modules, "imageio_ffmpeg", None)  # import imageio_ffmpeg now raises ImportError
     out_path = tmp_path / "v.mp4"
-    code, out, err = brl(capsys, "replay", run, "--best", "--video", "--out", out_path)
+    code, out, err = brl_in_process("replay", run, "--best", "--video", "--out", out_path)
     assert code == 2 and out == ""
     assert err.count("\n") == 1 and err.startswith("brl replay: error: ")
     assert 'pip install "brl_mujoco[video]"' in err
@@ -198,8 +176,8 @@ def test_replay_video_without_the_extra_is_one_line(run, tmp_path, capsys, monke
     [(["--video", "--out", "x.rrd"], ["x.rrd", "must end in .mp4"]),
      (["--out", "x.mp4"], ["x.mp4", "must end in .rrd", "--video"])],
 )  # fmt: skip
-def test_replay_out_must_match_the_kind(run, capsys, args, needles):
-    code, _, err = brl(capsys, "replay", run, "--best", *args)
+def test_replay_out_must_match_the_kind(run, brl_in_process, args, needles):
+    code, _, err = brl_in_process("replay", run, "--best", *args)
     assert code == 2 and err.startswith("brl replay: error: ")
     for needle in needles:
         assert needle in err
