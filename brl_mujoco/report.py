@@ -86,7 +86,9 @@ def _sweep_section(record: Mapping[str, Any]) -> list[str]:
     lines = [*_provenance(record), f"- wall time: {_fmt(record.get('wall_seconds'), 0)} s", ""]
     if record.get("description"):
         lines += [record["description"].strip(), ""]
-    return [*lines, record["table_md"].strip()]
+    from brl_mujoco.sweep_report import markdown_table
+
+    return [*lines, markdown_table(record["rows"])]
 
 
 def _sweep_summary(record: Mapping[str, Any]) -> list[str]:
@@ -94,7 +96,9 @@ def _sweep_summary(record: Mapping[str, Any]) -> list[str]:
     dirty = " (with uncommitted changes)" if record.get("git_dirty") else ""
     origin = (f"`{record['command']}` at `{record['git_commit'][:12]}`{dirty}, {record['machine'].get('cpus')} CPUs, "
               f"{record['date'][:10]}, {_fmt(record.get('wall_seconds'), 0)} s")  # fmt: skip
-    table = record["table_md"].strip().split("\n\n", 1)[-1]  # the table without its legend paragraph
+    from brl_mujoco.sweep_report import markdown_table
+
+    table = markdown_table(record["rows"]).split("\n\n", 1)[-1]  # the table without its legend paragraph
     return [origin, "", table]
 
 

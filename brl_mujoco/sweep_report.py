@@ -11,7 +11,7 @@ import csv
 import io
 import math
 import os
-from collections.abc import Iterable, Mapping
+from collections.abc import Iterable, Mapping, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -22,7 +22,7 @@ from brl_mujoco.metrics_file import read_metrics_csv
 from brl_mujoco.summary import finite_or_none, quartiles
 from brl_mujoco.sweep import Cell, Sweep, read_cell_result
 
-__all__ = ["SUMMARY_METRICS", "aggregate", "table_rows"]
+__all__ = ["SUMMARY_METRICS", "aggregate", "markdown_table", "table_rows"]
 
 # Per-run numbers aggregated over seeds: result.json key -> column label.
 SUMMARY_METRICS: dict[str, str] = {
@@ -65,12 +65,7 @@ def aggregate(out: str | os.PathLike[str], sweep: Sweep, *, plots: bool = True) 
     header = ["task", "variant", "learner", "seeds", "ok", "failed", "solved"]
     for key in SUMMARY_METRICS:
         header += [f"{key}_median", f"{key}_q25", f"{key}_q75"]
-    rows, md = [], []
-    labels = "| task | variant | learner | runs | solved | " + " | ".join(SUMMARY_METRICS.values()) + " |"
-    md += [("Median [interquartile range] over seeds. *Solved*: the first greedy evaluation reaching X+ from every "
-            "evaluation start; *best mean test cost*: the best evaluated policy's mean test cost (steps outside X+, "
-            "failures at the task's penalty); *success rate*: that policy's."), "", labels,
-           "|" + "---|" * (5 + len(SUMMARY_METRICS))]  # fmt: skip
+    rows = []
     curves: dict[tuple[str, str], dict[str, list[list[dict[str, float]]]]] = {}
     for (task, variant, learner), cells in _groups(sweep.cells).items():
         results = [read_cell_result(runs / c.path / "result.json") for c in cells]
@@ -78,21 +73,13 @@ def aggregate(out: str | os.PathLike[str], sweep: Sweep, *, plots: bool = True) 
         failed = sum(r is not None and r.get("status") != "ok" for r in results)
         solved = sum(r.get("episodes_to_solve") is not None for r in ok)
         row: list[Any] = [task, variant, learner, len(cells), len(ok), failed, solved]
-        cellmd = []
-        for key, digits in zip(SUMMARY_METRICS, (1, 1, 1, 2)):
+        for key in SUMMARY_METRICS:
             vals = [r.get(key) for r in ok]
             if key not in ("episodes_to_solve", "seconds_to_solve"):
                 vals = [math.nan if v is None else v for v in vals]
             q = quartiles(vals)  # brl_mujoco.summary: None (unsolved) as +inf; no runs: NaN
-            med, q25, q75 = q.median, q.q25, q.q75
-            row += [med, q25, q75]
-            if not ok or (math.isinf(q25) and math.isinf(med)):
-                cellmd.append("n/a" if not ok else "unsolved")
-            else:
-                cellmd.append(f"{_fmt(med, digits)} [{_fmt(q25, digits)}, {_fmt(q75, digits)}]")
+            row += [q.median, q.q25, q.q75]
         rows.append(row)
-        runs_note = f"{len(ok)}/{len(cells)}" + (f" ({failed} failed)" if failed else "")
-        md.append(f"| {task} | {variant} | {learner} | {runs_note} | {solved}/{len(ok)} | " + " | ".join(cellmd) + " |")
         curve = [read_metrics_csv(runs / c.path / "metrics.csv") for c, r in zip(cells, results)
                  if r is not None and r.get("status") == "ok" and (runs / c.path / "metrics.csv").is_file()]  # fmt: skip
         curves.setdefault((task, variant), {})[learner] = curve
@@ -102,10 +89,54 @@ def aggregate(out: str | os.PathLike[str], sweep: Sweep, *, plots: bool = True) 
     writer.writerows([[repr(v) if isinstance(v, float) else v for v in row] for row in rows])
     csv_path, md_path = out / "table.csv", out / "table.md"
     atomic_write_text(csv_path, buf.getvalue())
-    atomic_write_text(md_path, "\n".join(md) + "\n")
+    atomic_write_text(
+        md_path,
+        markdown_table(
+            [{h: finite_or_none(v) if isinstance(v, float) else v for h, v in zip(header, row)} for row in rows]
+        )
+        + "\n",
+    )
     pngs = [_plot_curves(out / "curves" / f"{task}-{variant}.png", f"{task} ({variant})", by_learner)
             for (task, variant), by_learner in curves.items()] if plots else []  # fmt: skip
     return csv_path, md_path, pngs
+
+
+def _cell(row: Mapping[str, Any], key: str, digits: int) -> str:
+    """``median [q25, q75]`` of `key`; None is unsolved for the solve times, not available otherwise."""
+    med, q25, q75 = (row.get(f"{key}_{q}") for q in ("median", "q25", "q75"))
+    if not row["ok"] or (key not in ("episodes_to_solve", "seconds_to_solve") and med is None):
+        return "n/a"
+    if med is None and q25 is None:
+        return "unsolved"
+    return " ".join([_fmt(math.inf if med is None else med, digits),
+                     f"[{_fmt(math.inf if q25 is None else q25, digits)},",
+                     f"{_fmt(math.inf if q75 is None else q75, digits)}]"])  # fmt: skip
+
+
+def markdown_table(rows: Sequence[Mapping[str, Any]]) -> str:
+    """The sweep's Markdown table (`aggregate`'s table.md) from its rows (`table_rows`, a results file's ``rows``).
+
+    Beside the summary columns: the median best cost over the task's oracle (1 is the limit;
+    `brl_mujoco.oracles`), where the oracle is computed.
+    """
+    from brl_mujoco.envs.registry import env_id
+    from brl_mujoco.oracles import learned_over_oracle
+
+    columns = ["task", "variant", "learner", "runs", "solved", *SUMMARY_METRICS.values(), "best / oracle"]
+    lines = [("Median [interquartile range] over seeds. *Solved*: the first greedy evaluation reaching X+ from every "
+              "evaluation start; *best mean test cost*: the best evaluated policy's mean test cost (steps outside X+, "
+              "failures at the task's penalty); *success rate*: that policy's; *best / oracle*: the median best "
+              "mean test cost over the task's limit (1 is the limit)."), "",
+             "| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]  # fmt: skip
+    for row in rows:
+        task = env_id(row["task"] + ("Stochastic" if row["variant"] == "stochastic" else ""))
+        best = row.get("best_mean_test_cost_median")
+        ratio = learned_over_oracle(task, best) if isinstance(best, int | float) else None
+        runs = f"{row['ok']}/{row['seeds']}" + (f" ({row['failed']} failed)" if row["failed"] else "")
+        cells = [_cell(row, key, digits) for key, digits in zip(SUMMARY_METRICS, (1, 1, 1, 2))]
+        lines.append(f"| {row['task']} | {row['variant']} | {row['learner']} | {runs} | {row['solved']}/{row['ok']} | "
+                     + " | ".join(cells) + f" | {'n/a' if ratio is None else f'{ratio:.2f}'} |")  # fmt: skip
+    return "\n".join(lines)
 
 
 def table_rows(path: Path) -> list[dict[str, Any]]:

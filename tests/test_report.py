@@ -74,3 +74,26 @@ def test_write_result_refuses_provenance_keys_and_writes_strict_json(tmp_path):
     path = write_result("x", {"values": [1.0, float("nan"), float("inf")]}, out=tmp_path / "x.json")
     assert read_results(tmp_path)["x"]["values"] == [1.0, None, None]
     assert "NaN" not in path.read_text()
+
+
+def test_the_sweep_table_reads_its_rows_and_shows_best_over_oracle():
+    from brl_mujoco.oracles import oracle_cost
+    from brl_mujoco.sweep_report import SUMMARY_METRICS, markdown_table
+
+    def row(learner: str, ok: int, solve: list[float | None], best: list[float]) -> dict:
+        figures = {"task": "PendulumSwingup", "variant": "deterministic", "learner": learner, "seeds": 3, "ok": ok,
+                   "failed": 3 - ok, "solved": sum(v is not None for v in solve)}  # fmt: skip
+        for key, values in zip(SUMMARY_METRICS, (solve, [None if v is None else 10 * v for v in solve], best,
+                                                 [1.0, 1.0, 1.0])):  # fmt: skip
+            figures |= dict(zip((f"{key}_median", f"{key}_q25", f"{key}_q75"), values))
+        return figures
+
+    lines = markdown_table([row("gp", 3, [12.0, 9.5, None], [30.0, 28.0, 33.0]),
+                            row("nfq", 3, [None, None, None], [90.0, 80.0, 95.0]),
+                            row("trees", 0, [None, None, None], [None, None, None])]).splitlines()[-3:]  # fmt: skip
+    oracle = oracle_cost("brl/PendulumSwingup-v0")
+    ratio = "n/a" if oracle is None else f"{30.0 / oracle:.2f}"
+    assert lines[0] == (f"| PendulumSwingup | deterministic | gp | 3/3 | 2/3 | 12.0 [9.5, unsolved] | "
+                        f"120.0 [95.0, unsolved] | 30.0 [28.0, 33.0] | 1.00 [1.00, 1.00] | {ratio} |")  # fmt: skip
+    assert "| unsolved | unsolved | 90.0 [80.0, 95.0] |" in lines[1]
+    assert lines[2].startswith("| PendulumSwingup | deterministic | trees | 0/3 (3 failed) | 0/0 | n/a | n/a | n/a |")
