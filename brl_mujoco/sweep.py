@@ -629,7 +629,7 @@ def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None 
                "cells": len(sweep.cells), "ran": report.ran, "skipped": report.skipped, "failed": report.failed,
                "unavailable_learners": list(sweep.unavailable), "wall_seconds": report.wall_seconds,
                "runner": "local processes" if ray_address is None else f"Ray ({ray_address})",
-               "rows": table_rows(report.table_csv) if report.table_csv else [], "table_md": table}  # fmt: skip
+               "rows": table_rows(report.table_csv) if report.table_csv else []}  # fmt: skip
     report.results_file = write_result("reproduce", figures, origin=origin,
                                   out=results if results is not None else results_dir() / f"reproduce-{path.stem}.json")
     return report

@@ -248,7 +248,7 @@ def test_reproduce_quick_with_a_tiny_budget(tmp_path):
     record = read_results(results.parent)["reproduce-quick"]
     assert report.results_file == results and record["benchmark"] == "reproduce" and record["git_commit"] == head
     assert record["command"].startswith("brl reproduce --quick --out") and record["sweep"] == "quick.toml"
-    assert "| CartPoleBalance | deterministic | trees | 1/1 |" in record["table_md"]
+    assert "table_md" not in record  # the table is rendered from the rows (sweep_report.markdown_table)
     (row,) = record["rows"]
     assert (row["task"], row["learner"], row["seeds"], row["ok"]) == ("CartPoleBalance", "trees", 1, 1)
     assert "| CartPoleBalance | deterministic | trees | 1/1 |" in results_section({"q": record})
