@@ -30,7 +30,7 @@ from brl_mujoco.evaluate import EvaluationResult, Evaluator
 from brl_mujoco.learn.fqi import FittedQIteration
 from brl_mujoco.validation import check_integer
 
-__all__ = ["EpisodeMetrics", "Experiment", "episode_seed"]
+__all__ = ["EpisodeMetrics", "Experiment", "episode_seed", "first_solved"]
 
 
 @dataclass(frozen=True)
@@ -46,6 +46,11 @@ class EpisodeMetrics:
     success_rate: float
     failure_rate: float
     wall_seconds: float
+
+
+def first_solved(metrics: Sequence[EpisodeMetrics]) -> EpisodeMetrics | None:
+    """The first evaluated episode that reached X+ from every evaluation start (`Experiment.solved_at`)."""
+    return next((m for m in metrics if m.success_rate == 1.0), None)
 
 
 def episode_seed(seed: int, k: int) -> int:
@@ -187,7 +192,7 @@ class Experiment:
                     self.exploration.decay()
         self.metrics = list(metrics)
         self.best, self.best_state = best, best_state
-        self.solved_at = next((m for m in evaluated if m.success_rate == 1.0), None)
+        self.solved_at = first_solved(evaluated)
         self._wall = metrics[-1].wall_seconds if metrics else 0.0
 
     @property

@@ -30,7 +30,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 from brl_mujoco.config import ExperimentConfig
-from brl_mujoco.experiment import EpisodeMetrics
+from brl_mujoco.experiment import EpisodeMetrics, first_solved
 
 if TYPE_CHECKING:
     from matplotlib.figure import Figure
@@ -68,11 +68,6 @@ def task_limit(task: str) -> float | None:
         return oracle_cost(task)
     except ValueError:  # a malformed limits file: the curve is drawn without the line
         return None
-
-
-def first_solved(metrics: Sequence[EpisodeMetrics]) -> EpisodeMetrics | None:
-    """The first evaluated episode that reached X+ from every evaluation start (`Experiment.solved_at`)."""
-    return next((m for m in metrics if m.success_rate == 1.0), None)
 
 
 def _evaluated(metrics: Sequence[EpisodeMetrics]) -> list[EpisodeMetrics]:

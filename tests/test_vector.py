@@ -36,17 +36,27 @@ def test_vector_copies_follow_the_single_environment_exactly(env_id):
         np.testing.assert_array_equal(np.array(single), vector[:, i])
 
 
-def test_threads_and_chunks_do_not_change_results():
+@pytest.mark.parametrize(
+    ("env_id", "seed", "steps", "actions"),
+    [
+        ("brl/CartPoleSwingupStochastic-v0", 4, 20, lambda k: np.full(7, k % 3)),
+        # the mountain car re-centres its hill constraint per chunk before every physics step
+        ("brl/MountainCar-v0", 5, 40, lambda k: np.arange(7) * k % 2),
+    ],
+)
+def test_threads_and_chunks_do_not_change_results(env_id, seed, steps, actions):
+    """1, 2 or 3 chunks (threads) give the same copies."""
     runs = []
     for threads in (1, 2, 3):
-        venv = make("brl/CartPoleSwingupStochastic-v0", 7, n_threads=threads)
-        obs, _ = venv.reset(seed=4)
+        venv = make(env_id, 7, n_threads=threads)
+        obs, _ = venv.reset(seed=seed)
         out = [obs]
-        for k in range(20):
-            out.append(venv.step(np.full(7, k % 3))[0])
+        for k in range(steps):
+            out.append(venv.step(actions(k))[0])
         runs.append(np.array(out))
     np.testing.assert_array_equal(runs[0], runs[1])
     np.testing.assert_array_equal(runs[0], runs[2])
+    assert np.ptp(runs[0][:, :, 0]) > 0.1  # the systems moved
 
 
 def test_per_environment_seeding():
@@ -132,17 +142,3 @@ def test_truncation_follows_max_episode_steps_with_horizon_winning():
     with pytest.raises(ValueError, match="max_episode_steps must be an integer >= 1"):
         make("brl/MountainCar-v0", 2, max_episode_steps=0)
 
-
-def test_mountain_car_chunks_lay_the_same_tracks():
-    """The hill constraint is re-centred per chunk before every physics step: 1, 2 or 3 chunks give the same copies."""
-    runs = []
-    for threads in (1, 2, 3):
-        venv = make("brl/MountainCar-v0", 7, n_threads=threads)
-        obs, _ = venv.reset(seed=5)
-        out = [obs]
-        for k in range(40):
-            out.append(venv.step(np.arange(7) * k % 2)[0])
-        runs.append(np.array(out))
-    np.testing.assert_array_equal(runs[0], runs[1])
-    np.testing.assert_array_equal(runs[0], runs[2])
-    assert np.ptp(runs[0][:, :, 0]) > 0.1  # the cars moved
