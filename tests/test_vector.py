@@ -141,4 +141,3 @@ def test_truncation_follows_max_episode_steps_with_horizon_winning():
     assert steps_to_truncation(make("brl/MountainCar-v0", 2, horizon=320, max_episode_steps=40)) == 320
     with pytest.raises(ValueError, match="max_episode_steps must be an integer >= 1"):
         make("brl/MountainCar-v0", 2, max_episode_steps=0)
-
