@@ -106,10 +106,7 @@ def build_learner(config: ExperimentConfig, spec: TaskSpec) -> Learner:
             horizon shorter than the control period, a model key the learner refuses).
     """
     learner, seed = config.learner, config.seed
-    # Hint-to-goal labels goal states cost-to-go 0; a goal that does not end the episode bounds only
-    # some features, so its "goal states" include ones about to fail.
-    n_goal = learner.hint_to_goal if spec.goal_terminal else 0
-    goal = goal_hint_states(spec, n_goal, np.random.default_rng([seed, 2**31]))
+    goal = goal_hint_states(spec, learner.hint_to_goal, np.random.default_rng([seed, 2**31]))
     failure = failure_hint_states(spec, learner.hint_to_failure, np.random.default_rng([seed, 2**31 + 1]))
     hints = np.concatenate([goal, failure]) if len(goal) + len(failure) else None
     hint_costs = np.repeat([0.0, spec.failure_cost], [len(goal), len(failure)])

@@ -296,9 +296,9 @@ class LearnerConfig:
         random_episodes: episodes collected with uniformly random actions before learning.
         averaged_fits: the Q-function is the mean of this many latest fits.
         bounded_values: clip successor values into the task's cost-to-go range.
-        hint_to_goal: goal states labelled cost-to-go 0 in every fit (NFQ's hint-to-goal), where
-            the task's goal is terminal (a goal box that does not end the episode bounds only some
-            features, so a hint could be a state about to fail).
+        hint_to_goal: goal states labelled cost-to-go 0 in every fit (NFQ's hint-to-goal); for a
+            goal that does not end the episode, its states at rest
+            (`brl_mujoco.envs.task_maths.goal_hint_states`).
         hint_to_failure: failure states just past the working set's edges, labelled the failure cost.
         action_encoding: ``"input"`` (the action's command as extra inputs) or ``"per_action"``.
         regressor, update_rule, exploration: the typed sections above.
@@ -314,7 +314,7 @@ class LearnerConfig:
     random_episodes: int = _optional(1, _integer(0), "episodes of uniformly random actions first")
     averaged_fits: int = _optional(1, _integer(1), "the Q-function is the mean of this many latest fits")
     bounded_values: bool = _optional(False, _boolean, "clip successor values to the cost-to-go range")
-    hint_to_goal: int = _optional(0, _integer(0), "goal states labelled cost-to-go 0 (terminal goals only)")
+    hint_to_goal: int = _optional(0, _integer(0), "goal states labelled cost-to-go 0 (NFQ's hint-to-goal)")
     hint_to_failure: int = _optional(0, _integer(0), "failure states labelled the failure cost")
     action_encoding: str = _optional("input", _choice("input", "per_action"), "how the action reaches the regressor")
     regressor: RegressorConfig = field(default_factory=RegressorConfig)

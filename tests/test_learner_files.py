@@ -49,7 +49,7 @@ def test_every_learner_file_builds_on_every_task_and_its_regressor_fits(name):
         inner = inner.fqi if isinstance(inner, AcceptanceGatedFQI) else inner
         assert isinstance(inner, FittedQIteration) and inner.n_actions == spec.n_actions, task
         assert inner.gamma == pytest.approx(config.gamma**config.action_repeat)
-        assert (inner.hint_states is not None) == (learner.hint_to_goal > 0 and spec.goal_terminal), task
+        assert (inner.hint_states is not None) == (learner.hint_to_goal > 0), task
         n_inputs = spec.n_features + (spec.actions.shape[1] if learner.action_encoding == "input" else 0)
         clone(inner.regressor).fit(rng.uniform(-1, 1, (8, n_inputs)), rng.uniform(0, 1, 8))
 

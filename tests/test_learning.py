@@ -98,10 +98,15 @@ def test_hint_to_goal_states_are_goal_states_inside_the_working_set():
         assert spec.goal.contains(hints).all() and spec.working.contains(hints).all()  # not ball-lost states
     finally:
         exp.close()
-    # CartPoleBalance's goal does not end the episode: no hints (they would include states about to fail).
+    # CartPoleBalance's goal does not end the episode and bounds only the angle and the position: its
+    # hints are the goal's states at rest (the velocities from the start box, 0), not ones about to leave it.
     exp = Experiment(ExperimentConfig("brl/CartPoleBalance-v0", LEARNERS["nfq-qbatch"], episodes=1))
     try:
-        assert exp.fqi.hint_states is None
+        hints, spec = exp.fqi.hint_states, exp.spec
+        assert len(hints) == 100 and spec.goal.contains(hints).all()
+        velocities = [spec.features.index("angular_velocity"), spec.features.index("velocity")]
+        np.testing.assert_array_equal(hints[:, velocities], 0.0)
+        assert np.ptp(hints[:, spec.features.index("position")]) > 0.05  # spread over the goal's width
     finally:
         exp.close()
 

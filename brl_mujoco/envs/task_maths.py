@@ -50,8 +50,19 @@ def goal_box(spec: TaskSpec) -> tuple[np.ndarray, np.ndarray]:
 
 
 def goal_hint_states(spec: TaskSpec, n: int, rng: np.random.Generator) -> np.ndarray:
-    """`n` states drawn uniformly in `goal_box` (NFQ's hint-to-goal: their cost to go is 0)."""
-    low, high = goal_box(spec) if n else (spec.working.low, spec.working.high)
+    """`n` states drawn uniformly in `goal_box` (NFQ's hint-to-goal: their cost to go is 0).
+
+    A goal that does not end the episode bounds only some features (the cart-pole's angle and
+    position), and a state in it that moves fast is about to leave it: its cost to go is not 0.
+    The hints of such a goal are its states at rest instead: the features the goal leaves free
+    are drawn from the task's start box (where the system starts, at rest), the others from the goal.
+    """
+    if n == 0:
+        return np.empty((0, spec.n_features))
+    low, high = goal_box(spec)
+    if not spec.goal_terminal:
+        free = ~(np.isfinite(spec.goal.low) | np.isfinite(spec.goal.high))
+        low, high = np.where(free, spec.start.low, low), np.where(free, spec.start.high, high)
     return rng.uniform(low, high, size=(n, spec.n_features))
 
 
