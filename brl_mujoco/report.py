@@ -229,6 +229,25 @@ def _offline_section(record: Mapping[str, Any]) -> list[str]:
     return [*_provenance(record), "", note, "", *_table(columns, rows)]
 
 
+def _datasets_section(record: Mapping[str, Any]) -> list[str]:
+    """`benchmarks/datasets.py`: the standard datasets' catalogue, and how long building and verifying took."""
+    build = record["build"]
+    rows = [[f"`{ds}`", e["episodes"], e["steps"], round(sum(f["bytes"] for f in e["files"].values()) / 1e6, 2),
+             _fmt(e.get("behaviour_score"), 1), "yes" if e.get("standard") else "no",
+             f"`{e['files']['data/main_data.hdf5']['sha256'][:16]}`", f"`{(e.get('git_commit') or '')[:12]}`"]
+            for ds, e in record["datasets"].items()]  # fmt: skip
+    verdict = ("verify found no problem" if not record["problems"]
+               else f"verify found {len(record['problems'])} problem(s): " + "; ".join(record["problems"]))
+    missing = f" Missing: {', '.join(record['missing'])}." if record["missing"] else ""
+    note = (f"{len(rows)} datasets, {record['total_bytes'] / 1e6:.1f} MB. Built by `{build['command']}` "
+            f"({build['machine'].get('cpus')} CPUs, {(build.get('built') or '')[:10]}) in {_fmt(build['build_seconds'], 0)} s "
+            f"wall; `brl datasets verify` (every file's SHA-256 and Minari's loader) took "
+            f"{_fmt(record['verify_seconds'], 0)} s and {verdict}.{missing} Behaviour: the score of the policy that "
+            "collected the dataset; SHA-256: of its `data/main_data.hdf5`, first 16 hex digits.")  # fmt: skip
+    columns = ["dataset", "episodes", "steps", "MB", "behaviour", "standard size", "SHA-256", "built at"]
+    return [*_provenance(record), "", note, "", *_table(columns, rows)]
+
+
 def _gp_section(record: Mapping[str, Any]) -> list[str]:
     """`benchmarks/gp.py`: its factor-reuse part (one FQI update, a whole run), with and without reuse."""
     cache = record.get("cache")
@@ -278,6 +297,7 @@ def _quartiles(q: Mapping[str, Any], percent: bool = False) -> str:
 RENDERERS: dict[str, Callable[[Mapping[str, Any]], list[str]]] = {
     "reproduce": _sweep_section, "sb3_reward": _sb3_section, "env_speed": _env_speed_section, "speed": _speed_section,
     "limits": _limits_section, "score_refs": _score_refs_section, "offline": _offline_section, "gp": _gp_section,
+    "datasets": _datasets_section,
     "validation": _validation_section,
 }  # fmt: skip
 

@@ -105,6 +105,34 @@ def test_verify_passes_then_names_a_corrupted_and_a_missing_file(built, tmp_path
     assert any(str(corrupted.resolve()) in line and "SHA-256 differs" in line for line in lines)
 
 
+def test_the_published_catalogue_records_a_build_and_renders_with_its_verification(built, tmp_path):
+    """benchmarks/datasets.py --skip-build: the manifest's datasets, verify's verdict and the ids not built."""
+    import importlib.util
+
+    from brl_mujoco.report import RENDERERS
+
+    script = Path(__file__).resolve().parents[1] / "benchmarks" / "datasets.py"
+    module_spec = importlib.util.spec_from_file_location("datasets_benchmark", script)
+    bench = importlib.util.module_from_spec(module_spec)
+    module_spec.loader.exec_module(bench)
+    root = tmp_path / "root"
+    shutil.copytree(built[0], root)
+    figures = bench.catalogue(root, 1.5, datasets.verify_datasets(root))
+    manifest = built[1]
+    assert sorted(figures["datasets"]) == sorted(IDS) and figures["problems"] == []
+    assert figures["datasets"][IDS[2]]["files"] == manifest["datasets"][IDS[2]]["files"]
+    assert f"{TASK} expert" not in figures["missing"] and "brl/MountainCar-v0 random" in figures["missing"]
+    record = {"command": "python benchmarks/datasets.py", "git_commit": "0" * 40, "date": "2026-12-25",
+              "machine": {"cpus": 2}, **figures}  # fmt: skip
+    page = "\n".join(RENDERERS["datasets"](record))
+    sha = manifest["datasets"][IDS[2]]["files"]["data/main_data.hdf5"]["sha256"][:16]
+    assert f"| `{IDS[2]}` | 2 |" in page and f"`{sha}`" in page and "verify found no problem" in page
+    assert "Missing: brl/CartPoleBalance-v0 expert" in page
+    (root / IDS[0] / "data" / "metadata.json").unlink()
+    figures = bench.catalogue(root, 1.5, datasets.verify_datasets(root))
+    assert "verify found 1 problem(s)" in "\n".join(RENDERERS["datasets"]({**record, **figures}))
+
+
 def test_list_prints_the_manifests_datasets(built, brl_in_process):
     root, _, _, _ = built
     code, out, err = brl_in_process("datasets", "list", "--out", root)
