@@ -101,6 +101,8 @@ def test_the_published_references_cover_every_task_and_match_the_oracles():
         assert random_cost > oracle, task
         fresh = published[task]["fresh"]
         assert fresh["random"]["n_starts"] == fresh["n_starts"] and fresh["random"]["mean_cost"] > 0
+        # every task's oracle re-run on the fresh starts too (planners by score_refs.py --fresh-planner)
+        assert fresh["oracle"]["n_starts"] == fresh["n_starts"] and fresh["random"]["mean_cost"] > fresh["oracle"]["mean_cost"], task
 
 
 @pytest.fixture(scope="module")
