@@ -317,12 +317,16 @@ def results_section(results: Mapping[str, Mapping[str, Any]], heading: str = "##
     return "\n".join(out).strip()
 
 
+#: The sweeps whose tables the README shows (the shipped ones); every other sweep is on the results page only.
+README_SWEEPS = ("quick.toml", "full.toml")
+
+
 def render_blocks(results_dir: str | os.PathLike[str] | None = None) -> dict[str, str]:
     """Every generated block's text by name, from the shipped files and `results_dir`'s results."""
     from brl_mujoco.results import read_results
 
     results = read_results(results_dir)
-    sweeps = {name: r for name, r in results.items() if r["benchmark"] == "reproduce"}
+    sweeps = {name: r for name, r in results.items() if r["benchmark"] == "reproduce" and r.get("sweep") in README_SWEEPS}
     return {"tasks": tasks_table(), "learners": learners_table(), "results": results_section(results),
             "sweep-results": results_section(sweeps, brief=True)}  # fmt: skip
 
