@@ -17,7 +17,9 @@ interquartile range over seeds ``0 .. --seeds - 1``, written to ``benchmarks/res
 (``--out``) with per-seed scores, costs and training times, and rendered into docs/results.md by
 `brl docs`. Rows of datasets not run now are kept from an existing file measured with the same
 settings (seeds, iterations, steps, learners), so the tasks can be run one at a time or in
-parallel processes; each row names the command that measured it, ``wall_seconds`` is the rows' sum.
+parallel processes; each row names the command that measured it and the SHA-256 of the dataset
+file it read (``sha256``, as in the catalogue ``benchmarks/results/datasets.json``), ``wall_seconds``
+is the rows' sum.
 
     python benchmarks/offline.py [--tasks NAME ...] [--kinds KIND ...] [--seeds N] [--learners NAME ...]
         [--peers NAME ...] [--iterations N] [--peer-steps N] [--data-path DIR] [--peers-python PY] [--out PATH]
@@ -160,7 +162,8 @@ def main() -> None:
                 batch, header = load_minari(ds, data_path=root)
                 repeat = int(header["extra"]["action_repeat"])
                 row = {"task": task, "kind": kind, "dataset": ds, "episodes": entry["episodes"], "steps": entry["steps"],
-                       "behaviour_score": entry["behaviour_score"], "learners": {}}  # fmt: skip
+                       "behaviour_score": entry["behaviour_score"],
+                       "sha256": entry["files"]["data/main_data.hdf5"]["sha256"], "learners": {}}  # fmt: skip
                 row_start = time.perf_counter()
                 for learner in args.learners:
                     runs = [ours(task, batch, repeat, learner, seed, args.iterations) for seed in range(args.seeds)]

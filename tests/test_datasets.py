@@ -164,3 +164,20 @@ def test_dataset_ids_and_task_ids():
     assert len(datasets.task_ids()) == len(brl_mujoco.list_tasks())
     with pytest.raises(datasets.DatasetError, match="unknown dataset kind 'big'"):
         datasets.dataset_id(TASK, "big")
+
+
+def test_the_published_catalogue_is_a_whole_standard_build_and_the_offline_rows_read_its_files():
+    """benchmarks/results/datasets.json: every id and kind at its standard size, verified; offline.json's
+    rows that name their dataset file's SHA-256 name the catalogue's (a row measured on other bytes fails)."""
+    results = Path(__file__).resolve().parents[1] / "benchmarks" / "results"
+    published = json.loads((results / "datasets.json").read_text())
+    assert published["problems"] == [] and published["missing"] == []
+    entries = published["datasets"]
+    assert sorted(entries) == sorted(datasets.dataset_id(t, k) for t in datasets.task_ids(None) for k in datasets.KINDS)
+    for ds, e in entries.items():
+        name = brl_mujoco.get_spec(e["task"]).name
+        assert e["standard"] and e["episodes"] == datasets.SIZES[name][e["kind"]], ds
+    offline = json.loads((results / "offline.json").read_text())
+    named = [row for row in offline["rows"] if "sha256" in row]
+    for row in named:
+        assert row["sha256"] == entries[row["dataset"]]["files"]["data/main_data.hdf5"]["sha256"], row["dataset"]
