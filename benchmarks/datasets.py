@@ -5,9 +5,9 @@ under ``--data-path`` (default: a new directory, so nothing earlier is reused), 
 (`brl_mujoco.datasets.verify_datasets`: every file's size and SHA-256, Minari's own loader, the
 recovered environment), and writes the catalogue to ``benchmarks/results/datasets.json``: per
 dataset its task, kind, episodes, steps, behaviour score, files with SHA-256, the commit that
-built it and its build time; the build's and the verification's wall time; and the problems
-verify found (none, or the file is not the published catalogue). `brl docs` renders it into
-docs/results.md.
+built it and its build time; the build's and the verification's wall time; the problems verify
+found and the ids or kinds not built (a published catalogue has neither: a test checks it).
+`brl docs` renders it into docs/results.md.
 
 With ``--skip-build`` it verifies and records a build already at ``--data-path`` (one made by
 `brl datasets build`, whose manifest has the build's wall time).

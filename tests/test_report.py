@@ -8,7 +8,7 @@ from pathlib import Path
 import pytest
 
 from brl_mujoco.report import begin_marker, end_marker, generate, render_blocks
-from brl_mujoco.results import read_results, write_result
+from brl_mujoco.results import RESULT_KEYS, read_results, write_result
 
 ROOT = Path(__file__).resolve().parents[1]
 
@@ -55,6 +55,21 @@ def test_a_new_results_file_appears_on_the_results_page_with_its_provenance(copy
     assert generate(copy_root, check=True) == [page]  # the README shows sweeps only
     generate(copy_root)
     assert "### toy" in page.read_text() and "`python benchmarks/toy.py`" in page.read_text()
+
+
+def test_the_readme_shows_the_shipped_sweeps_and_the_results_page_every_sweep(copy_root):
+    """A sweep of another file (`brl reproduce --sweep-file`) goes on the results page, not in the README."""
+    results = copy_root / "benchmarks" / "results"
+    record = read_results(results)["reproduce-cartpole-balance"]
+    assert record["sweep"] == "cartpole-balance.toml"
+    blocks = render_blocks(results)
+    assert "CartPoleBalance within its 50-episode budget" in blocks["results"]
+    assert "Results sweep (quick)" in blocks["sweep-results"] and record["title"] not in blocks["sweep-results"]
+    assert f"### {record['title']}" in blocks["results"]
+    figures = {k: v for k, v in record.items() if k not in RESULT_KEYS}
+    write_result("reproduce", {**figures, "title": "Results sweep (full)", "sweep": "full.toml"},
+                 command="brl reproduce", out=results / "reproduce-full.json")  # fmt: skip
+    assert "Results sweep (full)" in render_blocks(results)["sweep-results"]
 
 
 def test_missing_markers_and_malformed_results_are_named(copy_root):
