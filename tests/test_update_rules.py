@@ -287,3 +287,17 @@ def test_value_bounds_clip_the_successor_values_not_the_policys(rule):
     for bad in [(1.0, 0.0), (0.0, float("inf")), "ab", (0.0, 1.0, 2.0), 3.0]:
         with pytest.raises(ValueError, match="value_bounds"):
             FittedQIteration(**make, value_bounds=bad)
+
+
+@pytest.mark.parametrize("encoding", ["input", "per_action"])
+def test_hint_states_reach_a_regressor_without_a_hint_parameter_as_rows_of_every_fit(encoding):
+    """Extra-Trees has no ``hint_to_goal`` of its own: the hints are appended to its fits, with every
+    action, at their cost to go (-2 here, a value no transition of the chain can give)."""
+    hinted = FittedQIteration(ExtraTreesRegressor(n_estimators=5, random_state=0), 2, objective="cost", gamma=0.9,
+                              n_iterations=3, action_encoding=encoding, hint_states=np.array([[-3.0]]),
+                              hint_targets=np.array([-2.0])).fit(chain_batch().append(random_steps()))  # fmt: skip
+    plain = FittedQIteration(ExtraTreesRegressor(n_estimators=5, random_state=0), 2, objective="cost", gamma=0.9,
+                             n_iterations=3, action_encoding=encoding).fit(chain_batch().append(random_steps()))  # fmt: skip
+    np.testing.assert_array_equal(hinted.q_values(np.array([[-3.0]])), [[-2.0, -2.0]])
+    assert (plain.q_values(np.array([[-3.0]])) > 0).all()  # without them: the chain's costs, extrapolated
+    assert (hinted.q_values(np.array([[3.0]])) > 0).all()  # the data's own states keep theirs

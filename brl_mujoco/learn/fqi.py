@@ -65,8 +65,9 @@ class FittedQIteration:
         action_encoding: ``"input"`` or ``"per_action"`` (module docstring).
         action_features: (n_actions, k) features of each action for ``"input"``; one-hot if None.
         hint_states: states of known cost to go for Riedmiller's hint-to-goal: passed, encoded
-            with every action, as the regressor's ``hint_to_goal`` parameter (regressors that
-            have one).
+            with every action, as the regressor's ``hint_to_goal`` parameter where it has one
+            (the neural regressor, ``"input"`` encoding), else appended to every fit's rows with
+            every action (Extra-Trees, GPs).
         hint_targets: each hint state's cost to go (its ``hint_target``, repeated for every
             action); None: 0 for all, as for goal states.
         averaged_fits: how many of the latest fits the Q-function averages (module docstring).
@@ -254,7 +255,10 @@ class FittedQIteration:
                 reg.set_params(hint_to_goal=hints)
                 if self.hint_targets is not None:
                     reg.set_params(hint_target=np.repeat(self.hint_targets, self.n_actions))
+                return [reg.fit(self.encode(obs, actions), targets)]
+            obs, actions, targets = self._with_hint_rows(obs, actions, targets)
             return [reg.fit(self.encode(obs, actions), targets)]
+        obs, actions, targets = self._with_hint_rows(obs, actions, targets)
         rows = [actions == a for a in range(self.n_actions)]
         for a, own in enumerate(rows):
             if own.sum() < 2:
@@ -265,6 +269,19 @@ class FittedQIteration:
         if callable(fit_many):  # the actions' independent fits in one go (NeuralQRegressor.fit_many)
             return list(fit_many(regs, [obs[own] for own in rows], [targets[own] for own in rows]))
         return [reg.fit(obs[own], targets[own]) for reg, own in zip(regs, rows, strict=True)]
+
+
+    def _with_hint_rows(self, obs: np.ndarray, actions: np.ndarray,
+                        targets: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:  # fmt: skip
+        """The fit's rows plus each hint state with every action at its known cost to go, for
+        regressors without a ``hint_to_goal`` parameter of their own (Extra-Trees, GPs)."""
+        if self.hint_states is None:
+            return obs, actions, targets
+        n = len(self.hint_states)
+        values = np.zeros(n) if self.hint_targets is None else self.hint_targets
+        return (np.vstack([obs, np.repeat(self.hint_states, self.n_actions, axis=0)]),
+                np.concatenate([actions, np.tile(np.arange(self.n_actions), n)]),
+                np.concatenate([targets, np.repeat(values, self.n_actions)]))  # fmt: skip
 
 
 def _check_bounds(bounds: Any) -> tuple[float, float]:
