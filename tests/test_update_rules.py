@@ -301,3 +301,7 @@ def test_hint_states_reach_a_regressor_without_a_hint_parameter_as_rows_of_every
     np.testing.assert_array_equal(hinted.q_values(np.array([[-3.0]])), [[-2.0, -2.0]])
     assert (plain.q_values(np.array([[-3.0]])) > 0).all()  # without them: the chain's costs, extrapolated
     assert (hinted.q_values(np.array([[3.0]])) > 0).all()  # the data's own states keep theirs
+    wrong = FittedQIteration(ExtraTreesRegressor(n_estimators=2), 2, objective="cost", action_encoding=encoding,
+                             hint_states=np.zeros((3, 2)))  # fmt: skip
+    with pytest.raises(ValueError, match=r"hint_states must have the batch's 1 state features per row, got shape \(3, 2\)"):
+        wrong.fit(chain_batch())

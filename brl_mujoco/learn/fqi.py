@@ -226,6 +226,9 @@ class FittedQIteration:
             raise ValueError(f"batch observations must be 2-D, got shape {batch.obs.shape}")
         if batch.action.max() >= self.n_actions or batch.action.min() < 0:
             raise ValueError(f"batch actions must lie in 0..{self.n_actions - 1}, got {np.unique(batch.action)}")
+        if self.hint_states is not None and self.hint_states.shape[1:] != batch.obs.shape[1:]:
+            raise ValueError(f"hint_states must have the batch's {batch.obs.shape[1]} state features per row, "
+                             f"got shape {self.hint_states.shape}")  # fmt: skip
         obs = batch.obs.astype(float)
         # The iterations fit the same inputs and query the same states, only the targets change:
         # GP regressors reuse their factorisations and cross-kernels across them (exactly).
