@@ -45,3 +45,15 @@ def brl_in_process(capsys: pytest.CaptureFixture[str]) -> Callable[..., tuple[in
         return exit_.value.code, out, err
 
     return run
+
+
+@pytest.fixture(scope="session")
+def pendulum_run(tmp_path_factory: pytest.TempPathFactory) -> Path:
+    """A tiny real run directory, read only: one NFQ episode of the pendulum (20 Rprop epochs, seed 3)."""
+    path = tmp_path_factory.mktemp("run") / "run"
+    with pytest.raises(SystemExit) as exit_:
+        main(["train", "brl/PendulumSwingup-v0", "--learner", "nfq", "--episodes", "1", "--seed", "3", "--out", str(path),
+              "--no-progress", "--set", "learner.regressor.n_epochs=20"])  # fmt: skip
+    assert exit_.value.code == 0 and (path / "batch.npz").is_file()
+    return path
+

@@ -150,25 +150,14 @@ def files(*folders: Path) -> dict[Path, bytes]:
 
 
 @pytest.fixture(scope="module")
-def run(tmp_path_factory) -> Path:
-    """A tiny real run: one NFQ episode of the pendulum (its batch.npz is what gets exported)."""
-    path = tmp_path_factory.mktemp("run") / "run"
-    with pytest.raises(SystemExit) as exit_:
-        main(["train", RUN_TASK, "--learner", "nfq", "--episodes", "1", "--seed", "3", "--out", str(path),
-              "--no-progress", "--set", "learner.regressor.n_epochs=20"])  # fmt: skip
-    assert exit_.value.code == 0 and (path / "batch.npz").is_file()
-    return path
-
-
-@pytest.fixture(scope="module")
-def datasets(run, tmp_path_factory) -> tuple[Path, dict]:
+def datasets(pendulum_run, tmp_path_factory) -> tuple[Path, dict]:
     """A datasets root holding `brl export RUN --minari RUN_DATASET`'s dataset and a CartPole-v1 one; the JSON printed."""
     root = tmp_path_factory.mktemp("datasets")
     with pytest.MonkeyPatch.context() as mp:
         mp.setenv("MINARI_DATASETS_PATH", str(tmp_path_factory.mktemp("unused-root")))
         printed = io.StringIO()
         with pytest.raises(SystemExit) as exit_, contextlib.redirect_stdout(printed):
-            main(["export", str(run), "--minari", RUN_DATASET, "--data-path", str(root)])
+            main(["export", str(pendulum_run), "--minari", RUN_DATASET, "--data-path", str(root)])
         assert exit_.value.code == 0
         from minari.data_collector.episode_buffer import EpisodeBuffer
 
@@ -181,9 +170,9 @@ def datasets(run, tmp_path_factory) -> tuple[Path, dict]:
     return root, json.loads(printed.getvalue())
 
 
-def test_brl_export_gives_a_dataset_minaris_loader_reads_as_the_runs_batch(run, datasets, monkeypatch):
+def test_brl_export_gives_a_dataset_minaris_loader_reads_as_the_runs_batch(pendulum_run, datasets, monkeypatch):
     root, summary = datasets
-    batch, _ = load_batch(run / "batch.npz")
+    batch, _ = load_batch(pendulum_run / "batch.npz")
     assert summary == {"dataset": RUN_DATASET, "path": str(root.resolve() / RUN_DATASET), "task": RUN_TASK,
                        "episodes": batch.n_episodes, "steps": len(batch)}  # fmt: skip
     assert not [p for p in root.rglob(".*")], "a staging folder was left behind"
@@ -210,19 +199,19 @@ def test_brl_export_gives_a_dataset_minaris_loader_reads_as_the_runs_batch(run, 
         env.close()
 
 
-def test_brl_import_of_the_export_gives_back_the_runs_batch_file(run, datasets, tmp_path, monkeypatch, brl_in_process):
+def test_brl_import_of_the_export_gives_back_the_runs_batch_file(pendulum_run, datasets, tmp_path, monkeypatch, brl_in_process):
     root, _ = datasets
     out = tmp_path / "imported.npz"
     monkeypatch.setenv("MINARI_DATASETS_PATH", str(root))  # no --data-path: the variable picks the root
     code, stdout, err = brl_in_process("import", RUN_DATASET, "--out", out)
     assert code == 0, err
     batch, header = load_batch(out, expect_task_id=RUN_TASK, require_header_checksum=True)
-    run_batch, run_header = load_batch(run / "batch.npz")
+    run_batch, run_header = load_batch(pendulum_run / "batch.npz")
     assert batch == run_batch  # every array: values, dtypes, shapes, episode ids
     assert json.loads(stdout) == {"file": str(out), "dataset": RUN_DATASET, "task": RUN_TASK,
                                   "episodes": run_batch.n_episodes, "transitions": len(run_batch)}  # fmt: skip
     assert header["seed"] == run_header["seed"] == 3 and header["extra"] == run_header["extra"]
-    assert out.read_bytes() == (run / "batch.npz").read_bytes()  # one format: the very same file
+    assert out.read_bytes() == (pendulum_run / "batch.npz").read_bytes()  # one format: the very same file
 
 
 def test_brl_import_of_another_tools_dataset_of_our_env(tmp_path, brl_in_process):
@@ -246,14 +235,14 @@ def test_brl_import_of_another_tools_dataset_of_our_env(tmp_path, brl_in_process
     assert json.loads(stdout)["transitions"] == 7
 
 
-def test_brl_export_force_replaces_an_existing_dataset(run, tmp_path, brl_in_process):
+def test_brl_export_force_replaces_an_existing_dataset(pendulum_run, tmp_path, brl_in_process):
     root = tmp_path / "root"
     old = Batch.from_episode(np.zeros((3, 2), np.float32), np.array([0, 1]), np.array([0.5, 0.5]), terminal=True)
     export_minari(old, RUN_DATASET, RUN_TASK, data_path=root)
-    code, _, err = brl_in_process("export", run, "--minari", RUN_DATASET, "--data-path", root, "--force")
+    code, _, err = brl_in_process("export", pendulum_run, "--minari", RUN_DATASET, "--data-path", root, "--force")
     assert code == 0, err
     replaced, _ = load_minari(RUN_DATASET, data_path=root)
-    assert replaced == load_batch(run / "batch.npz")[0]
+    assert replaced == load_batch(pendulum_run / "batch.npz")[0]
     assert not [p for p in root.rglob(".*")], "the old dataset or a staging folder was left behind"
 
 
@@ -279,25 +268,25 @@ ERRORS = {  # argv after `brl` ({run}, {root}, {existing}, {new} filled in), nee
 
 
 @pytest.mark.parametrize(("argv", "needles"), list(ERRORS.values()), ids=list(ERRORS))
-def test_bad_input_is_one_line_exit_2_and_nothing_written(argv, needles, run, datasets, tmp_path, brl_in_process):
+def test_bad_input_is_one_line_exit_2_and_nothing_written(argv, needles, pendulum_run, datasets, tmp_path, brl_in_process):
     root, _ = datasets
     existing = tmp_path / "existing.npz"
     existing.write_bytes(b"keep me")
     new = tmp_path / "new.npz"
-    before = files(root, tmp_path, run)
-    names = {"run": run, "root": root, "existing": existing, "new": new}
+    before = files(root, tmp_path, pendulum_run)
+    names = {"run": pendulum_run, "root": root, "existing": existing, "new": new}
     code, stdout, err = brl_in_process(*[a.format(**names) for a in argv])
     lines = err.strip().splitlines()
     assert code == 2 and stdout == "", (code, stdout, err)
     assert len(lines) == 1 and lines[0].startswith(f"brl {argv[0]}: error: "), err
     for needle in needles:
         assert needle in lines[0], (needle, lines[0])
-    assert files(root, tmp_path, run) == before  # nothing written, nothing replaced
+    assert files(root, tmp_path, pendulum_run) == before  # nothing written, nothing replaced
     assert not new.exists() and not (tmp_path / "new.npz.txt").exists()
 
 
-def test_brl_export_without_minari_names_the_install(run, tmp_path, monkeypatch, brl_in_process):
+def test_brl_export_without_minari_names_the_install(pendulum_run, tmp_path, monkeypatch, brl_in_process):
     monkeypatch.setitem(sys.modules, "minari", None)  # import minari now raises ImportError
-    code, _, err = brl_in_process("export", run, "--minari", "brl/x-v0", "--data-path", tmp_path / "root")
+    code, _, err = brl_in_process("export", pendulum_run, "--minari", "brl/x-v0", "--data-path", tmp_path / "root")
     assert code == 2 and err.count("\n") == 1 and "pip install 'brl_mujoco[minari]'" in err
     assert not (tmp_path / "root" / "brl").exists()

@@ -9,7 +9,6 @@ import numpy as np
 import pytest
 
 import brl_mujoco
-from brl_mujoco.cli import main
 from brl_mujoco.envs.registry import get_spec
 from brl_mujoco.envs.spec import fresh_evaluation_starts
 from brl_mujoco.evaluate import Evaluator
@@ -105,27 +104,17 @@ def test_the_published_references_cover_every_task_and_match_the_oracles():
         assert fresh["oracle"]["n_starts"] == fresh["n_starts"] and fresh["random"]["mean_cost"] > fresh["oracle"]["mean_cost"], task
 
 
-@pytest.fixture(scope="module")
-def run(tmp_path_factory) -> Path:
-    path = tmp_path_factory.mktemp("run") / "run"
-    with pytest.raises(SystemExit) as exit_:
-        main(["train", TASK, "--learner", "nfq", "--episodes", "1", "--seed", "3", "--out", str(path),
-              "--no-progress", "--set", "learner.regressor.n_epochs=20"])  # fmt: skip
-    assert exit_.value.code == 0
-    return path
-
-
-def test_brl_evaluate_score_prints_the_normalized_score_of_the_runs_policy(run, brl_in_process):
-    code, out, err = brl_in_process("evaluate", run, "--score", "--fresh", "10")
+def test_brl_evaluate_score_prints_the_normalized_score_of_the_runs_policy(pendulum_run, brl_in_process):
+    code, out, err = brl_in_process("evaluate", pendulum_run, "--score", "--fresh", "10")
     assert code == 0, err
     printed = json.loads(out)
     random_cost, oracle = reference_costs(TASK)
     assert printed["score"] == pytest.approx(normalized_score(printed["mean_test_cost"], random_cost, oracle))
     assert (printed["random_cost"], printed["oracle_cost"]) == (random_cost, oracle)
     assert printed["fresh_starts"] == 10 and "fresh_score" in printed
-    code, out, err = brl_in_process("evaluate", run, "--score", "--starts", "3")
+    code, out, err = brl_in_process("evaluate", pendulum_run, "--score", "--starts", "3")
     assert code == 2 and out == "" and "leave out --starts" in err
-    code, out, err = brl_in_process("evaluate", run, "--fresh", "3")  # the fresh-starts check alone
+    code, out, err = brl_in_process("evaluate", pendulum_run, "--fresh", "3")  # the fresh-starts check alone
     assert code == 0, err
     printed = json.loads(out)
     assert printed["fresh_starts"] == 3 and "score" not in printed and "fresh_score" not in printed

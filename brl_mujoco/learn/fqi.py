@@ -258,8 +258,8 @@ class FittedQIteration:
                 reg.set_params(hint_to_goal=hints)
                 if self.hint_targets is not None:
                     reg.set_params(hint_target=np.repeat(self.hint_targets, self.n_actions))
-                return [reg.fit(self.encode(obs, actions), targets)]
-            obs, actions, targets = self._with_hint_rows(obs, actions, targets)
+            else:
+                obs, actions, targets = self._with_hint_rows(obs, actions, targets)
             return [reg.fit(self.encode(obs, actions), targets)]
         obs, actions, targets = self._with_hint_rows(obs, actions, targets)
         rows = [actions == a for a in range(self.n_actions)]
