@@ -1297,7 +1297,7 @@ def docs(
         bool, typer.Option("--check", help="Write nothing; exit 1 if a generated block is out of date.")
     ] = False,
 ) -> None:
-    """Regenerate the README's tables and docs/results.md from tasks/, learners/ and benchmarks/results/."""
+    """Regenerate the README's tables, docs/results.md and .html and the curve plots from tasks/, learners/ and benchmarks/results/."""
     from brl_mujoco.report import generate
 
     try:

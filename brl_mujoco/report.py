@@ -81,14 +81,82 @@ def _provenance(record: Mapping[str, Any]) -> list[str]:
             f"- machine: {where}; {record['date']}"]  # fmt: skip
 
 
+#: Where `brl docs` draws a sweep's learning curves (relative to ``docs/``, as results.md links them).
+CURVES_DIR = "images/results"
+
+
+def curve_images(record: Mapping[str, Any]) -> dict[str, tuple[str, str, list[Mapping[str, Any]]]]:
+    """A sweep results file's plots: path under ``docs/`` -> (task, variant, the learners' curve bands)."""
+    from brl_mujoco.sweep_report import group_curves
+
+    stem = Path(record.get("sweep", "sweep")).stem
+    return {f"{CURVES_DIR}/{stem}/{task}-{variant}.png": (task, variant, bands)
+            for (task, variant), bands in group_curves(record.get("curves", [])).items()}  # fmt: skip
+
+
+def _invocations(record: Mapping[str, Any]) -> list[str]:
+    """Where a sweep ran in more than one invocation (resumed, or split over machines), each of them."""
+    invocations = record.get("invocations", [])
+    if len(invocations) < 2:
+        return []
+    total = sum(i["wall_seconds"] for i in invocations)
+    lines = [f"- ran in {len(invocations)} invocations, {_fmt(total, 0)} s wall in all:"]
+    return lines + [f"  - `{i['command']}` at `{i['git_commit'][:12]}`{' (dirty)' if i['git_dirty'] else ''}, "
+                    f"{i['cpus']} CPUs, {i['date']}: {i['ran']} runs ({i['failed']} failed), "
+                    f"{_fmt(i['wall_seconds'], 0)} s" for i in invocations]  # fmt: skip
+
+
+def _sb3_rows_section(sb3: Mapping[str, Any]) -> list[str]:
+    """`benchmarks/sb3_rows.py` beside a sweep: what SB3 needs to reach our learners' success."""
+    rows = []
+    for r in sb3["rows"]:
+        to_target = _sweep_cell(r, "seconds_to_target", 0)
+        ratio = (r["seconds_to_target_median"] / r["our_interaction_seconds"]
+                 if r.get("seconds_to_target_median") is not None and r.get("our_interaction_seconds") else None)  # fmt: skip
+        rows.append([f"{r['task']} ({r['variant']})", r["learner"], f"{r['target_success_rate']:.2f} ({r['reference_learner']})",
+                     _fmt(r["our_interaction_seconds"], 0), _fmt(r["budget_seconds"], 0),
+                     f"{r['reached_target']}/{r['ok']}", to_target, "n/a" if ratio is None else f"{ratio:.1f}",
+                     _fmt(r.get("final_success_rate_median"))])  # fmt: skip
+    intro = (f"Stable-Baselines3 {sb3.get('stable_baselines3', '')} DQN and PPO with their default settings on "
+             f"`reward=\"horizon\"`, the same tasks and seeds, trained up to {_fmt(sb3['factor'], 0)}x the interaction of our "
+             "learner that reached the highest success (their rows in the table above), evaluated greedily "
+             f"{sb3['evals']} times on the same starts: `{sb3['command']}` at `{sb3['git_commit'][:12]}`.")  # fmt: skip
+    columns = ["task", "peer", "target success (our learner)", "our interaction s", "peer budget s",
+               "runs reaching it", "interaction s to reach it", "x our interaction", "final success"]  # fmt: skip
+    return [intro, "", *_table(columns, rows)]
+
+
+def _sweep_cell(row: Mapping[str, Any], key: str, digits: int) -> str:
+    from brl_mujoco.sweep_report import _cell
+
+    return _cell(row, key, digits)
+
+
+def _claims_section(rows: list[Mapping[str, Any]]) -> list[str]:
+    from brl_mujoco.claims import thesis_claims
+
+    lines = ["The thesis's claims, each decided from this table (`brl_mujoco.claims` gives the rules):", ""]
+    for v in thesis_claims(rows):
+        lines.append(f"- **{v.claim}: {v.verdict}.**" + (" " + "; ".join(v.evidence) + "." if v.evidence else ""))
+    return lines
+
+
 def _sweep_section(record: Mapping[str, Any]) -> list[str]:
-    """A `brl reproduce` result: its description and per-(task, variant, learner) table."""
-    lines = [*_provenance(record), f"- wall time: {_fmt(record.get('wall_seconds'), 0)} s", ""]
+    """A `brl reproduce` result: its description, table (with any SB3 rows), claims and learning curves."""
+    lines = [*_provenance(record), f"- wall time: {_fmt(record.get('wall_seconds'), 0)} s", *_invocations(record), ""]
     if record.get("description"):
         lines += [record["description"].strip(), ""]
     from brl_mujoco.sweep_report import markdown_table
 
-    return [*lines, markdown_table(record["rows"])]
+    sb3 = record.get("sb3")
+    lines += [markdown_table([*record["rows"], *(sb3["rows"] if sb3 else [])]), ""]
+    if sb3:
+        lines += [*_sb3_rows_section(sb3), ""]
+    lines += _claims_section(record["rows"])
+    images = curve_images(record)
+    if images:
+        lines += ["", *[f"![{task} ({variant})]({path})" for path, (task, variant, _) in images.items()]]
+    return lines
 
 
 def _sweep_summary(record: Mapping[str, Any]) -> list[str]:
@@ -98,8 +166,8 @@ def _sweep_summary(record: Mapping[str, Any]) -> list[str]:
               f"{record['date'][:10]}, {_fmt(record.get('wall_seconds'), 0)} s")  # fmt: skip
     from brl_mujoco.sweep_report import markdown_table
 
-    table = markdown_table(record["rows"]).split("\n\n", 1)[-1]  # the table without its legend paragraph
-    return [origin, "", table]
+    sb3 = record.get("sb3")
+    return [origin, "", markdown_table([*record["rows"], *(sb3["rows"] if sb3 else [])], legend=False)]
 
 
 def _table(columns: list[str], rows: list[list[Any]]) -> list[str]:
@@ -309,12 +377,29 @@ def results_section(results: Mapping[str, Mapping[str, Any]], heading: str = "##
     """
     if not results:
         return "No benchmark results are committed yet: run a benchmark (`brl bench NAME`), then `brl docs`."
+    results, attached = _with_peer_rows(results)
     out: list[str] = []
     for name, record in results.items():
+        if name in attached:
+            continue  # shown in its sweep's section
         kind = record.get("kind", record["benchmark"])
         render = _sweep_summary if brief and kind == "reproduce" else RENDERERS.get(kind, _provenance)
         out += [f"{heading} {record.get('title', name)}", "", *render(record), ""]
     return "\n".join(out).strip()
+
+
+def _with_peer_rows(results: Mapping[str, Mapping[str, Any]]) -> tuple[dict[str, Mapping[str, Any]], set[str]]:
+    """The results with each sweep carrying (as ``sb3``) the `benchmarks/sb3_rows.py` file measured on it,
+    and the names of the peer files so shown."""
+    out, attached = dict(results), set()
+    for name, record in results.items():
+        if record["benchmark"] != "sb3_rows":
+            continue
+        for sweep_name, sweep in results.items():
+            if sweep["benchmark"] == "reproduce" and sweep.get("sweep") == record.get("sweep"):
+                out[sweep_name] = {**out[sweep_name], "sb3": record}
+                attached.add(name)
+    return out, attached
 
 
 #: The sweeps whose tables the README shows (the shipped ones); every other sweep is on the results page only.
@@ -326,7 +411,8 @@ def render_blocks(results_dir: str | os.PathLike[str] | None = None) -> dict[str
     from brl_mujoco.results import read_results
 
     results = read_results(results_dir)
-    sweeps = {name: r for name, r in results.items() if r["benchmark"] == "reproduce" and r.get("sweep") in README_SWEEPS}
+    sweeps = {name: r for name, r in results.items()
+              if r["benchmark"] in ("reproduce", "sb3_rows") and r.get("sweep") in README_SWEEPS}  # fmt: skip
     return {"tasks": tasks_table(), "learners": learners_table(), "results": results_section(results),
             "sweep-results": results_section(sweeps, brief=True)}  # fmt: skip
 
@@ -351,12 +437,68 @@ def _results_page(blocks: Mapping[str, str]) -> str:
                       end_marker("results"), ""])  # fmt: skip
 
 
+_HTML = """<!DOCTYPE html>
+<html lang="en">
+<head>
+<meta charset="utf-8">
+<title>brl_mujoco benchmark results</title>
+<style>
+body {{ font-family: system-ui, sans-serif; max-width: 1200px; margin: 2em auto; padding: 0 1em; line-height: 1.45; }}
+table {{ border-collapse: collapse; margin: 1em 0; font-size: 0.85em; }}
+th, td {{ border: 1px solid #ccc; padding: 0.25em 0.5em; text-align: left; vertical-align: top; }}
+th {{ background: #f3f3f3; }}
+img {{ max-width: 100%; }}
+code {{ background: #f6f6f6; padding: 0 0.2em; }}
+</style>
+</head>
+<body>
+{body}</body>
+</html>
+"""
+
+
+def results_html(markdown: str) -> str:
+    """``docs/results.html``: the results page as a static HTML page (CommonMark with tables, by markdown-it-py).
+
+    Its images and links are relative to ``docs/``, so the file opens in a browser with no server.
+    """
+    from markdown_it import MarkdownIt
+
+    return _HTML.format(body=MarkdownIt("commonmark", {"html": False}).enable("table").render(markdown))
+
+
+def _plots(root: Path, results: Mapping[str, Mapping[str, Any]], check: bool) -> list[Path]:
+    """Draw every sweep's learning curves under ``docs/images/results/`` where missing or stale; drop the others."""
+    from brl_mujoco.sweep_report import curves_source_hash, plot_curves, plot_source
+
+    wanted: dict[Path, tuple[str, str, list[Mapping[str, Any]]]] = {}
+    for record in results.values():
+        if record["benchmark"] == "reproduce":
+            wanted.update({root / "docs" / path: group for path, group in curve_images(record).items()})
+    changed = []
+    for path, (task, variant, bands) in wanted.items():
+        if plot_source(path) != curves_source_hash(task, variant, bands):  # PNG bytes vary by platform: the source
+            changed.append(path)
+            if not check:
+                path.parent.mkdir(parents=True, exist_ok=True)
+                plot_curves(path, task, variant, bands)
+    folder = root / "docs" / CURVES_DIR
+    for path in sorted(folder.rglob("*.png")) if folder.is_dir() else []:
+        if path not in wanted:
+            changed.append(path)
+            if not check:
+                path.unlink()
+    return changed
+
+
 def generate(root: str | os.PathLike[str] | None = None, *, check: bool = False) -> list[Path]:
-    """Rewrite the generated blocks of ``README.md`` and ``docs/results.md`` under `root` (default: the checkout).
+    """Rewrite the generated blocks of ``README.md``, ``docs/results.md``, ``docs/results.html`` and the sweeps'
+    learning-curve plots under `root` (default: the checkout).
 
     Args:
         root: the repository folder holding ``README.md``, ``docs/`` and ``benchmarks/results/``.
-        check: write nothing; return the files whose generated blocks differ from their sources.
+        check: write nothing; return the files whose generated blocks differ from their sources
+            (a plot: when the curves it records having been drawn from are not the results file's).
 
     Returns:
         The files changed (or, with `check`, that would change).
@@ -364,12 +506,15 @@ def generate(root: str | os.PathLike[str] | None = None, *, check: bool = False)
     Raises:
         ValueError: the README lacks a block's markers, or a results file is malformed.
     """
+    from brl_mujoco.results import read_results
+
     root = Path(root) if root is not None else _ROOT
     blocks = render_blocks(root / "benchmarks" / "results")
     readme = root / "README.md"
     in_readme = {k: v for k, v in blocks.items() if k != "results"}
+    page = _results_page(blocks)
     targets = {readme: _replace_blocks(readme.read_text(encoding="utf-8"), in_readme, readme),
-               root / "docs" / "results.md": _results_page(blocks)}  # fmt: skip
+               root / "docs" / "results.md": page, root / "docs" / "results.html": results_html(page)}  # fmt: skip
     changed = []
     for path, text in targets.items():
         if not path.is_file() or path.read_text(encoding="utf-8") != text:
@@ -377,4 +522,4 @@ def generate(root: str | os.PathLike[str] | None = None, *, check: bool = False)
             if not check:
                 path.parent.mkdir(parents=True, exist_ok=True)
                 atomic_write_text(path, text)
-    return changed
+    return changed + _plots(root, read_results(root / "benchmarks" / "results"), check)

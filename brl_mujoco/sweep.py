@@ -13,7 +13,9 @@ directory of its own::
         result.json           status ("ok" or "failed", with the error), config hash, summary
       table.csv, table.md     per task, variant and learner: median [IQR] over seeds (`brl_mujoco.sweep_report`)
       results.md              (`reproduce` only) the command, the git commit, the table, the plots
-      curves/<Task>-<variant>.png  learning curves, median and IQR band per learner
+      curves.json             per task, variant and learner: the learning curve's median and IQR band
+      curves/<Task>-<variant>.png  learning curves: cost (log axis) and success, per learner, the oracle dashed
+      invocations.json        (`reproduce` only) every invocation that ran cells here: command, commit, wall time
 
 Workers receive and return plain JSON-able values (the config as JSON text, metrics as dicts);
 the driver writes every file atomically as results arrive, so a remote Ray cluster needs no
@@ -620,6 +622,16 @@ def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None 
         provenance.append(f"- no such learner in this build, skipped: {', '.join(sweep.unavailable)}")
     if sweep.description:
         provenance += ["", sweep.description.strip()]
+    # Every invocation that ran cells of this folder: a sweep resumed or split over machines is one table.
+    invocations_path = out / "invocations.json"
+    try:
+        invocations = json.loads(invocations_path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        invocations = []
+    invocations.append({"command": command, "git_commit": commit, "git_dirty": dirty, "date": origin["date"],
+                        "cpus": os.cpu_count(), "ran": report.ran, "failed": report.failed,
+                        "wall_seconds": report.wall_seconds})  # fmt: skip
+    _atomic_write(invocations_path, _json(invocations))
     lines = [f"# brl_mujoco benchmark results{' (quick)' if quick else ''}", "", *provenance,
              "", "## Results", "", table, "## Learning curves", "", plots_md, ""]  # fmt: skip
     report.results_md = out / "results.md"
@@ -629,7 +641,9 @@ def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None 
                "cells": len(sweep.cells), "ran": report.ran, "skipped": report.skipped, "failed": report.failed,
                "unavailable_learners": list(sweep.unavailable), "wall_seconds": report.wall_seconds,
                "runner": "local processes" if ray_address is None else f"Ray ({ray_address})",
-               "rows": table_rows(report.table_csv) if report.table_csv else []}  # fmt: skip
+               "rows": table_rows(report.table_csv) if report.table_csv else [],
+               "curves": json.loads((out / "curves.json").read_text(encoding="utf-8")),
+               "invocations": invocations}  # fmt: skip
     report.results_file = write_result("reproduce", figures, origin=origin,
                                   out=results if results is not None else results_dir() / f"reproduce-{path.stem}.json")
     return report

@@ -2,12 +2,14 @@
 
 from __future__ import annotations
 
+import json
+import re
 import shutil
 from pathlib import Path
 
 import pytest
 
-from brl_mujoco.report import begin_marker, end_marker, generate, render_blocks
+from brl_mujoco.report import CURVES_DIR, begin_marker, end_marker, generate, render_blocks
 from brl_mujoco.results import RESULT_KEYS, read_results, write_result
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -32,7 +34,9 @@ def copy_root(tmp_path) -> Path:
     for name in ("README.md",):
         shutil.copy(ROOT / name, tmp_path / name)
     (tmp_path / "docs").mkdir()
-    shutil.copy(ROOT / "docs" / "results.md", tmp_path / "docs" / "results.md")
+    for name in ("results.md", "results.html"):
+        shutil.copy(ROOT / "docs" / name, tmp_path / "docs" / name)
+    shutil.copytree(ROOT / "docs" / "images" / "results", tmp_path / "docs" / "images" / "results")
     shutil.copytree(ROOT / "benchmarks" / "results", tmp_path / "benchmarks" / "results")
     return tmp_path
 
@@ -52,7 +56,7 @@ def test_a_new_results_file_appears_on_the_results_page_with_its_provenance(copy
     record = read_results(results)["toy"]
     assert record["command"] == "python benchmarks/toy.py" and len(record["git_commit"]) >= 7
     page = copy_root / "docs" / "results.md"
-    assert generate(copy_root, check=True) == [page]  # the README shows sweeps only
+    assert generate(copy_root, check=True) == [page, page.with_suffix(".html")]  # the README shows sweeps only
     generate(copy_root)
     assert "### toy" in page.read_text() and "`python benchmarks/toy.py`" in page.read_text()
 
@@ -109,7 +113,7 @@ def test_the_sweep_table_reads_its_rows_and_shows_best_over_oracle():
     oracle = oracle_cost("brl/PendulumSwingup-v0")
     ratio = "n/a" if oracle is None else f"{30.0 / oracle:.2f}"
     assert lines[0] == (f"| PendulumSwingup | deterministic | gp | 3/3 | 2/3 | 12.0 [9.5, unsolved] | "
-                        f"120.0 [95.0, unsolved] | 30.0 [28.0, 33.0] | 1.00 [1.00, 1.00] | {ratio} |")  # fmt: skip
+                        f"120.0 [95.0, unsolved] | 30.0 [28.0, 33.0] | 1.00 [1.00, 1.00] | {ratio} | n/a | n/a |")  # fmt: skip
     assert "| unsolved | unsolved | 90.0 [80.0, 95.0] |" in lines[1]
     assert lines[2].startswith("| PendulumSwingup | deterministic | trees | 0/3 (3 failed) | 0/0 | n/a | n/a | n/a |")
 
@@ -135,3 +139,34 @@ def test_the_offline_and_score_reference_tables_read_their_results_files(copy_ro
     assert "over 3 seeds" in page and "d3rlpy 2.8.1, 10 gradient steps" in page
     assert "| `brl/MountainCar-v0` | 600.00 | 26.00 | value iteration | 610.00 | not computed (planner) |" in page
     assert "7 fresh starts (seed 1)" in page
+
+
+def test_the_results_page_is_also_a_static_html_page_whose_images_exist():
+    """docs/results.html: the same tables and plots, every image a file beside it (no server, no broken image)."""
+    html = (ROOT / "docs" / "results.html").read_text()
+    assert html.startswith("<!DOCTYPE html>") and html.count("<table>") >= 5
+    sources = re.findall(r'<img src="([^"]+)"', html)
+    assert sources and all(not s.startswith(("http:", "https:", "/")) for s in sources)
+    missing = [s for s in sources if not (ROOT / "docs" / s).is_file()]
+    assert not missing
+    records = [r for r in read_results().values() if r["benchmark"] == "reproduce" and r.get("curves")]
+    assert records and all(f"{CURVES_DIR}/{Path(r['sweep']).stem}/" in html for r in records)
+
+
+def test_a_sweeps_curves_changing_redraws_its_plot_and_check_names_it(copy_root):
+    from brl_mujoco.sweep_report import plot_source
+
+    results = copy_root / "benchmarks" / "results"
+    path = results / "reproduce-quick.json"
+    record = json.loads(path.read_text())
+    band = record["curves"][0]
+    band["cost"]["median"][-1] *= 2
+    path.write_text(json.dumps(record))
+    plot = copy_root / "docs" / CURVES_DIR / "quick" / f"{band['task']}-{band['variant']}.png"
+    before = plot_source(plot)
+    assert generate(copy_root, check=True) == [plot]  # the rows are unchanged, so are the tables
+    generate(copy_root)
+    assert plot_source(plot) not in (None, before) and generate(copy_root, check=True) == []
+    stray = plot.with_name("Gone-deterministic.png")
+    stray.write_bytes(plot.read_bytes())
+    assert generate(copy_root, check=True) == [stray] and generate(copy_root) == [stray] and not stray.exists()

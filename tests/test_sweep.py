@@ -258,8 +258,13 @@ def test_reproduce_quick_with_a_tiny_budget(tmp_path):
     (row,) = record["rows"]
     assert (row["task"], row["learner"], row["seeds"], row["ok"]) == ("CartPoleBalance", "trees", 1, 1)
     assert "| CartPoleBalance | deterministic | trees | 1/1 |" in results_section({"q": record})
+    (band,) = record["curves"]  # the learning curve's band, which `brl docs` draws
+    assert (band["task"], band["learner"], band["runs"], band["episode"]) == ("CartPoleBalance", "trees", 1, [1, 2])
+    assert band["cost"]["median"] == band["cost"]["q25"] and len(band["success"]["median"]) == 2
     again = reproduce(True, out, workers=1, overrides=tiny, results=results)  # resumed: nothing to run
     assert (again.ran, again.skipped) == (0, 1)
+    invocations = read_results(results.parent)["reproduce-quick"]["invocations"]
+    assert [(i["ran"], i["git_commit"]) for i in invocations] == [(1, head), (0, head)]
 
 
 @pytest.mark.parametrize("name", ["quick.toml", "full.toml"])
