@@ -33,7 +33,9 @@
     ``--budget`` minutes are recorded as left out: the projection names the cells they leave
     without an estimate. Random actions make short episodes where failure comes fast (a
     cart-pole falling) and full-length ones where the goal is far (the mountain car), so a
-    run's real batches may be larger or smaller; each point records its transitions.
+    run's real batches may be larger or smaller; each point records its transitions. With
+    ``--tasks`` only those tasks are timed and the file's points of the other tasks are kept
+    (``kept_points_from`` names the run that measured them).
 
 Each (a)-(b) figure is the median of ``--repeats`` runs (3 with ``--quick``), the contenders
 interleaved so that they share the machine's load, and (c) the median of 3 runs (1 with ``--quick``); ratios are what to read, and seconds are CPU seconds as well as wall
@@ -46,7 +48,7 @@ once / one <= 2; the main job <= 20 s on 2 cores. The result goes to
 kept from the file (each section records its own provenance).
 
     python benchmarks/speed.py [--only a,b,c,d] [--quick] [--repeats N] [--workers N]
-                               [--limit S] [--budget MIN] [--out PATH]
+                               [--limit S] [--budget MIN] [--tasks ID,ID] [--out PATH]
 """
 
 from __future__ import annotations
@@ -476,6 +478,8 @@ def section_d(args: argparse.Namespace) -> dict[str, Any]:
     from brl_mujoco.sweep_estimate import estimate_sweep, parse_timings, timing_key
 
     pairs = _pairs()
+    if args.tasks:
+        pairs = [p for p in pairs if p[0] in args.tasks]
     episodes = (2, 5) if args.quick else (10, 50)
     if args.quick:  # two of quick.toml's learners on the pendulum: the pipeline, not the figures
         quick = {timing_key(c.config.learner) for c in load_sweep(sweeps_dir() / "quick.toml").cells}
@@ -506,6 +510,11 @@ def section_d(args: argparse.Namespace) -> dict[str, Any]:
                        "episodes": k, **value})  # fmt: skip
     section = {"episodes": list(episodes), "limit_s": args.limit, "budget_min": args.budget, "workers": args.workers,
                "blas_torch_threads_per_worker": 1, "points": points}  # fmt: skip
+    if args.tasks and isinstance(args.previous_d, dict):  # the other tasks' points of the last run, kept as they were
+        kept = [p for p in args.previous_d.get("points", []) if p.get("task") not in args.tasks]
+        section["points"] = kept + points
+        section["tasks_measured"] = sorted(args.tasks)
+        section["kept_points_from"] = args.previous_d.get("provenance")
     timings = parse_timings({"d": section}, "this run")
     try:
         previous = read_results()
@@ -548,7 +557,13 @@ def main() -> None:
         "--budget", type=float, default=None, help="(d) minutes to start points in (default 30; quick 3)"
     )
     parser.add_argument("--out", default=None, help="results file (default benchmarks/results/speed.json)")
+    parser.add_argument("--tasks", default="", help="(d) only these deterministic task ids, comma-separated; the "
+                        "results file's points of the other tasks are kept (default: every task)")  # fmt: skip
     args = parser.parse_args()
+    args.tasks = [t.strip() for t in args.tasks.split(",") if t.strip()]
+    known = [t.env_id for t in list_tasks() if not t.stochastic]
+    if [t for t in args.tasks if t not in known]:
+        parser.error(f"--tasks {args.tasks}: unknown id(s) {[t for t in args.tasks if t not in known]}; allowed: {known}")
     only = [s.strip() for s in args.only.split(",") if s.strip()]
     bad = [s for s in only if s not in SECTIONS]
     if bad or not only:
@@ -562,6 +577,10 @@ def main() -> None:
         parser.error(f"--limit and --budget must be > 0, got {args.limit} and {args.budget}")
     repeats = 3 if args.quick else args.repeats
     out = Path(args.out) if args.out is not None else results_dir() / "speed.json"
+    try:  # (d) with --tasks keeps the other tasks' points of the file's section d
+        args.previous_d = json.loads(out.read_text(encoding="utf-8")).get("d") if out.is_file() else None
+    except ValueError:
+        args.previous_d = None
     runners = {"a": lambda: section_a(repeats), "b": lambda: section_b(repeats, args.quick),
                "c": lambda: section_c(1 if args.quick else 3), "d": lambda: section_d(args)}  # fmt: skip
     measured, failed = {}, []

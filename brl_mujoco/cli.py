@@ -1181,14 +1181,16 @@ def bench(
         raise typer.Exit(status)
 
 
-def _print_estimate(quick: bool, sweep_file: Path | None, workers: int | None, timings: Path | None) -> None:
-    """`brl reproduce --estimate`: the sweep's projection (brl_mujoco.sweep_estimate) as JSON."""
+def _print_estimate(quick: bool, sweep_file: Path | None, workers: int | None, timings: Path | None,
+                    out: Path) -> None:  # fmt: skip
+    """`brl reproduce --estimate`: the sweep's projection (brl_mujoco.sweep_estimate) as JSON, counting the
+    cells already finished in `out` (when it exists) at their own CPU time."""
     from brl_mujoco.sweep import sweeps_dir
     from brl_mujoco.sweep_estimate import estimate_sweep
 
     path = sweep_file if sweep_file is not None else sweeps_dir() / ("quick.toml" if quick else "full.toml")
     try:
-        projection = estimate_sweep(path, timings, workers=workers)
+        projection = estimate_sweep(path, timings, workers=workers, folder=out if out.is_dir() else None)
     except ValueError as e:  # a bad sweep file (SweepFileError), missing or malformed timings
         _fail(str(e))
     typer.echo(json.dumps(projection.to_dict(), indent=2))
@@ -1249,7 +1251,8 @@ def reproduce(
     estimate: Annotated[
         bool,
         typer.Option(
-            "--estimate", help="Print the sweep's projected core-hours and wall hours (at --workers) and run nothing."
+            "--estimate", help="Print the sweep's projected core-hours and wall hours (at --workers), counting the runs "
+            "already finished in --out, and run nothing."
         ),
     ] = False,
     timings: Annotated[
@@ -1264,7 +1267,7 @@ def reproduce(
 ) -> None:
     """Run the results sweep (brl_mujoco.sweep.reproduce): its table, plots, results.md and results file."""
     if estimate:
-        _print_estimate(quick, sweep_file, workers, timings)
+        _print_estimate(quick, sweep_file, workers, timings, out)
         return
     if timings is not None:
         _fail("--timings is read by --estimate only")

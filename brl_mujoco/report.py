@@ -108,9 +108,11 @@ def _invocations(record: Mapping[str, Any]) -> list[str]:
 
 def _sb3_rows_section(sb3: Mapping[str, Any]) -> list[str]:
     """`benchmarks/sb3_rows.py` beside a sweep: what SB3 needs to reach our learners' success."""
+    from brl_mujoco.sweep_report import quartile_cell
+
     rows = []
     for r in sb3["rows"]:
-        to_target = _sweep_cell(r, "seconds_to_target", 0)
+        to_target = quartile_cell(r, "seconds_to_target", 0)
         ratio = (r["seconds_to_target_median"] / r["our_interaction_seconds"]
                  if r.get("seconds_to_target_median") is not None and r.get("our_interaction_seconds") else None)  # fmt: skip
         rows.append([f"{r['task']} ({r['variant']})", r["learner"], f"{r['target_success_rate']:.2f} ({r['reference_learner']})",
@@ -124,12 +126,6 @@ def _sb3_rows_section(sb3: Mapping[str, Any]) -> list[str]:
     columns = ["task", "peer", "target success (our learner)", "our interaction s", "peer budget s",
                "runs reaching it", "interaction s to reach it", "x our interaction", "final success"]  # fmt: skip
     return [intro, "", *_table(columns, rows)]
-
-
-def _sweep_cell(row: Mapping[str, Any], key: str, digits: int) -> str:
-    from brl_mujoco.sweep_report import _cell
-
-    return _cell(row, key, digits)
 
 
 def _claims_section(rows: list[Mapping[str, Any]]) -> list[str]:
@@ -379,7 +375,7 @@ def results_section(results: Mapping[str, Mapping[str, Any]], heading: str = "##
         return "No benchmark results are committed yet: run a benchmark (`brl bench NAME`), then `brl docs`."
     results, attached = _with_peer_rows(results)
     out: list[str] = []
-    for name, record in results.items():
+    for name, record in sorted(results.items(), key=lambda item: _order(*item)):
         if name in attached:
             continue  # shown in its sweep's section
         kind = record.get("kind", record["benchmark"])
@@ -402,8 +398,17 @@ def _with_peer_rows(results: Mapping[str, Mapping[str, Any]]) -> tuple[dict[str,
     return out, attached
 
 
-#: The sweeps whose tables the README shows (the shipped ones); every other sweep is on the results page only.
-README_SWEEPS = ("quick.toml", "full.toml")
+def _order(name: str, record: Mapping[str, Any]) -> tuple[int, int, str]:
+    """The results page's order: the shipped sweeps (full, then quick), the other sweeps, then the rest by name."""
+    if record["benchmark"] != "reproduce":
+        return 2, 0, name
+    sweep = record.get("sweep")
+    return (0, README_SWEEPS.index(sweep), name) if sweep in README_SWEEPS else (1, 0, name)
+
+
+#: The shipped sweeps, the published one first: the README shows the first with results (its length allows one
+#: table); every sweep is on the results page.
+README_SWEEPS = ("full.toml", "quick.toml")
 
 
 def render_blocks(results_dir: str | os.PathLike[str] | None = None) -> dict[str, str]:
@@ -411,8 +416,10 @@ def render_blocks(results_dir: str | os.PathLike[str] | None = None) -> dict[str
     from brl_mujoco.results import read_results
 
     results = read_results(results_dir)
+    shown = next((s for s in README_SWEEPS if any(r["benchmark"] == "reproduce" and r.get("sweep") == s
+                                                  for r in results.values())), None)  # fmt: skip
     sweeps = {name: r for name, r in results.items()
-              if r["benchmark"] in ("reproduce", "sb3_rows") and r.get("sweep") in README_SWEEPS}  # fmt: skip
+              if r["benchmark"] in ("reproduce", "sb3_rows") and r.get("sweep") == shown}  # fmt: skip
     return {"tasks": tasks_table(), "learners": learners_table(), "results": results_section(results),
             "sweep-results": results_section(sweeps, brief=True)}  # fmt: skip
 
@@ -464,7 +471,8 @@ def results_html(markdown: str) -> str:
     """
     from markdown_it import MarkdownIt
 
-    return _HTML.format(body=MarkdownIt("commonmark", {"html": False}).enable("table").render(markdown))
+    text = "\n".join(line for line in markdown.splitlines() if not line.startswith("<!-- "))  # the block markers
+    return _HTML.format(body=MarkdownIt("commonmark", {"html": False}).enable("table").render(text))
 
 
 def _plots(root: Path, results: Mapping[str, Mapping[str, Any]], check: bool) -> list[Path]:

@@ -41,6 +41,7 @@ The sweep file::
     iterations_per_episode = 5                  # ... with its keys overridden, as a child file would
     regressor = {n_epochs = 100}                # merged into the learner's [regressor] table
     grid = {"exploration.epsilon" = [0.1, 0.3], "regressor.n_epochs" = [50, 100]}  # cartesian product
+    tasks = ["PendulumSwingup"]                 # optional: only these of the sweep's tasks (default: all)
 
     [learners.trees-small]
     base = "trees"                              # a custom label over a learner (or a .toml file's path)
@@ -92,7 +93,7 @@ __all__ = ["Cell", "Sweep", "SweepFileError", "SweepReport", "config_hash", "loa
 VARIANTS = ("deterministic", "stochastic")
 RESULT_FORMAT, RESULT_VERSION = "brl_mujoco.sweep.cell", 1
 _TOP_KEYS = {"description", "tasks", "variants", "seeds", "episodes", "eval_every", "stop_when_solved", "learners"}
-_LEARNER_KEYS = {"base", "if_available", "grid"}
+_LEARNER_KEYS = {"base", "if_available", "grid", "tasks"}
 _SAFE = re.compile(r"[^A-Za-z0-9._=+-]+")
 
 
@@ -280,9 +281,12 @@ def parse_sweep(text: str, name: str = "<string>", overrides: Mapping[str, Any] 
     if not isinstance(learners, dict) or not learners:
         raise _err(name, "learners", "expected a non-empty table of [learners.<name>] tables")
 
-    points: list[tuple[str, LearnerConfig]] = []
+    points: list[tuple[str, str, LearnerConfig]] = []  # (the table's label, the grid point's label, config)
     unavailable = []
+    only: dict[str, list[str]] = {}  # label -> the tasks its `tasks` key limits it to
     for label, table in learners.items():
+        if isinstance(table, dict) and "tasks" in table:
+            only[label] = _str_list(name, f"learners.{label}.tasks", table["tasks"], tasks)
         folder = _SAFE.sub("_", label)
         if not folder or folder.startswith("."):  # "", ".", "..", hidden names: not a cell folder of its own
             raise _err(name, f"learners.{label}", "a learner label names its cells' folder (runs/<EnvId>/<label>/), "
@@ -291,7 +295,7 @@ def parse_sweep(text: str, name: str = "<string>", overrides: Mapping[str, Any] 
         if found is None:
             unavailable.append(label)
         else:
-            points.extend(found)
+            points.extend((label, point, config) for point, config in found)
     if not points:
         raise _err(name, "learners", f"none available (unavailable: {unavailable}); known: {learner_names()}")
     cells = []
@@ -304,7 +308,9 @@ def parse_sweep(text: str, name: str = "<string>", overrides: Mapping[str, Any] 
             stochastic = variant == "stochastic"
             if stochastic and spec.noise is None:
                 raise _err(name, "variants", f"task {task!r} has no stochastic variant")
-            for label, learner in points:
+            for table_label, label, learner in points:
+                if task not in only.get(table_label, tasks):
+                    continue
                 for seed in seeds:
                     config = ExperimentConfig(spec.env_id(stochastic), learner, episodes[task], seed, eval_every, stop)
                     # Normalise through JSON (TOML lists vs the presets' tuples), as workers see it.

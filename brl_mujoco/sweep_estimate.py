@@ -146,11 +146,17 @@ def _power_law(points: Sequence[tuple[int, float]], k: int) -> float:
 
 @dataclass(frozen=True)
 class CellEstimate:
-    """One cell's projection: `core_seconds`, or None and `reason` where it has no timing."""
+    """One cell's projection: `core_seconds`, or None and `reason` where it has no timing.
+
+    `source`: ``"done"`` (a finished cell of the sweep folder: its own CPU seconds), ``"sweep"``
+    (the median CPU seconds of the folder's finished cells of its task, variant and learner),
+    ``"timings"`` (the per-episode timings) or ``""`` (none).
+    """
 
     cell: Cell
     core_seconds: float | None
     reason: str = ""
+    source: str = "timings"
 
 
 @dataclass(frozen=True)
@@ -188,8 +194,16 @@ class Estimate:
                     "share": round(s / total, 4) if total > 0 else None} for s, g, cs in timed[:top]]  # fmt: skip
         missing = [{"task": g[0], "variant": g[1], "learner": g[2], "cells": len(cs), "reason": cs[0].reason}
                    for g, cs in groups.items() if all(c.core_seconds is None for c in cs)]  # fmt: skip
+        done = [c for c in self.cells if c.source == "done"]
+        remaining = [c.core_seconds for c in self.cells if c.source != "done" and c.core_seconds is not None]
+        progress = {} if not any(c.source in ("done", "sweep") for c in self.cells) else {
+            "done_cells": len(done), "done_core_hours": round(sum(c.core_seconds or 0.0 for c in done) / 3600, 4),
+            "remaining_core_hours": round(sum(remaining) / 3600, 4),
+            "remaining_wall_hours": round(_pool_seconds(remaining, self.workers) / 3600 if remaining else 0.0, 4),
+            "from_sweep_cells": sum(c.source == "sweep" for c in self.cells),
+        }  # fmt: skip
         return {
-            "sweep": self.sweep, "cells": len(self.cells), "timed_cells": len(self.cells) - len(self.missing),
+            "sweep": self.sweep, "cells": len(self.cells), "timed_cells": len(self.cells) - len(self.missing), **progress,
             "complete": not self.missing, "core_hours": round(self.core_hours, 4), "workers": self.workers,
             "wall_hours": round(self.wall_hours, 4), "largest": largest, "no_timing": missing,
             "timings": dict(self.timings),
@@ -230,14 +244,34 @@ def _pool_seconds(durations: Sequence[float], workers: int) -> float:
     return max(free)
 
 
+def _folder_seconds(sweep: Sweep, folder: Path) -> tuple[dict[int, float], dict[tuple[str, str, str], float]]:
+    """A sweep folder's finished cells' CPU seconds: by cell index, and the median per (task, variant, learner)."""
+    from brl_mujoco.summary import median
+    from brl_mujoco.sweep import read_cell_result
+
+    done: dict[int, float] = {}
+    groups: dict[tuple[str, str, str], list[float]] = {}
+    for i, cell in enumerate(sweep.cells):
+        result = read_cell_result(folder / "runs" / cell.path / "result.json")
+        cpu = result.get("cpu_seconds") if result is not None else None
+        if (result is not None and result.get("status") == "ok" and result.get("config_hash") == cell.hash
+                and isinstance(cpu, int | float) and math.isfinite(cpu)):  # fmt: skip
+            done[i] = float(cpu)
+            groups.setdefault((cell.task, cell.variant, cell.learner), []).append(float(cpu))
+    return done, {g: median(v) for g, v in groups.items()}
+
+
 def estimate_sweep(sweep: Sweep | str | os.PathLike[str], timings: Timings | str | os.PathLike[str] | None = None,
-                   workers: int | None = None) -> Estimate:  # fmt: skip
+                   workers: int | None = None, *, folder: str | os.PathLike[str] | None = None) -> Estimate:  # fmt: skip
     """Project a sweep's core-hours and wall hours from measured per-episode times.
 
     Args:
         sweep: a parsed `Sweep` or a sweep file's path.
         timings: `Timings`, or a ``speed.json`` path (default `timings_path`).
         workers: parallel runs for the wall time (default: this machine's cores).
+        folder: the sweep's output folder, if it has started: its finished cells count at their
+            own CPU seconds (and as done), the others of their task, variant and learner at the
+            median of those, before the timings are consulted.
 
     Raises:
         SweepFileError: an invalid sweep file. ValueError: unreadable timings or a bad `workers`.
@@ -248,7 +282,18 @@ def estimate_sweep(sweep: Sweep | str | os.PathLike[str], timings: Timings | str
         timings = load_timings(timings)
     workers = check_integer(workers if workers is not None else os.cpu_count() or 1, "workers",
                             context="estimate_sweep: ")  # fmt: skip
-    cells = tuple(CellEstimate(c, *_cell_seconds(c, timings)) for c in sweep.cells)
+    done, medians = _folder_seconds(sweep, Path(folder)) if folder is not None else ({}, {})
+    cells = []
+    for i, c in enumerate(sweep.cells):
+        group = (c.task, c.variant, c.learner)
+        if i in done:
+            cells.append(CellEstimate(c, done[i], source="done"))
+        elif group in medians:
+            cells.append(CellEstimate(c, medians[group], source="sweep"))
+        else:
+            seconds, reason = _cell_seconds(c, timings)
+            cells.append(CellEstimate(c, seconds, reason, "timings" if seconds is not None else ""))
+    cells = tuple(cells)
     timed = [c.core_seconds for c in cells if c.core_seconds is not None]
     wall = _pool_seconds(timed, workers) if timed else 0.0
     return Estimate(sweep.name, cells, workers, sum(timed) / 3600, wall / 3600, timings.source)

@@ -25,7 +25,7 @@ from brl_mujoco.summary import finite_or_none, quartiles
 from brl_mujoco.sweep import Cell, Sweep, read_cell_result
 
 __all__ = ["SUMMARY_METRICS", "TABLE_LEGEND", "aggregate", "curve_band", "curves_source_hash", "env_id_of", "group_curves",
-           "markdown_table", "plot_curves", "plot_source", "relapse", "table_rows"]
+           "markdown_table", "plot_curves", "plot_source", "quartile_cell", "relapse", "table_rows"]
 
 # Per-run numbers aggregated over seeds, shown as the table's columns: result key -> column label.
 SUMMARY_METRICS: dict[str, str] = {
@@ -136,7 +136,7 @@ def aggregate(out: str | os.PathLike[str], sweep: Sweep, *, plots: bool = True) 
     return csv_path, md_path, pngs
 
 
-def _cell(row: Mapping[str, Any], key: str, digits: int) -> str:
+def quartile_cell(row: Mapping[str, Any], key: str, digits: int) -> str:
     """``median [q25, q75]`` of `key`; None is unsolved for the solve times, not available otherwise."""
     med, q25, q75 = (row.get(f"{key}_{q}") for q in ("median", "q25", "q75"))
     if not row["ok"] or (key not in _SOLVE_TIMES and med is None):
@@ -183,7 +183,7 @@ def markdown_table(rows: Sequence[Mapping[str, Any]], *, legend: bool = True) ->
         best = row.get("best_mean_test_cost_median")
         ratio = learned_over_oracle(env_id_of(row), best) if isinstance(best, int | float) else None
         runs = f"{row['ok']}/{row['seeds']}" + (f" ({row['failed']} failed)" if row["failed"] else "")
-        cells = [_cell(row, key, digits) for key, digits in zip(SUMMARY_METRICS, (1, 1, 1, 2, 2, 0))]
+        cells = [quartile_cell(row, key, digits) for key, digits in zip(SUMMARY_METRICS, (1, 1, 1, 2, 2, 0))]
         lines.append(f"| {row['task']} | {row['variant']} | {row['learner']} | {runs} | {row['solved']}/{row['ok']} | "
                      + " | ".join(cells[:4]) + f" | {'n/a' if ratio is None else f'{ratio:.2f}'} | "
                      + " | ".join(cells[4:]) + " |")  # fmt: skip

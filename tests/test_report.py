@@ -61,8 +61,9 @@ def test_a_new_results_file_appears_on_the_results_page_with_its_provenance(copy
     assert "### toy" in page.read_text() and "`python benchmarks/toy.py`" in page.read_text()
 
 
-def test_the_readme_shows_the_shipped_sweeps_and_the_results_page_every_sweep(copy_root):
-    """A sweep of another file (`brl reproduce --sweep-file`) goes on the results page, not in the README."""
+def test_the_readme_shows_the_published_sweep_and_the_results_page_every_sweep(copy_root):
+    """A sweep of another file (`brl reproduce --sweep-file`) goes on the results page, not in the README; the README
+    shows the full sweep once it has run, else the quick one."""
     results = copy_root / "benchmarks" / "results"
     record = read_results(results)["reproduce-cartpole-balance"]
     assert record["sweep"] == "cartpole-balance.toml"
@@ -73,7 +74,9 @@ def test_the_readme_shows_the_shipped_sweeps_and_the_results_page_every_sweep(co
     figures = {k: v for k, v in record.items() if k not in RESULT_KEYS}
     write_result("reproduce", {**figures, "title": "Results sweep (full)", "sweep": "full.toml"},
                  command="brl reproduce", out=results / "reproduce-full.json")  # fmt: skip
-    assert "Results sweep (full)" in render_blocks(results)["sweep-results"]
+    blocks = render_blocks(results)
+    assert "Results sweep (full)" in blocks["sweep-results"] and "Results sweep (quick)" not in blocks["sweep-results"]
+    assert blocks["results"].index("Results sweep (full)") < blocks["results"].index("Results sweep (quick)")
 
 
 def test_missing_markers_and_malformed_results_are_named(copy_root):

@@ -82,6 +82,9 @@ def test_parse_variants_episodes_table_and_optional_learners():
     sweep = parse_sweep(text)
     assert sweep.unavailable == ("later",)
     assert len(sweep.cells) == 2 * 2 * 2 * 3
+    only = parse_sweep(text + '[learners.trees]\ntasks = ["PendulumSwingup"]\n')  # a learner on some tasks only
+    trees = [c for c in only.cells if c.learner == "trees"]
+    assert len(only.cells) == len(sweep.cells) + 2 * 3 and {c.task for c in trees} == {"PendulumSwingup"}
     tasks = {c.config.task for c in sweep.cells}
     assert tasks == {"brl/CartPoleBalance-v0", "brl/CartPoleBalanceStochastic-v0", "brl/PendulumSwingup-v0",
                      "brl/PendulumSwingupStochastic-v0"}  # fmt: skip
@@ -111,6 +114,7 @@ GOOD = {"tasks": '["PendulumSwingup"]', "seeds": "2", "episodes": "2"}
     ({}, "[learners.trees]\nregressor = { n_trees = 3 }", "[learners.trees]: [regressor.n_trees]", "n_estimators"),
     ({}, '[learners.t]\nbase = "nosuch"', "'learners.t.base'", "shipped: ['gp'"),
     ({}, "[learners.t]\nbase = 3", "'learners.t.base'", "a learner name or a learner file"),
+    ({}, '[learners.trees]\ntasks = ["MountainCar"]', "'learners.trees.tasks'", "allowed: ['PendulumSwingup']"),
 ])  # fmt: skip
 def test_parse_errors_name_the_file_the_key_and_what_is_allowed(top, learner, key, allowed):
     lines = [f"{k} = {v}" for k, v in {**GOOD, **top}.items()]
@@ -146,14 +150,23 @@ def test_bad_toml_and_missing_file():
         parse_sweep('tasks = ["PendulumSwingup"]\nseeds = 1\n', "x.toml")
 
 
-def test_shipped_sweeps_parse():
+def test_shipped_sweeps_parse_and_the_full_one_can_decide_every_claim():
+    from brl_mujoco.envs.spec import shipped_specs
+
     full = load_sweep(sweeps_dir() / "full.toml")
     families = {shipped_learners()[c.learner].regressor.type for c in full.cells}
-    assert families == {"neural", "extra_trees", "gp", "local_gp"}
-    assert {c.task for c in full.cells} == {"MountainCar", "PendulumSwingup", "CartPoleBalance", "CartPoleSwingup"}
+    assert families == {"neural", "extra_trees", "gp"} and any(shipped_learners()[c.learner].model for c in full.cells)
+    assert {c.task for c in full.cells} == {spec.name for spec in shipped_specs()}  # every task, classic and robot
     assert {c.variant for c in full.cells} == {"deterministic", "stochastic"}
     assert {c.seed for c in full.cells} == set(range(10))
     assert len(load_sweep(sweeps_dir() / "quick.toml").cells) < len(full.cells) / 5
+    # Each claim of brl_mujoco.claims has a task where all of its learners run (robots: vs the hand-coded controller).
+    learners = {}
+    for c in full.cells:
+        learners.setdefault(c.task, set()).add(c.learner)
+    for needed in ({"nfq-qbatch", "nfq", "nfq-watkins"}, {"gp", "nfq-qbatch"}, {"model-based-gp", "trees"}):
+        assert any(needed <= have for have in learners.values()), needed
+    assert all(learners[t] for t in ("RobotRotate", "RobotDribble", "RobotReceivePass"))
 
 
 # -- running ----------------------------------------------------------------------------------------

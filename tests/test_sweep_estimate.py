@@ -89,6 +89,27 @@ def test_a_cell_without_timing_is_named_with_the_reason(timings: Path):
     assert math.isclose(sum(g["share"] for g in report["largest"]), 1.0, rel_tol=1e-3)
 
 
+def test_a_started_sweep_counts_its_finished_cells_and_projects_the_rest_from_them(timings: Path, tmp_path: Path):
+    """A sweep resumed (or split over machines): finished cells at their own CPU time, the rest of their group
+    at its median, other groups from the timings; a cell of an older config does not count."""
+    sweep = parse_sweep(SWEEP, "tiny.toml")
+    gp = [c for c in sweep.cells if c.learner == "gp" and c.variant == "deterministic"]
+    trees = next(c for c in sweep.cells if c.learner == "trees")
+    for cell, cpu, config_hash in ((gp[0], 30.0, gp[0].hash), (trees, 99.0, "0" * 64)):
+        folder = tmp_path / "runs" / cell.path
+        folder.mkdir(parents=True)
+        (folder / "result.json").write_text(json.dumps({"format": "brl_mujoco.sweep.cell", "status": "ok",
+                                                         "config_hash": config_hash, "cpu_seconds": cpu}))  # fmt: skip
+    estimate = estimate_sweep(sweep, timings, workers=1, folder=tmp_path)
+    got = {c.cell.path: (c.source, c.core_seconds) for c in estimate.cells}
+    assert got[gp[0].path] == ("done", 30.0) and got[gp[1].path] == ("sweep", 30.0)
+    assert got[trees.path][0] == "timings"  # a result of an older config: not this cell's
+    report = estimate.to_dict()
+    assert (report["done_cells"], report["from_sweep_cells"]) == (1, 1)
+    assert report["done_core_hours"] == pytest.approx(30.0 / 3600, abs=1e-4)
+    assert report["remaining_core_hours"] == pytest.approx(estimate.core_hours - 30.0 / 3600, abs=1e-4)
+
+
 def test_timings_without_section_d_are_refused_naming_the_file(tmp_path: Path):
     bad = tmp_path / "speed.json"
     bad.write_text(json.dumps({"benchmark": "speed", "a": {}}), encoding="utf-8")
