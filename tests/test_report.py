@@ -173,3 +173,24 @@ def test_a_sweeps_curves_changing_redraws_its_plot_and_check_names_it(copy_root)
     stray = plot.with_name("Gone-deterministic.png")
     stray.write_bytes(plot.read_bytes())
     assert generate(copy_root, check=True) == [stray] and generate(copy_root) == [stray] and not stray.exists()
+
+
+def test_sb3_rows_join_their_sweeps_table_and_comparison(copy_root):
+    """benchmarks/sb3_rows.py's file shows in its sweep's section (rows in the table, the target comparison)."""
+    results = copy_root / "benchmarks" / "results"
+    quick = read_results(results)["reproduce-quick"]
+    ours = quick["rows"][0]
+    row = {**{k: v for k, v in ours.items() if k not in ("learner",)}, "learner": "SB3 DQN", "target_success_rate": 0.9,
+           "reference_learner": "gp", "our_interaction_seconds": 300.0, "our_interaction_source": "sweep rows",
+           "budget_seconds": 30000.0, "reached_target": 2, "seconds_to_target_median": 1500.0,
+           "seconds_to_target_q25": 1200.0, "seconds_to_target_q75": None, "final_success_rate_median": 0.8}  # fmt: skip
+    write_result("sb3_rows", {"title": "SB3 rows toy", "sweep": "quick.toml", "source": "reproduce-quick.json",
+                              "factor": 100.0, "evals": 20, "stable_baselines3": "2.9.2", "rows": [row]},
+                 command="python benchmarks/sb3_rows.py", out=results / "sb3_rows-quick.json")  # fmt: skip
+    blocks = render_blocks(results)
+    assert "### SB3 rows toy" not in blocks["results"]  # not a section of its own
+    section = blocks["results"].split("### Results sweep (quick)", 1)[1].split("\n### ", 1)[0]
+    assert f"| {ours['task']} | {ours['variant']} | SB3 DQN | " in section
+    assert (f"| {ours['task']} ({ours['variant']}) | SB3 DQN | 0.90 (gp) | 300 | 30000 | 2/{ours['ok']} | "
+            "1500 [1200, unsolved] | 5.0 | 0.80 |") in section  # fmt: skip
+    assert f"| {ours['task']} | {ours['variant']} | SB3 DQN | " in blocks["sweep-results"]  # the README's table too
