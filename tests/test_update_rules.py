@@ -204,8 +204,9 @@ def test_fqi_refits_a_fresh_clone_and_validates():
         FittedQIteration(template, 2, objective="profit")
     with pytest.raises(ValueError, match="empty batch"):
         fqi.update(Batch.empty(1))
-    with pytest.raises(ValueError, match="at least 2 samples"):
-        FittedQIteration(template, 2, objective="cost", action_encoding="per_action").fit(chain_batch())
+    with pytest.raises(ValueError, match=r"no action occurs twice in the batch \(counts \{0: 1, 1: 0\}\)"):
+        FittedQIteration(template, 2, objective="cost", action_encoding="per_action").fit(
+            Batch.from_episode(np.zeros((2, 1), np.float32), np.array([0]), np.array([1.0]), terminal=True))
     with pytest.raises(ValueError, match=r"one cost to go per hint state \(3\), got shape \(2,\)"):
         FittedQIteration(template, 2, objective="cost", hint_states=np.zeros((3, 1)), hint_targets=[0.0, 1.0])
     with pytest.raises(ValueError, match=r"per hint state \(0\)"):
@@ -305,3 +306,21 @@ def test_hint_states_reach_a_regressor_without_a_hint_parameter_as_rows_of_every
                              hint_states=np.zeros((3, 2)))  # fmt: skip
     with pytest.raises(ValueError, match=r"hint_states must have the batch's 1 state features per row, got shape \(3, 2\)"):
         wrong.fit(chain_batch())
+
+
+@pytest.mark.parametrize("bounds", [None, (0.0, 50.0)])
+def test_per_action_fits_value_an_untried_action_at_the_worst_target_and_greedy_avoids_it(bounds):
+    """The chain walks right (action 1) only: action 0 has no data, so it gets no fit of its own and is worth more
+    than the batch's worst cost to go (the upper value bound, else the worst target plus the targets' spread)."""
+    batch = chain_batch()
+    fqi = FittedQIteration(DecisionTreeRegressor(max_depth=3), 2, objective="cost", action_encoding="per_action",
+                           n_iterations=3, value_bounds=bounds).fit(batch)  # fmt: skip
+    q = fqi.q_values(batch.obs)
+    worst = 50.0 if bounds else 2 * q[:, 1].max() - q[:, 1].min()  # the targets are the fit's values here
+    np.testing.assert_allclose(q[:, 0], worst)
+    assert q[:, 1].max() < worst and (fqi.greedy_actions(batch.obs) == 1).all()
+    tried = batch
+    for start in (2.0, 3.0):  # two steps left
+        tried = tried.append(Batch.from_episode(np.array([[start], [start - 1]], np.float32), np.array([0]),
+                                                np.array([1.0])))  # fmt: skip
+    assert not np.allclose(fqi.fit(tried).q_values(tried.obs)[:, 0], worst)  # twice tried: fitted

@@ -12,7 +12,8 @@ Actions are discrete. They reach the regressor in one of two ways:
 - ``action_encoding="per_action"``: one regressor per action over the state (CLS2's GP
   controller). The actions' fits are independent: a regressor class with a ``fit_many(estimators,
   Xs, ys)`` (`brl_mujoco.learn.neural.NeuralQRegressor`) fits them together, with the numbers of
-  fitting each alone.
+  fitting each alone. An action with fewer than two samples in the batch gets no fit: it is valued
+  past every target (at the worst value bound, else the worst target plus the targets' spread) until it has them.
 
 The iterations of one `FittedQIteration.update` run inside `brl_mujoco.learn.gp.reuse_factorisations`:
 a GP regressor (`brl_mujoco.learn.gp.CachedGaussianProcessRegressor`, and the regions of a local GP)
@@ -42,6 +43,7 @@ from typing import Any, Literal
 
 import numpy as np
 from sklearn.base import clone
+from sklearn.dummy import DummyRegressor
 from sklearn.ensemble import ExtraTreesRegressor, RandomForestRegressor
 
 from brl_mujoco.data import Batch
@@ -263,15 +265,26 @@ class FittedQIteration:
             return [reg.fit(self.encode(obs, actions), targets)]
         obs, actions, targets = self._with_hint_rows(obs, actions, targets)
         rows = [actions == a for a in range(self.n_actions)]
-        for a, own in enumerate(rows):
-            if own.sum() < 2:
-                raise ValueError(f"action {a} occurs {int(own.sum())} times in the batch; one regressor per "
-                                 "action needs at least 2 samples of each (explore more or use action_encoding='input')")  # fmt: skip
-        regs = [clone(self.regressor) for _ in rows]
+        fitted = [a for a, own in enumerate(rows) if own.sum() >= 2]
+        if not fitted:
+            counts = {a: int(own.sum()) for a, own in enumerate(rows)}
+            raise ValueError(f"no action occurs twice in the batch (counts {counts}); one regressor per action needs "
+                             "at least 2 samples of one (explore more or use action_encoding='input')")  # fmt: skip
+        regs = [clone(self.regressor) for _ in fitted]
         fit_many = getattr(type(regs[0]), "fit_many", None)
         if callable(fit_many):  # the actions' independent fits in one go (NeuralQRegressor.fit_many)
-            return list(fit_many(regs, [obs[own] for own in rows], [targets[own] for own in rows]))
-        return [reg.fit(obs[own], targets[own]) for reg, own in zip(regs, rows, strict=True)]
+            regs = list(fit_many(regs, [obs[rows[a]] for a in fitted], [targets[rows[a]] for a in fitted]))
+        else:
+            regs = [reg.fit(obs[rows[a]], targets[rows[a]]) for reg, a in zip(regs, fitted, strict=True)]
+        by_action = dict(zip(fitted, regs, strict=True))
+        # An action tried fewer than twice has no fit: it is valued past every target, at the worst value bound or the
+        # worst target plus the targets' spread, so the greedy policy leaves it to exploration until it has data (a
+        # task with many actions, e.g. the robot's, seldom tries every one in its first episodes).
+        spread = float(np.ptp(targets)) or 1.0
+        worst = (self.value_bounds[1 if self.minimize else 0] if self.value_bounds is not None
+                 else float(targets.max() + spread if self.minimize else targets.min() - spread))  # fmt: skip
+        untried = DummyRegressor(strategy="constant", constant=worst)
+        return [by_action[a] if a in by_action else clone(untried).fit(obs[:1], targets[:1]) for a in range(self.n_actions)]
 
 
     def _with_hint_rows(self, obs: np.ndarray, actions: np.ndarray,
