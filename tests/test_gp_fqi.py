@@ -235,11 +235,9 @@ def _tiny_batch(actions: list[int]) -> Batch:
                  truncated=np.zeros(n, bool), episode_id=np.arange(n), step=np.zeros(n, np.int64))  # fmt: skip
 
 
-def test_batch_too_small_for_a_gp_is_a_clear_error():
+def test_an_action_too_rare_for_a_gp_is_valued_past_every_target_and_a_one_sample_gp_is_a_clear_error():
     regressor = make_regressor(shipped_learners()["gp"].regressor, 0, 2, np.array([0.3, 1.0]))
     fqi = FittedQIteration(regressor, 2, objective="cost", action_encoding="per_action")
-    with pytest.raises(ValueError, match=r"no action occurs twice in the batch \(counts \{0: 1, 1: 1\}\)"):
-        fqi.fit(_tiny_batch([0, 1]))
     fqi.fit(_tiny_batch([0, 0, 0, 1]))  # action 1 has one sample: no GP of its own, valued past every target
     np.testing.assert_allclose(fqi.q_values(np.zeros((3, 2)))[:, 1], 1.01)  # targets all 0.01: spread taken as 1
     with pytest.raises(ValueError, match="at least 2 samples"):

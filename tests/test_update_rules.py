@@ -204,9 +204,9 @@ def test_fqi_refits_a_fresh_clone_and_validates():
         FittedQIteration(template, 2, objective="profit")
     with pytest.raises(ValueError, match="empty batch"):
         fqi.update(Batch.empty(1))
-    with pytest.raises(ValueError, match=r"no action occurs twice in the batch \(counts \{0: 1, 1: 0\}\)"):
-        FittedQIteration(template, 2, objective="cost", action_encoding="per_action").fit(
-            Batch.from_episode(np.zeros((2, 1), np.float32), np.array([0]), np.array([1.0]), terminal=True))
+    one_step = FittedQIteration(template, 2, objective="cost", action_encoding="per_action").fit(
+        Batch.from_episode(np.zeros((2, 1), np.float32), np.array([0]), np.array([1.0]), terminal=True))
+    np.testing.assert_allclose(one_step.q_values(np.zeros((3, 1))), 2.0)  # nothing to fit: flat, past the one target
     with pytest.raises(ValueError, match=r"one cost to go per hint state \(3\), got shape \(2,\)"):
         FittedQIteration(template, 2, objective="cost", hint_states=np.zeros((3, 1)), hint_targets=[0.0, 1.0])
     with pytest.raises(ValueError, match=r"per hint state \(0\)"):

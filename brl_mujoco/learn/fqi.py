@@ -266,20 +266,17 @@ class FittedQIteration:
         obs, actions, targets = self._with_hint_rows(obs, actions, targets)
         rows = [actions == a for a in range(self.n_actions)]
         fitted = [a for a, own in enumerate(rows) if own.sum() >= 2]
-        if not fitted:
-            counts = {a: int(own.sum()) for a, own in enumerate(rows)}
-            raise ValueError(f"no action occurs twice in the batch (counts {counts}); one regressor per action needs "
-                             "at least 2 samples of one (explore more or use action_encoding='input')")  # fmt: skip
         regs = [clone(self.regressor) for _ in fitted]
-        fit_many = getattr(type(regs[0]), "fit_many", None)
-        if callable(fit_many):  # the actions' independent fits in one go (NeuralQRegressor.fit_many)
+        fit_many = getattr(type(self.regressor), "fit_many", None)
+        if fitted and callable(fit_many):  # the actions' independent fits in one go (NeuralQRegressor.fit_many)
             regs = list(fit_many(regs, [obs[rows[a]] for a in fitted], [targets[rows[a]] for a in fitted]))
         else:
             regs = [reg.fit(obs[rows[a]], targets[rows[a]]) for reg, a in zip(regs, fitted, strict=True)]
         by_action = dict(zip(fitted, regs, strict=True))
         # An action tried fewer than twice has no fit: it is valued past every target, at the worst value bound or the
         # worst target plus the targets' spread, so the greedy policy leaves it to exploration until it has data (a
-        # task with many actions, e.g. the robot's, seldom tries every one in its first episodes).
+        # task with many actions, e.g. the robot's, seldom tries every one in its first episodes; a first episode
+        # that fails at once may leave no action with two samples, and then Q is flat until the next episodes).
         spread = float(np.ptp(targets)) or 1.0
         worst = (self.value_bounds[1 if self.minimize else 0] if self.value_bounds is not None
                  else float(targets.max() + spread if self.minimize else targets.min() - spread))  # fmt: skip
