@@ -155,15 +155,62 @@ def _sweep_section(record: Mapping[str, Any]) -> list[str]:
     return lines
 
 
-def _sweep_summary(record: Mapping[str, Any]) -> list[str]:
-    """A `brl reproduce` result in brief (the README's): where it came from in one line, then its table."""
-    dirty = " (with uncommitted changes)" if record.get("git_dirty") else ""
-    origin = (f"`{record['command']}` at `{record['git_commit'][:12]}`{dirty}, {record['machine'].get('cpus')} CPUs, "
-              f"{record['date'][:10]}, {_fmt(record.get('wall_seconds'), 0)} s")  # fmt: skip
-    from brl_mujoco.sweep_report import markdown_table
+def _best_rows(rows: list[Mapping[str, Any]]) -> dict[tuple[str, str], Mapping[str, Any]]:
+    """Per task and variant, our learner whose reported policy did best: highest median success, then lowest cost."""
+    def rank(r: Mapping[str, Any]) -> tuple[float, float]:
+        success, cost = r.get("best_success_rate_median"), r.get("best_mean_test_cost_median")
+        return (-(success if success is not None else -1.0), cost if cost is not None else math.inf)
 
+    best: dict[tuple[str, str], Mapping[str, Any]] = {}
+    for r in rows:
+        key = (r["task"], r["variant"])
+        if r["ok"] and (key not in best or rank(r) < rank(best[key])):
+            best[key] = r
+    return best
+
+
+def _peer_cell(sb3: Mapping[str, Any] | None, task: str, variant: str) -> str:
+    """The best SB3 algorithm's interaction to reach our best success there, as seconds and x ours."""
+    rows = [r for r in (sb3 or {}).get("rows", []) if (r["task"], r["variant"]) == (task, variant)]
+    if not rows:
+        return "n/a"
+    reached = [r for r in rows if r.get("seconds_to_target_median") is not None]
+    if not reached:
+        return f"not within {_fmt(sb3['factor'], 0)}x"
+    r = min(reached, key=lambda r: r["seconds_to_target_median"])
+    ours = r.get("our_interaction_seconds")
+    times = f" ({r['seconds_to_target_median'] / ours:.1f}x)" if ours else ""
+    return f"{r['learner']}: {_fmt(r['seconds_to_target_median'], 0)} s{times}"
+
+
+def _sweep_summary(record: Mapping[str, Any]) -> list[str]:
+    """A `brl reproduce` result in brief (the README's): where it came from, each task's best learner, the claims."""
+    from brl_mujoco.claims import thesis_claims
+    from brl_mujoco.oracles import learned_over_oracle
+    from brl_mujoco.sweep_report import env_id_of, quartile_cell
+
+    dirty = " (with uncommitted changes)" if record.get("git_dirty") else ""
+    invocations = record.get("invocations", [])
+    wall = sum(i["wall_seconds"] for i in invocations) if len(invocations) > 1 else record.get("wall_seconds")
+    origin = (f"`{record['command']}` at `{record['git_commit'][:12]}`{dirty}, {record['machine'].get('cpus')} CPUs, "
+              f"{record['date'][:10]}, {_fmt(wall, 0)} s" + (f" in {len(invocations)} invocations"
+                                                              if len(invocations) > 1 else ""))  # fmt: skip
+    learners = len({r["learner"] for r in record["rows"]})
     sb3 = record.get("sb3")
-    return [origin, "", markdown_table([*record["rows"], *(sb3["rows"] if sb3 else [])], legend=False)]
+    columns = ["task", "variant", f"best of {learners} learners", "best mean test cost", "best / oracle", "success rate",
+               "episodes to solve"] + (["SB3 to reach that success (x our interaction)"] if sb3 else [])  # fmt: skip
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    for (task, variant), r in _best_rows(record["rows"]).items():
+        ratio = learned_over_oracle(env_id_of(r), r["best_mean_test_cost_median"]) \
+            if r.get("best_mean_test_cost_median") is not None else None
+        cells = [task, variant, r["learner"], quartile_cell(r, "best_mean_test_cost", 1),
+                 "n/a" if ratio is None else f"{ratio:.2f}", quartile_cell(r, "best_success_rate", 2),
+                 quartile_cell(r, "episodes_to_solve", 1)] + ([_peer_cell(sb3, task, variant)] if sb3 else [])  # fmt: skip
+        lines.append("| " + " | ".join(cells) + " |")
+    claims = [f"- {v.claim}: **{v.verdict}**" for v in thesis_claims(record["rows"])]
+    intro = ("The thesis's claims, judged from the whole table ([docs/results.md](docs/results.md): every learner's row, "
+             "the learning curves and the figures behind each verdict):")
+    return [origin, "", *lines, "", intro, "", *claims]
 
 
 def _table(columns: list[str], rows: list[list[Any]]) -> list[str]:

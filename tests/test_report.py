@@ -193,4 +193,20 @@ def test_sb3_rows_join_their_sweeps_table_and_comparison(copy_root):
     assert f"| {ours['task']} | {ours['variant']} | SB3 DQN | " in section
     assert (f"| {ours['task']} ({ours['variant']}) | SB3 DQN | 0.90 (gp) | 300 | 30000 | 2/{ours['ok']} | "
             "1500 [1200, unsolved] | 5.0 | 0.80 |") in section  # fmt: skip
-    assert f"| {ours['task']} | {ours['variant']} | SB3 DQN | " in blocks["sweep-results"]  # the README's table too
+    readme = blocks["sweep-results"]  # the README's summary: per task, our best learner and what SB3 needs to match it
+    line = next(x for x in readme.splitlines() if x.startswith(f"| {ours['task']} | {ours['variant']} |"))
+    assert line.endswith("| SB3 DQN: 1500 s (5.0x) |")
+
+
+def test_the_readme_summary_shows_each_tasks_best_learner_and_the_claims(copy_root):
+    results = copy_root / "benchmarks" / "results"
+    record = read_results(results)["reproduce-quick"]
+    readme = render_blocks(results)["sweep-results"]
+    by_task = {}
+    for row in record["rows"]:
+        by_task.setdefault((row["task"], row["variant"]), []).append(row)
+    for (task, variant), rows in by_task.items():
+        best = max(rows, key=lambda r: (r["best_success_rate_median"], -r["best_mean_test_cost_median"]))
+        assert f"| {task} | {variant} | {best['learner']} | " in readme
+    assert len([x for x in readme.splitlines() if x.startswith("|")]) == 2 + len(by_task)  # header, rule, a row each
+    assert readme.count(": **") == 4 and "GP-FQI is more stable than NFQ: **" in readme
