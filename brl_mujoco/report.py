@@ -112,19 +112,21 @@ def _sb3_rows_section(sb3: Mapping[str, Any]) -> list[str]:
 
     rows = []
     for r in sb3["rows"]:
-        to_target = quartile_cell(r, "seconds_to_target", 0)
         ratio = (r["seconds_to_target_median"] / r["our_interaction_seconds"]
                  if r.get("seconds_to_target_median") is not None and r.get("our_interaction_seconds") else None)  # fmt: skip
+        reach = [f"{r['reached_target']}/{r['ok']}", quartile_cell(r, "seconds_to_target", 0, unreached="not reached"),
+                 "n/a" if ratio is None else f"{ratio:.1f}"]  # fmt: skip
+        if not r["target_success_rate"]:  # our learners never succeeded there: nothing to reach
+            reach = ["n/a (our success 0)", "n/a", "n/a"]
         rows.append([f"{r['task']} ({r['variant']})", r["learner"], f"{r['target_success_rate']:.2f} ({r['reference_learner']})",
-                     _fmt(r["our_interaction_seconds"], 0), _fmt(r["budget_seconds"], 0),
-                     f"{r['reached_target']}/{r['ok']}", to_target, "n/a" if ratio is None else f"{ratio:.1f}",
-                     _fmt(r.get("final_success_rate_median"))])  # fmt: skip
+                     _fmt(r["our_interaction_seconds"], 0), _fmt(r["budget_seconds"], 0), *reach,
+                     _fmt(r.get("best_success_rate_median")), _fmt(r.get("final_success_rate_median"))])  # fmt: skip
     intro = (f"Stable-Baselines3 {sb3.get('stable_baselines3', '')} DQN and PPO with their default settings on "
              f"`reward=\"horizon\"`, the same tasks and seeds, trained up to {_fmt(sb3['factor'], 0)}x the interaction of our "
              "learner that reached the highest success (their rows in the table above), evaluated greedily "
              f"{sb3['evals']} times on the same starts: `{sb3['command']}` at `{sb3['git_commit'][:12]}`.")  # fmt: skip
     columns = ["task", "peer", "target success (our learner)", "our interaction s", "peer budget s",
-               "runs reaching it", "interaction s to reach it", "x our interaction", "final success"]  # fmt: skip
+               "runs reaching it", "interaction s to reach it", "x our interaction", "best success", "final success"]  # fmt: skip
     return [intro, "", *_table(columns, rows)]
 
 
@@ -172,7 +174,7 @@ def _best_rows(rows: list[Mapping[str, Any]]) -> dict[tuple[str, str], Mapping[s
 def _peer_cell(sb3: Mapping[str, Any] | None, task: str, variant: str) -> str:
     """The best SB3 algorithm's interaction to reach our best success there, as seconds and x ours."""
     rows = [r for r in (sb3 or {}).get("rows", []) if (r["task"], r["variant"]) == (task, variant)]
-    if not rows:
+    if not rows or not rows[0]["target_success_rate"]:  # our best never succeeded: nothing to reach
         return "n/a"
     reached = [r for r in rows if r.get("seconds_to_target_median") is not None]
     if not reached:

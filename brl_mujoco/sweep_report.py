@@ -136,16 +136,20 @@ def aggregate(out: str | os.PathLike[str], sweep: Sweep, *, plots: bool = True) 
     return csv_path, md_path, pngs
 
 
-def quartile_cell(row: Mapping[str, Any], key: str, digits: int) -> str:
-    """``median [q25, q75]`` of `key`; None is unsolved for the solve times, not available otherwise."""
+def quartile_cell(row: Mapping[str, Any], key: str, digits: int, *, unreached: str | None = None) -> str:
+    """``median [q25, q75]`` of `key`. None is "unsolved" for the solve times (`unreached`: another word, for a
+    figure that a run may never reach), not available otherwise."""
     med, q25, q75 = (row.get(f"{key}_{q}") for q in ("median", "q25", "q75"))
-    if not row["ok"] or (key not in _SOLVE_TIMES and med is None):
+    word = unreached or ("unsolved" if key in _SOLVE_TIMES else None)
+    if not row["ok"] or (word is None and med is None):
         return "n/a"
+
+    def show(v: float | None) -> str:
+        return str(word) if v is None else _fmt(v, digits)
+
     if med is None and q25 is None:
-        return "unsolved"
-    return " ".join([_fmt(math.inf if med is None else med, digits),
-                     f"[{_fmt(math.inf if q25 is None else q25, digits)},",
-                     f"{_fmt(math.inf if q75 is None else q75, digits)}]"])  # fmt: skip
+        return str(word)
+    return f"{show(med)} [{show(q25)}, {show(q75)}]"
 
 
 #: The legend of `markdown_table`: what each column means.

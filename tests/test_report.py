@@ -192,7 +192,7 @@ def test_sb3_rows_join_their_sweeps_table_and_comparison(copy_root):
     section = blocks["results"].split("### Results sweep (quick)", 1)[1].split("\n### ", 1)[0]
     assert f"| {ours['task']} | {ours['variant']} | SB3 DQN | " in section
     assert (f"| {ours['task']} ({ours['variant']}) | SB3 DQN | 0.90 (gp) | 300 | 30000 | 2/{ours['ok']} | "
-            "1500 [1200, unsolved] | 5.0 | 0.80 |") in section  # fmt: skip
+            f"1500 [1200, not reached] | 5.0 | {ours['best_success_rate_median']:.2f} | 0.80 |") in section  # fmt: skip
     readme = blocks["sweep-results"]  # the README's summary: per task, our best learner and what SB3 needs to match it
     line = next(x for x in readme.splitlines() if x.startswith(f"| {ours['task']} | {ours['variant']} |"))
     assert line.endswith("| SB3 DQN: 1500 s (5.0x) |")
