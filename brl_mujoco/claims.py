@@ -9,8 +9,9 @@ task, deterministic or stochastic):
    lower than both others' (an unsolved median is infinitely slow).
 2. *GP-FQI is more stable than NFQ*: ``gp`` against ``nfq`` (else ``nfq-qbatch``) by the median late relapse
    (`brl_mujoco.sweep_report.relapse`: how far a run's evaluated policies fall back above the
-   best it had reached, over the second half of the run). A task-variant counts where both ran;
-   GP-FQI wins it when its median relapse is lower.
+   best it had reached, over the second half of the run). A task-variant counts where both ran and
+   one of them reached a median success rate above 0 (a policy that never succeeds has nothing to
+   lose); GP-FQI wins it when its median relapse is lower.
 3. *Model learning saves real interaction*: ``model-based-gp`` against ``trees``, its
    model-free Extra-Trees FQI, by the median interaction seconds to solve, where at least one
    of the two solved in more than half its runs.
@@ -113,7 +114,8 @@ def gp_more_stable(table: Table, limits: Mapping[str, Any]) -> Verdict:
         name = next((n for n in NFQ_LEARNERS if n in rows), None)
         gp = _value(rows.get("gp"), "relapse", math.nan)
         nfq = _value(rows.get(name) if name else None, "relapse", math.nan)
-        if math.isnan(gp) or math.isnan(nfq):
+        learned = max(_value(rows.get(n) if n else None, "best_success_rate", 0.0) for n in ("gp", name))
+        if math.isnan(gp) or math.isnan(nfq) or not learned > 0:  # a policy that never succeeds has nothing to lose
             continue
         counted += 1
         wins += gp < nfq

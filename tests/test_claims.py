@@ -48,6 +48,9 @@ def test_gp_stability_compares_late_relapse_with_nfq_else_nfq_qbatch():
     assert verdicts(rows)["gp_more_stable"] == "holds"
     rows.append(row("PendulumSwingup", "nfq", relapse=0.01))  # plain NFQ is the comparison where it ran
     assert verdicts(rows)["gp_more_stable"] == "does not hold"
+    failing = [row("CartPoleBalance", "gp", relapse=0.0, success=0.0), row("CartPoleBalance", "nfq", relapse=0.3,
+                                                                            success=0.0)]  # fmt: skip
+    assert verdicts(failing)["gp_more_stable"] == "not shown"  # neither ever succeeded: no stability to compare
 
 
 def test_model_learning_compares_interaction_to_solve_with_extra_trees():
