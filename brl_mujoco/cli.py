@@ -1264,9 +1264,33 @@ def reproduce(
             help="The per-episode timings --estimate reads. (default: speed.json in benchmarks/results/)",
         ),
     ] = None,
+    shard: Annotated[
+        str | None,
+        typer.Option(
+            "--shard",
+            metavar="K/N",
+            show_default=False,
+            help="Run only the runs whose index in the sweep is K mod N (K in 0..N-1): one of N machines' share; "
+            "the others are missing from this folder's table until merged with --merge. (default: every run)",
+        ),
+    ] = None,
+    merge: Annotated[
+        list[Path] | None,
+        typer.Option(
+            "--merge",
+            metavar="DIR",
+            file_okay=False,
+            show_default=False,
+            help="A sweep folder of the same sweep file (another machine's --shard) whose finished runs and "
+            "invocations are copied into --out first; repeatable. A different sweep.toml, or a run finished in "
+            "--out with other figures, is an error. Then the rest runs and the whole is one table.",
+        ),
+    ] = None,
 ) -> None:
     """Run the results sweep (brl_mujoco.sweep.reproduce): its table, plots, results.md and results file."""
     if estimate:
+        if shard is not None or merge:
+            _fail("--estimate projects the whole sweep: --shard and --merge are not read by it")
         _print_estimate(quick, sweep_file, workers, timings, out)
         return
     if timings is not None:
@@ -1275,6 +1299,10 @@ def reproduce(
 
     from brl_mujoco import sweep
 
+    try:
+        shard_k_n = sweep.parse_shard(shard) if shard is not None else None
+    except ValueError as e:
+        _fail(str(e))
     with tqdm(desc="sweep", unit="run", disable=_progress_disabled(progress), dynamic_ncols=True) as bar:
 
         def on_progress(done: int, total: int, _result: dict[str, Any]) -> None:
@@ -1284,10 +1312,12 @@ def reproduce(
 
         try:
             report = sweep.reproduce(quick, out, ray_address=ray_address, workers=workers, sweep_file=sweep_file,
-                                     plots=plots, progress=on_progress, results=results)  # fmt: skip
-        except ValueError as e:  # a bad sweep file (SweepFileError)
+                                     plots=plots, progress=on_progress, results=results, shard=shard_k_n,
+                                     merge=merge or ())  # fmt: skip
+        except ValueError as e:  # a bad sweep file (SweepFileError), folders that do not merge (SweepMergeError)
             _fail(str(e))
-    fields = ("out", "ran", "skipped", "failed", "table_csv", "table_md", "results_md", "results_file", "wall_seconds")
+    fields = ("out", "ran", "skipped", "failed", "missing", "table_csv", "table_md", "results_md", "results_file",
+              "wall_seconds")
     summary = {k: getattr(report, k) for k in fields}
     typer.echo(json.dumps(summary, indent=2, default=str))
     if summary.get("failed"):

@@ -406,11 +406,24 @@ def _quartiles(q: Mapping[str, Any], percent: bool = False) -> str:
     return f"{_fmt(q['median'] * scale)}{unit} [{_fmt(q['q25'] * scale)}, {_fmt(q['q75'] * scale)}]"
 
 
+def _ray_slice_section(record: Mapping[str, Any]) -> list[str]:
+    """`benchmarks/ray_slice.py`: a slice of a sweep on Ray and on the process pool, cell by cell."""
+    pool, ray = record["runners"]["pool"], record["runners"]["ray"]
+    verdict = "the same numbers" if record["same_numbers"] else f"{record['cells_different']} cells differ"
+    episodes = record["episodes"] if not isinstance(record["episodes"], list) else "/".join(map(str, record["episodes"]))
+    line = (f"`{record['sweep']}` with seeds {record['seeds']} and {episodes} episodes: "
+            f"{record['cells_compared']} cells compared ({record['groups']} tasks x variants x learners), "
+            f"{record['cells_identical']} identical: {verdict} (metrics.csv and result.json, all but "
+            "their wall and CPU seconds).")  # fmt: skip
+    rows = [[r["runner"], r["ran"], r["failed"], r["wall_seconds"]] for r in (pool, ray)]
+    return [*_provenance(record), "", line, "", *_table(["runner", "cells run", "failed", "wall s"], rows)]
+
+
 #: How each kind of results file is shown; a results file of another kind is listed with its provenance.
 RENDERERS: dict[str, Callable[[Mapping[str, Any]], list[str]]] = {
     "reproduce": _sweep_section, "sb3_reward": _sb3_section, "env_speed": _env_speed_section, "speed": _speed_section,
     "limits": _limits_section, "score_refs": _score_refs_section, "offline": _offline_section, "gp": _gp_section,
-    "datasets": _datasets_section,
+    "datasets": _datasets_section, "ray_slice": _ray_slice_section,
     "validation": _validation_section,
 }  # fmt: skip
 

@@ -27,6 +27,14 @@ Resume: a cell is finished when its ``result.json`` says "ok" and records the ha
 cell's current config; finished cells are skipped, everything else (new, changed, failed,
 interrupted) runs. Two sweeps must not write into one folder at the same time.
 
+Split over machines: ``shard=(K, N)`` (``brl reproduce --shard K/N``) runs only the cells whose
+index in the sweep's order is K mod N; the others are neither run nor failed, and the folder's
+table counts them as missing (``ok`` < ``seeds``, without failures). `merge_sweeps` (``brl
+reproduce --merge DIR``) copies the finished cells of other folders of the same sweep file (the
+same ``sweep.toml`` text, the same config hashes) into one folder, with every folder's
+``invocations.json`` entries; a finished cell it already holds is never replaced by a different
+result. `reproduce` then runs what is left and aggregates the whole: one table.
+
 The sweep file::
 
     description = "..."                         # optional
@@ -54,6 +62,7 @@ Ray is imported only here, and only when asked for.
 from __future__ import annotations
 
 import copy
+import csv
 import dataclasses
 import hashlib
 import itertools
@@ -87,8 +96,9 @@ from brl_mujoco.results import results_dir, write_result
 from brl_mujoco.summary import finite_or_none
 from brl_mujoco.validation import check_integer, is_integer
 
-__all__ = ["Cell", "Sweep", "SweepFileError", "SweepReport", "config_hash", "load_sweep", "parse_sweep",
-           "read_cell_result", "reproduce", "run_cell", "run_sweep", "sweeps_dir"]  # fmt: skip
+__all__ = ["Cell", "MergeReport", "Sweep", "SweepFileError", "SweepMergeError", "SweepReport", "check_shard",
+           "config_hash", "load_sweep", "merge_sweeps", "parse_shard", "parse_sweep", "read_cell_result", "reproduce",
+           "run_cell", "run_sweep", "sweeps_dir"]  # fmt: skip
 
 VARIANTS = ("deterministic", "stochastic")
 RESULT_FORMAT, RESULT_VERSION = "brl_mujoco.sweep.cell", 1
@@ -475,6 +485,174 @@ def _run_ray(jobs: list[str], address: str, workers: int | None, on_done: Callab
             ray.shutdown()
 
 
+# -- splitting and merging ---------------------------------------------------------------------
+class SweepMergeError(ValueError):
+    """Sweep folders that cannot be merged into one table; the message names the folders (or the cell) and why."""
+
+
+def check_shard(shard: Any, name: str = "shard") -> tuple[int, int]:
+    """`shard` as ``(K, N)``: two integers with N >= 1 and K in 0..N-1 (the cells whose index is K mod N).
+
+    Raises:
+        ValueError: anything else; the message names `name`, the value and what is allowed.
+    """
+    if not isinstance(shard, tuple | list) or len(shard) != 2 or not all(is_integer(v) for v in shard):
+        raise ValueError(f"{name} must be a pair (K, N) of integers with N >= 1 and K in 0..N-1, got {shard!r}")
+    k, n = int(shard[0]), int(shard[1])
+    if n < 1:
+        raise ValueError(f"{name} {k}/{n}: N, the number of shards, must be an integer >= 1")
+    if not 0 <= k < n:
+        raise ValueError(f"{name} {k}/{n}: K must be in 0..{n - 1} (shard K/N runs the cells whose index is K mod N)")
+    return k, n
+
+
+def parse_shard(text: str, name: str = "--shard") -> tuple[int, int]:
+    """``"K/N"`` (``brl reproduce --shard``) as ``(K, N)``.
+
+    Raises:
+        ValueError: not two integers ``K/N`` with N >= 1 and K in 0..N-1; the message names the text.
+    """
+    match = re.fullmatch(r"\s*(\d+)\s*/\s*(\d+)\s*", text)
+    if match is None:
+        raise ValueError(f"{name} {text!r}: expected K/N, two integers with N >= 1 and K in 0..N-1 (e.g. 0/2)")
+    return check_shard((int(match[1]), int(match[2])), name)
+
+
+def _shard_cells(cells: Sequence[Cell], shard: tuple[int, int] | None) -> list[Cell]:
+    if shard is None:
+        return list(cells)
+    k, n = shard
+    return [c for i, c in enumerate(cells) if i % n == k]
+
+
+@dataclass
+class MergeReport:
+    """What `merge_sweeps` did.
+
+    Attributes:
+        into: the folder merged into. copied: per source folder (as given), the finished cells copied from it.
+        kept: cells a source also had finished with the same result, left as they were.
+        invocations: the entries of ``into/invocations.json`` after the merge.
+    """
+
+    into: Path
+    copied: dict[str, int] = field(default_factory=dict)
+    kept: int = 0
+    invocations: int = 0
+
+
+# What the machine decides, not the run: two folders whose cells differ only here hold the same result.
+_MACHINE_RESULT_KEYS = frozenset({"wall_seconds", "cpu_seconds", "package_version"})
+
+
+def _run_figures_of(cell_dir: Path) -> tuple[dict[str, Any], list[dict[str, str]]]:
+    """A finished cell's result.json and metrics.csv rows (as written: exact), without wall-clock figures."""
+    result = read_cell_result(cell_dir / "result.json") or {}
+    with open(cell_dir / "metrics.csv", newline="", encoding="utf-8") as fh:
+        rows = [{k: v for k, v in row.items() if not k.startswith("wall")} for row in csv.DictReader(fh)]
+    return {k: v for k, v in result.items() if k not in _MACHINE_RESULT_KEYS}, rows
+
+
+def _write_sweep_files(out: Path, sweep: Sweep) -> None:
+    (out / "runs").mkdir(parents=True, exist_ok=True)
+    _atomic_write(out / "sweep.toml", sweep.source)
+    _atomic_write(out / "cells.json", _json({"sweep": sweep.name, "unavailable_learners": list(sweep.unavailable),
+                                             "cells": [{"path": c.path, "config_hash": c.hash} for c in sweep.cells]}))  # fmt: skip
+
+
+def _read_invocations(path: Path) -> list[dict[str, Any]]:
+    try:
+        entries = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return []
+    return [e for e in entries if isinstance(e, dict)] if isinstance(entries, list) else []
+
+
+def merge_sweeps(into: str | os.PathLike[str], sources: Sequence[str | os.PathLike[str]],
+                 sweep: Sweep | str | os.PathLike[str] | None = None) -> MergeReport:  # fmt: skip
+    """Copy the finished cells of other folders of one sweep (its shards, run elsewhere) into `into`.
+
+    A source's cell is taken when its ``result.json`` says "ok" with the config hash of the cell in
+    `sweep` (and its ``metrics.csv`` exists); everything else of it (failed, unfinished, another
+    config) is left out, for `run_sweep` to run. Each source's ``invocations.json`` entries join
+    `into`'s, each entry once, so the results file names every machine's invocation. Every check
+    is made before anything is written: a refused merge changes nothing.
+
+    Args:
+        into: the folder merged into (created if missing; its sweep.toml and cells.json are written).
+        sources: sweep folders (`run_sweep`'s `out`) that ran the same sweep file.
+        sweep: the sweep (a `Sweep` or a sweep file's path); default: ``into/sweep.toml``. Pass the
+            `Sweep` of a sweep parsed with overrides: sweep.toml holds the file's text only.
+
+    Returns:
+        A `MergeReport`.
+
+    Raises:
+        SweepMergeError: a source that is `into` itself, is not a sweep folder, or whose sweep.toml
+            differs from the sweep's (both files named); a cell finished in two folders with
+            different results (the cell and both folders named): `into`'s finished cells are never
+            replaced by a different result.
+        SweepFileError: `sweep` not given and ``into/sweep.toml`` missing or invalid.
+    """
+    into = Path(into)
+    if sweep is None:
+        sweep = load_sweep(into / "sweep.toml")
+    elif not isinstance(sweep, Sweep):
+        sweep = load_sweep(sweep)
+    if isinstance(sources, str | os.PathLike):
+        sources = [sources]
+    folders = [Path(s) for s in sources]
+    for src in folders:
+        if src.resolve() == into.resolve():
+            raise SweepMergeError(f"cannot merge {src} into itself (--out and --merge name one folder)")
+        toml = src / "sweep.toml"
+        try:
+            text = toml.read_text(encoding="utf-8")
+        except OSError as e:
+            why = e.strerror or e
+            raise SweepMergeError(f"cannot merge {src}: not a sweep folder (cannot read {toml}: {why})") from None
+        if text != sweep.source:
+            raise SweepMergeError(
+                f"cannot merge {src} into {into}: {toml} differs from {sweep.name}, the sweep of {into}; one table "
+                "comes from one sweep file, so every folder must have run the same file (compare the two)")  # fmt: skip
+    plan: list[tuple[Cell, Path, Path]] = []  # (cell, source folder, its cell directory to copy)
+    kept = 0
+    for cell in sweep.cells:
+        have = into / "runs" / cell.path if _is_finished(into / "runs" / cell.path, cell) else None
+        for src in folders:
+            d = src / "runs" / cell.path
+            if not _is_finished(d, cell):
+                continue
+            if have is None:
+                plan.append((cell, src, d))
+                have = d
+            elif _run_figures_of(have) == _run_figures_of(d):
+                kept += 1
+            else:
+                raise SweepMergeError(
+                    f"cell {cell.path}: {d} holds a different result from {have} (same config, other figures); "
+                    "a merge never replaces a finished cell with a different result: remove the one to drop")  # fmt: skip
+    _write_sweep_files(into, sweep)
+    report = MergeReport(into=into, copied={str(s): 0 for s in folders}, kept=kept)
+    for cell, src, d in plan:
+        target = into / "runs" / cell.path
+        _atomic_write(target / "config.json", cell.config.to_json() + "\n")
+        _atomic_write(target / "metrics.csv", (d / "metrics.csv").read_text(encoding="utf-8"))
+        _atomic_write(target / "result.json", (d / "result.json").read_text(encoding="utf-8"))  # last: the commit mark
+        report.copied[str(src)] += 1
+    entries, seen = [], set()
+    for folder in (into, *folders):
+        for entry in _read_invocations(folder / "invocations.json"):
+            key = json.dumps(entry, sort_keys=True)
+            if key not in seen:
+                seen.add(key)
+                entries.append(entry)
+    if entries:
+        _atomic_write(into / "invocations.json", _json(entries))
+    report.invocations = len(entries)
+    return report
+
+
 # -- running a sweep ---------------------------------------------------------------------------
 @dataclass
 class SweepReport:
@@ -482,6 +660,8 @@ class SweepReport:
 
     Attributes:
         out: the sweep folder. ran, skipped, failed: cell counts (failed is among ran).
+        missing: cells of the sweep with no result for their config after the run (other shards').
+        shard: the ``(K, N)`` run, or None. merged: what `merge_sweeps` copied in (`reproduce` with `merge`).
         table_csv, table_md: the aggregated table. plots: the learning-curve figures.
         results: every cell's ``result.json`` content. wall_seconds: the sweep's wall time.
         results_md, results_file: ``results.md`` and the results file of `reproduce` (None for a plain sweep).
@@ -498,12 +678,16 @@ class SweepReport:
     wall_seconds: float = 0.0
     results_md: Path | None = None
     results_file: Path | None = None
+    missing: int = 0
+    shard: tuple[int, int] | None = None
+    merged: MergeReport | None = None
 
 
 def run_sweep(sweep: Sweep | str | os.PathLike[str], out: str | os.PathLike[str], *, ray_address: str | None = None,
               workers: int | None = None, overrides: Mapping[str, Any] | None = None, plots: bool = True,
-              progress: Callable[[int, int, dict[str, Any]], None] | None = None) -> SweepReport:  # fmt: skip
-    """Run every unfinished cell of a sweep, then aggregate all cells into tables and plots.
+              progress: Callable[[int, int, dict[str, Any]], None] | None = None,
+              shard: tuple[int, int] | None = None) -> SweepReport:  # fmt: skip
+    """Run every unfinished cell of a sweep (of its shard), then aggregate all cells into tables and plots.
 
     Args:
         sweep: a parsed `Sweep`, or the path of a sweep file.
@@ -514,14 +698,17 @@ def run_sweep(sweep: Sweep | str | os.PathLike[str], out: str | os.PathLike[str]
         workers: parallel runs (default: all cores; for Ray "local", its CPUs).
         overrides: top-level sweep keys replacing the file's (only with a path).
         plots: draw the learning-curve figures.
-        progress: called as ``progress(done, total, result)`` after each cell.
+        progress: called as ``progress(done, total, result)`` after each cell (total: the shard's cells).
+        shard: ``(K, N)``: only the cells whose index in the sweep's order is K mod N (one of N
+            machines' share); the others are neither run nor failed: missing from the table
+            until the folders are merged (`merge_sweeps`). None: every cell.
 
     Returns:
         A `SweepReport`.
 
     Raises:
         SweepFileError: an invalid sweep file. ImportError: Ray asked for but not installed.
-        ValueError: a bad `workers`.
+        ValueError: a bad `workers` or `shard` (the message names it and what is allowed).
     """
     if not isinstance(sweep, Sweep):
         sweep = load_sweep(sweep, overrides)
@@ -529,24 +716,24 @@ def run_sweep(sweep: Sweep | str | os.PathLike[str], out: str | os.PathLike[str]
         raise ValueError("run_sweep: overrides apply to a sweep file; parse_sweep(..., overrides=) a Sweep instead")
     if workers is not None:
         check_integer(workers, "workers", context="run_sweep: ")
+    if shard is not None:
+        shard = check_shard(shard, "run_sweep: shard")
     start = time.perf_counter()
     out = Path(out)
     runs = out / "runs"
-    runs.mkdir(parents=True, exist_ok=True)
-    _atomic_write(out / "sweep.toml", sweep.source)
-    _atomic_write(out / "cells.json", _json({"sweep": sweep.name, "unavailable_learners": list(sweep.unavailable),
-                                             "cells": [{"path": c.path, "config_hash": c.hash} for c in sweep.cells]}))  # fmt: skip
-    todo = [c for c in sweep.cells if not _is_finished(runs / c.path, c)]
+    _write_sweep_files(out, sweep)
+    cells = _shard_cells(sweep.cells, shard)
+    todo = [c for c in cells if not _is_finished(runs / c.path, c)]
     for c in todo:  # config.json up front: an interrupted sweep shows what it was running
         _atomic_write(runs / c.path / "config.json", c.config.to_json() + "\n")
-    report = SweepReport(out=out, skipped=len(sweep.cells) - len(todo))
+    report = SweepReport(out=out, skipped=len(cells) - len(todo), shard=shard)
 
     def on_done(i: int, output: dict[str, Any]) -> None:
         result = _write_cell(runs / todo[i].path, todo[i], output)
         report.ran += 1
         report.failed += result["status"] != "ok"
         if progress is not None:
-            progress(report.ran + report.skipped, len(sweep.cells), result)
+            progress(report.ran + report.skipped, len(cells), result)
 
     jobs = [c.config.to_json() for c in todo]
     if jobs:
@@ -557,6 +744,8 @@ def run_sweep(sweep: Sweep | str | os.PathLike[str], out: str | os.PathLike[str]
         else:
             _run_ray(jobs, ray_address, workers, on_done)
     report.results = [r for c in sweep.cells if (r := read_cell_result(runs / c.path / "result.json")) is not None]
+    have = {(r.get("cell"), r.get("config_hash")) for r in report.results}
+    report.missing = sum((c.path, c.hash) not in have for c in sweep.cells)
     from brl_mujoco.sweep_report import aggregate  # reporting reads this module's cells and files
 
     report.table_csv, report.table_md, report.plots = aggregate(out, sweep, plots=plots)
@@ -570,7 +759,8 @@ def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None 
               *, sweep_file: str | os.PathLike[str] | None = None, overrides: Mapping[str, Any] | None = None,
               command: str | None = None, plots: bool = True,
               progress: Callable[[int, int, dict[str, Any]], None] | None = None,
-              results: str | os.PathLike[str] | None = None) -> SweepReport:  # fmt: skip
+              results: str | os.PathLike[str] | None = None, shard: tuple[int, int] | None = None,
+              merge: Sequence[str | os.PathLike[str]] = ()) -> SweepReport:  # fmt: skip
     """Regenerate the project's results table: the benchmark sweep, its table, plots, ``results.md`` and results file.
 
     The full sweep (``benchmarks/sweeps/full.toml``): MountainCar, PendulumSwingup,
@@ -591,25 +781,42 @@ def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None 
         results: where the results file goes (`brl_mujoco.results.write_result`; default
             ``benchmarks/results/reproduce-<sweep file's stem>.json``), from which ``brl docs``
             generates the README's results block and ``docs/results.md``.
+        shard: ``(K, N)``: run only this machine's share of the cells (as `run_sweep`).
+        merge: sweep folders of the same sweep file (other machines' shards) whose finished cells
+            and invocations are merged into `out` first (`merge_sweeps`); what is then left runs here.
 
     Returns:
         The `SweepReport`; ``results_md`` is ``OUT/results.md`` (the command, the git commit,
         the table, the plots); the table alone is in ``OUT/table.csv`` and ``OUT/table.md``.
+
+    Raises:
+        SweepFileError: an invalid sweep file. SweepMergeError: a folder of `merge` that cannot be
+            merged (`merge_sweeps`). ValueError: a bad `shard` or `workers`.
     """
     path = Path(sweep_file) if sweep_file is not None else sweeps_dir() / ("quick.toml" if quick else "full.toml")
     sweep = load_sweep(path, overrides)
     out = Path(out)
+    if shard is not None:
+        shard = check_shard(shard, "reproduce: shard")
+    if isinstance(merge, str | os.PathLike):
+        merge = [merge]
     if command is None:
         parts = ["brl", "reproduce"] + (["--quick"] if quick else []) + ["--out", str(out)]
         parts += ["--ray-address", ray_address] if ray_address else []
         parts += ["--workers", str(workers)] if workers else []
         parts += ["--results", str(results)] if results is not None else []
+        parts += ["--shard", f"{shard[0]}/{shard[1]}"] if shard is not None else []
+        for folder in merge:
+            parts += ["--merge", str(folder)]
         command = shlex.join(parts)
         if sweep_file is not None or overrides:
             command += f"  # sweep file {path}" + (f", overrides {json.dumps(dict(overrides))}" if overrides else "")
     origin = run_provenance(command)  # the commit the sweep starts from, not one made while it ran
     commit, dirty = origin["git_commit"], origin["git_dirty"]
-    report = run_sweep(sweep, out, ray_address=ray_address, workers=workers, plots=plots, progress=progress)
+    merged = merge_sweeps(out, merge, sweep) if merge else None
+    report = run_sweep(sweep, out, ray_address=ray_address, workers=workers, plots=plots, progress=progress,
+                       shard=shard)  # fmt: skip
+    report.merged = merged
     from brl_mujoco import __version__
     from brl_mujoco.sweep_report import table_rows
 
@@ -621,9 +828,15 @@ def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None 
         (f"- brl_mujoco {__version__}, Python {sys.version.split()[0]}, {os.cpu_count()} CPUs, "
          f"{'local processes' if ray_address is None else f'Ray ({ray_address})'}"),
         (f"- sweep: `{path.name}` (sha256 {hashlib.sha256(sweep.source.encode()).hexdigest()[:12]}), "
-         f"{len(sweep.cells)} runs: {report.ran} run now, {report.skipped} already done, {report.failed} failed"),
+         f"{len(sweep.cells)} runs: {report.ran} run now, {report.skipped} already done, {report.failed} failed"
+         + (f", {report.missing} missing (not run here)" if report.missing else "")),
         f"- wall time this invocation: {report.wall_seconds:.0f} s",
     ]  # fmt: skip
+    if shard is not None:
+        provenance.append(f"- shard {shard[0]}/{shard[1]}: the cells whose index in the sweep is {shard[0]} mod "
+                          f"{shard[1]}; the other shards' cells are missing here until merged (`--merge`)")  # fmt: skip
+    if merged is not None:
+        provenance.append("- merged from: " + ", ".join(f"`{k}` ({n} runs)" for k, n in merged.copied.items()))
     if sweep.unavailable:
         provenance.append(f"- no such learner in this build, skipped: {', '.join(sweep.unavailable)}")
     if sweep.description:
@@ -636,7 +849,9 @@ def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None 
         invocations = []
     invocations.append({"command": command, "git_commit": commit, "git_dirty": dirty, "date": origin["date"],
                         "cpus": os.cpu_count(), "ran": report.ran, "failed": report.failed,
-                        "wall_seconds": report.wall_seconds})  # fmt: skip
+                        "wall_seconds": report.wall_seconds,
+                        **({"shard": f"{shard[0]}/{shard[1]}"} if shard is not None else {}),
+                        **({"merged": dict(merged.copied)} if merged is not None else {})})  # fmt: skip
     _atomic_write(invocations_path, _json(invocations))
     lines = [f"# brl_mujoco benchmark results{' (quick)' if quick else ''}", "", *provenance,
              "", "## Results", "", table, "## Learning curves", "", plots_md, ""]  # fmt: skip
@@ -645,6 +860,7 @@ def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None 
     figures = {"title": f"Results sweep ({path.stem})", "description": sweep.description.strip(),
                "sweep": path.name, "sweep_sha256": hashlib.sha256(sweep.source.encode()).hexdigest(),
                "cells": len(sweep.cells), "ran": report.ran, "skipped": report.skipped, "failed": report.failed,
+               "missing": report.missing,
                "unavailable_learners": list(sweep.unavailable), "wall_seconds": report.wall_seconds,
                "runner": "local processes" if ray_address is None else f"Ray ({ray_address})",
                "rows": table_rows(report.table_csv) if report.table_csv else [],

@@ -88,7 +88,8 @@ def aggregate(out: str | os.PathLike[str], sweep: Sweep, *, plots: bool = True) 
     run's late `relapse`, wall seconds and total interaction seconds. The best policy is each
     cell's ``result.json`` ``best_*``: the episode `brl_mujoco.experiment.best_episode` chose
     (on the run's validation starts), scored on the fixed evaluation starts; nothing here ranks
-    episodes again. Failed and missing cells are counted, not aggregated. ``curves.json`` holds
+    episodes again. Failed and missing cells (no result, or one of another config) are counted, not
+    aggregated. ``curves.json`` holds
     each group's learning-curve band (`curve_band`), which the plots draw.
 
     Returns:
@@ -101,7 +102,10 @@ def aggregate(out: str | os.PathLike[str], sweep: Sweep, *, plots: bool = True) 
         header += [f"{key}_median", f"{key}_q25", f"{key}_q75"]
     rows, bands = [], []
     for (task, variant, learner), cells in _groups(sweep.cells).items():
-        results = [read_cell_result(runs / c.path / "result.json") for c in cells]
+        # A result of another config (the cell's learner or budget changed since, or a shard that did not rerun it)
+        # is not this cell's: missing.
+        results = [r if r is not None and r.get("config_hash") == c.hash else None
+                   for c, r in ((c, read_cell_result(runs / c.path / "result.json")) for c in cells)]  # fmt: skip
         finished = [(c, r) for c, r in zip(cells, results) if r is not None and r.get("status") == "ok"]
         failed = sum(r is not None and r.get("status") != "ok" for r in results)
         curves = [read_metrics_csv(runs / c.path / "metrics.csv") if (runs / c.path / "metrics.csv").is_file() else []
@@ -186,7 +190,9 @@ def markdown_table(rows: Sequence[Mapping[str, Any]], *, legend: bool = True) ->
     for row in rows:
         best = row.get("best_mean_test_cost_median")
         ratio = learned_over_oracle(env_id_of(row), best) if isinstance(best, int | float) else None
-        runs = f"{row['ok']}/{row['seeds']}" + (f" ({row['failed']} failed)" if row["failed"] else "")
+        missing = row["seeds"] - row["ok"] - row["failed"]
+        runs = (f"{row['ok']}/{row['seeds']}" + (f" ({row['failed']} failed)" if row["failed"] else "")
+                + (f" ({missing} missing)" if missing > 0 else ""))  # fmt: skip
         cells = [quartile_cell(row, key, digits) for key, digits in zip(SUMMARY_METRICS, (1, 1, 1, 2, 2, 0))]
         lines.append(f"| {row['task']} | {row['variant']} | {row['learner']} | {runs} | {row['solved']}/{row['ok']} | "
                      + " | ".join(cells[:4]) + f" | {'n/a' if ratio is None else f'{ratio:.2f}'} | "

@@ -119,6 +119,8 @@ def test_the_sweep_table_reads_its_rows_and_shows_best_over_oracle():
                         f"120.0 [95.0, unsolved] | 30.0 [28.0, 33.0] | 1.00 [1.00, 1.00] | {ratio} | n/a | n/a |")  # fmt: skip
     assert "| unsolved | unsolved | 90.0 [80.0, 95.0] |" in lines[1]
     assert lines[2].startswith("| PendulumSwingup | deterministic | trees | 0/3 (3 failed) | 0/0 | n/a | n/a | n/a |")
+    sharded = {**row("gp", 1, [12.0], [30.0]), "failed": 1}  # 3 seeds: 1 ok, 1 failed, 1 not run here (another shard)
+    assert "| gp | 1/3 (1 failed) (1 missing) | 1/1 |" in markdown_table([sharded])
 
 
 def test_the_offline_and_score_reference_tables_read_their_results_files(copy_root):

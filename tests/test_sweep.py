@@ -292,3 +292,97 @@ def test_shipped_sweeps_build_every_learner_on_every_task(name):
             Experiment(cell.config).close()
             built.add((cell.config.task, cell.learner))
     assert len(built) >= 6
+
+
+# -- split over machines, merged into one table --------------------------------------------------------
+def deterministic_table(out: Path) -> list[dict[str, str]]:
+    """table.csv's rows without the wall-time columns (what depends on the machine)."""
+    with open(out / "table.csv", newline="") as fh:
+        return [{k: v for k, v in row.items() if not k.startswith("wall_seconds")} for row in csv.DictReader(fh)]
+
+
+def test_shards_merged_give_the_unsharded_table(tiny, tmp_path):
+    out, _, _ = tiny
+    text = TINY.replace("[2, -1]", "[2]")  # the fixture's cells that finish (the same configs: the same hashes)
+    (tmp_path / "ok.toml").write_text(text)
+    sweep = parse_sweep(text, "ok.toml")
+    shards = [tmp_path / "shard-0", tmp_path / "shard-1"]
+    for k, folder in enumerate(shards):
+        report = run_sweep(sweep, folder, workers=1, shard=(k, 2), plots=False)
+        assert (report.ran, report.skipped, report.missing) == (1, 0, 1)
+        assert [r["cell"] for r in report.results] == [sweep.cells[k].path]  # index k mod 2
+        # The other shard's cell is neither run nor failed: missing from this folder's table.
+        (row,) = deterministic_table(folder)
+        assert (row["seeds"], row["ok"], row["failed"]) == ("2", "1", "0")
+        (folder / "invocations.json").write_text(json.dumps([{"command": f"brl reproduce --shard {k}/2", "ran": 1}]))
+    merged = tmp_path / "merged"
+    results = tmp_path / "results" / "reproduce-ok.json"
+    report = reproduce(False, merged, sweep_file=tmp_path / "ok.toml", merge=shards, plots=False, results=results)
+    assert report.merged.copied == {str(shards[0]): 1, str(shards[1]): 1}
+    assert (report.skipped, report.ran, report.failed, report.missing) == (2, 0, 0, 0)
+    assert deterministic_table(merged) == [r for r in deterministic_table(out) if r["learner"] == OK_LABEL]
+    for cell in sweep.cells:
+        assert metric_rows(merged, cell.path) == metric_rows(out, cell.path), cell.path
+    commands = [i["command"] for i in read_results(results.parent)["reproduce-ok"]["invocations"]]
+    assert commands[:2] == ["brl reproduce --shard 0/2", "brl reproduce --shard 1/2"] and "--merge" in commands[2]
+    # Merged again: nothing new, and each shard's invocation still once.
+    again = reproduce(False, merged, sweep_file=tmp_path / "ok.toml", merge=shards, plots=False, results=results)
+    assert again.merged.kept == 2 and sum(again.merged.copied.values()) == 0
+    commands = [i["command"] for i in json.loads((merged / "invocations.json").read_text())]
+    assert len(commands) == 4 and commands[:2] == ["brl reproduce --shard 0/2", "brl reproduce --shard 1/2"]
+
+
+def test_merge_refuses_another_sweep_and_a_different_result(tiny, tmp_path):
+    import re
+
+    from brl_mujoco.sweep import SweepMergeError, merge_sweeps
+
+    out, sweep, _ = tiny
+    other = tmp_path / "other"
+    subprocess.run(["cp", "-r", str(out), str(other)], check=True)
+    (other / "sweep.toml").write_text(TINY.replace("episodes = 2", "episodes = 3"))
+    into = tmp_path / "into"
+    with pytest.raises(SweepMergeError, match=r"other/sweep\.toml differs from tiny\.toml") as e:
+        merge_sweeps(into, [other], sweep)
+    assert "one sweep file" in str(e.value) and not into.exists()  # refused before anything is written
+    with pytest.raises(SweepMergeError, match="into itself"):
+        merge_sweeps(out, [out], sweep)
+    with pytest.raises(SweepMergeError, match="not a sweep folder"):
+        merge_sweeps(into, [tmp_path / "nowhere"], sweep)
+    # The same cell finished with other figures: never replaces --out's, names the cell.
+    (other / "sweep.toml").write_text(TINY)
+    cell = next(c for c in sweep.cells if c.learner == OK_LABEL)
+    metrics = other / "runs" / cell.path / "metrics.csv"
+    lines = metrics.read_text().splitlines()
+    lines[1] = lines[1].replace(lines[1].split(",")[3], "123.0", 1)  # episode 1's cost
+    metrics.write_text("\n".join(lines) + "\n")
+    before = (out / "runs" / cell.path / "metrics.csv").read_text()
+    with pytest.raises(SweepMergeError, match=rf"cell {re.escape(cell.path)}: .* different result"):
+        merge_sweeps(out, [other], sweep)
+    assert (out / "runs" / cell.path / "metrics.csv").read_text() == before
+    # Wall time alone differing is the same result: kept, nothing copied.
+    metrics.write_text(before)
+    result = other / "runs" / cell.path / "result.json"
+    result.write_text(json.dumps({**json.loads(result.read_text()), "wall_seconds": 1e6, "cpu_seconds": 1e6}))
+    report = merge_sweeps(tmp_path / "fresh", [out, other], sweep)
+    assert report.copied == {str(out): 2, str(other): 0} and report.kept == 2
+
+
+@pytest.mark.parametrize(("shard", "message"), [
+    ("2/2", "--shard 2/2: K must be in 0..1"),
+    ("0/0", "--shard 0/0: N, the number of shards, must be an integer >= 1"),
+    ("1", "--shard '1': expected K/N"),
+])  # fmt: skip
+def test_a_bad_shard_is_a_clear_error(shard, message, tmp_path, capsys):
+    from brl_mujoco.cli import main
+
+    with pytest.raises(SystemExit) as e:
+        main(["reproduce", "--quick", "--shard", shard, "--out", str(tmp_path / "out")])
+    assert e.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("brl reproduce: error: ") and message in err, err
+    assert not (tmp_path / "out").exists()
+    with pytest.raises(ValueError, match=r"run_sweep: shard 3/2: K must be in 0\.\.1"):
+        run_sweep(parse_sweep(TINY, "tiny.toml"), tmp_path / "x", shard=(3, 2))
+    with pytest.raises(ValueError, match=r"shard must be a pair \(K, N\)"):
+        run_sweep(parse_sweep(TINY, "tiny.toml"), tmp_path / "x", shard=(True, 2))
