@@ -99,11 +99,16 @@ def _invocations(record: Mapping[str, Any]) -> list[str]:
     invocations = record.get("invocations", [])
     if len(invocations) < 2:
         return []
-    total = sum(i["wall_seconds"] for i in invocations)
-    lines = [f"- ran in {len(invocations)} invocations, {_fmt(total, 0)} s wall in all:"]
+    total = sum(i.get("wall_seconds", 0.0) for i in invocations)
+    lines = [f"- ran in {len(invocations)} invocations, {_fmt(total, 0)} s wall in all (the finished ones):"]
+
+    def outcome(i: Mapping[str, Any]) -> str:
+        if not i.get("finished", True):
+            return "stopped before its end (its finished runs are kept)"
+        return f"{i['ran']} runs ({i['failed']} failed), {_fmt(i['wall_seconds'], 0)} s"
+
     return lines + [f"  - `{i['command']}` at `{i['git_commit'][:12]}`{' (dirty)' if i['git_dirty'] else ''}, "
-                    f"{i['cpus']} CPUs, {i['date']}: {i['ran']} runs ({i['failed']} failed), "
-                    f"{_fmt(i['wall_seconds'], 0)} s" for i in invocations]  # fmt: skip
+                    f"{i['cpus']} CPUs, {i['date']}: {outcome(i)}" for i in invocations]  # fmt: skip
 
 
 def _sb3_rows_section(sb3: Mapping[str, Any]) -> list[str]:
@@ -193,7 +198,7 @@ def _sweep_summary(record: Mapping[str, Any]) -> list[str]:
 
     dirty = " (with uncommitted changes)" if record.get("git_dirty") else ""
     invocations = record.get("invocations", [])
-    wall = sum(i["wall_seconds"] for i in invocations) if len(invocations) > 1 else record.get("wall_seconds")
+    wall = sum(i.get("wall_seconds", 0.0) for i in invocations) if len(invocations) > 1 else record.get("wall_seconds")
     origin = (f"`{record['command']}` at `{record['git_commit'][:12]}`{dirty}, {record['machine'].get('cpus')} CPUs, "
               f"{record['date'][:10]}, {_fmt(wall, 0)} s" + (f" in {len(invocations)} invocations"
                                                               if len(invocations) > 1 else ""))  # fmt: skip

@@ -814,6 +814,14 @@ def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None 
     origin = run_provenance(command)  # the commit the sweep starts from, not one made while it ran
     commit, dirty = origin["git_commit"], origin["git_dirty"]
     merged = merge_sweeps(out, merge, sweep) if merge else None
+    # Every invocation that runs cells of this folder is recorded before it starts (a sweep resumed or split over
+    # machines is one table): one killed before its end stays in the list as unfinished.
+    invocations_path = out / "invocations.json"
+    entry = {"command": command, "git_commit": commit, "git_dirty": dirty, "date": origin["date"],
+             "cpus": os.cpu_count(), "finished": False,
+             **({"shard": f"{shard[0]}/{shard[1]}"} if shard is not None else {})}  # fmt: skip
+    out.mkdir(parents=True, exist_ok=True)
+    _atomic_write(invocations_path, _json([*_read_invocations(invocations_path), entry]))
     report = run_sweep(sweep, out, ray_address=ray_address, workers=workers, plots=plots, progress=progress,
                        shard=shard)  # fmt: skip
     report.merged = merged
@@ -841,17 +849,10 @@ def reproduce(quick: bool, out: str | os.PathLike[str], ray_address: str | None 
         provenance.append(f"- no such learner in this build, skipped: {', '.join(sweep.unavailable)}")
     if sweep.description:
         provenance += ["", sweep.description.strip()]
-    # Every invocation that ran cells of this folder: a sweep resumed or split over machines is one table.
-    invocations_path = out / "invocations.json"
-    try:
-        invocations = json.loads(invocations_path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        invocations = []
-    invocations.append({"command": command, "git_commit": commit, "git_dirty": dirty, "date": origin["date"],
-                        "cpus": os.cpu_count(), "ran": report.ran, "failed": report.failed,
-                        "wall_seconds": report.wall_seconds,
-                        **({"shard": f"{shard[0]}/{shard[1]}"} if shard is not None else {}),
-                        **({"merged": dict(merged.copied)} if merged is not None else {})})  # fmt: skip
+    invocations = _read_invocations(invocations_path)
+    done = {**entry, "finished": True, "ran": report.ran, "failed": report.failed, "wall_seconds": report.wall_seconds,
+            **({"merged": dict(merged.copied)} if merged is not None else {})}  # fmt: skip
+    invocations = [done if e == entry else e for e in invocations] if entry in invocations else [*invocations, done]
     _atomic_write(invocations_path, _json(invocations))
     lines = [f"# brl_mujoco benchmark results{' (quick)' if quick else ''}", "", *provenance,
              "", "## Results", "", table, "## Learning curves", "", plots_md, ""]  # fmt: skip

@@ -277,7 +277,22 @@ def test_reproduce_quick_with_a_tiny_budget(tmp_path):
     again = reproduce(True, out, workers=1, overrides=tiny, results=results)  # resumed: nothing to run
     assert (again.ran, again.skipped) == (0, 1)
     invocations = read_results(results.parent)["reproduce-quick"]["invocations"]
-    assert [(i["ran"], i["git_commit"]) for i in invocations] == [(1, head), (0, head)]
+    assert [(i["ran"], i["git_commit"], i["finished"]) for i in invocations] == [(1, head, True), (0, head, True)]
+
+
+def test_an_invocation_stopped_before_its_end_stays_recorded(tmp_path, monkeypatch):
+    """A sweep killed mid-run (here: its pool raising) leaves its invocation in invocations.json, unfinished."""
+    import brl_mujoco.sweep as sweep_module
+
+    def killed(*args, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(sweep_module, "run_sweep", killed)
+    tiny = {"tasks": ["CartPoleBalance"], "seeds": [0], "episodes": 1, "learners": {"trees": {}}}
+    with pytest.raises(KeyboardInterrupt):
+        reproduce(True, tmp_path / "sweep", workers=1, overrides=tiny, results=tmp_path / "r.json")
+    (entry,) = json.loads((tmp_path / "sweep" / "invocations.json").read_text())
+    assert entry["finished"] is False and entry["command"].startswith("brl reproduce --quick") and "ran" not in entry
 
 
 @pytest.mark.parametrize("name", ["quick.toml", "full.toml"])
