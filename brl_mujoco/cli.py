@@ -1303,12 +1303,17 @@ def reproduce(
         shard_k_n = sweep.parse_shard(shard) if shard is not None else None
     except ValueError as e:
         _fail(str(e))
-    with tqdm(desc="sweep", unit="run", disable=_progress_disabled(progress), dynamic_ncols=True) as bar:
+    quiet = _progress_disabled(progress)
+    with tqdm(desc="sweep", unit="run", disable=quiet, dynamic_ncols=True) as bar:
 
-        def on_progress(done: int, total: int, _result: dict[str, Any]) -> None:
+        def on_progress(done: int, total: int, result: dict[str, Any]) -> None:
             bar.total = total
             bar.n = done
             bar.refresh()
+            if quiet:  # off a terminal, a line per finished run on stderr, so that a log shows the sweep moving
+                wall = result.get("wall_seconds")
+                typer.echo(f"sweep {done}/{total}: {result.get('cell')} {result.get('status')}"
+                           + (f" in {wall:.0f} s" if isinstance(wall, int | float) else ""), err=True)  # fmt: skip
 
         try:
             report = sweep.reproduce(quick, out, ray_address=ray_address, workers=workers, sweep_file=sweep_file,

@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import re
 import shutil
 import signal
 import subprocess
@@ -328,6 +329,16 @@ def test_reproduce_rejects_a_bad_sweep_file(tmp_path):
     done = brl("reproduce", "--sweep-file", bad, "--out", tmp_path / "out")
     assert done.returncode == 2 and done.stderr.startswith("brl reproduce: error: ") and "bad.toml" in done.stderr
     assert not (tmp_path / "out").exists()
+
+
+def test_reproduce_off_a_terminal_logs_a_line_per_finished_run(tmp_path):
+    sweep = tmp_path / "one.toml"
+    sweep.write_text('tasks = ["CartPoleBalance"]\nseeds = [0]\nepisodes = 1\n'
+                     "[learners.trees]\nregressor = { n_estimators = 2 }\n")  # fmt: skip
+    done = brl("reproduce", "--sweep-file", sweep, "--out", tmp_path / "out", "--workers", "1", "--no-plots",
+               "--results", tmp_path / "r.json")  # fmt: skip
+    assert done.returncode == 0, done.stderr
+    assert re.search(r"^sweep 1/1: CartPoleBalance-v0/trees/seed-0 ok in \d+ s$", done.stderr, re.MULTILINE), done.stderr
 
 
 def test_list_names_tasks_variants_and_learners():
