@@ -482,7 +482,10 @@ def render_blocks(results_dir: str | os.PathLike[str] | None = None) -> dict[str
     """Every generated block's text by name, from the shipped files and `results_dir`'s results."""
     from brl_mujoco.results import read_results
 
-    results = read_results(results_dir)
+    return _blocks(read_results(results_dir))
+
+
+def _blocks(results: Mapping[str, Mapping[str, Any]]) -> dict[str, str]:
     shown = next((s for s in README_SWEEPS if any(r["benchmark"] == "reproduce" and r.get("sweep") == s
                                                   for r in results.values())), None)  # fmt: skip
     sweeps = {name: r for name, r in results.items()
@@ -584,7 +587,8 @@ def generate(root: str | os.PathLike[str] | None = None, *, check: bool = False)
     from brl_mujoco.results import read_results
 
     root = Path(root) if root is not None else _ROOT
-    blocks = render_blocks(root / "benchmarks" / "results")
+    results = read_results(root / "benchmarks" / "results")
+    blocks = _blocks(results)
     readme = root / "README.md"
     in_readme = {k: v for k, v in blocks.items() if k != "results"}
     page = _results_page(blocks)
@@ -597,4 +601,4 @@ def generate(root: str | os.PathLike[str] | None = None, *, check: bool = False)
             if not check:
                 path.parent.mkdir(parents=True, exist_ok=True)
                 atomic_write_text(path, text)
-    return changed + _plots(root, read_results(root / "benchmarks" / "results"), check)
+    return changed + _plots(root, results, check)

@@ -264,11 +264,18 @@ def group_curves(bands: Iterable[Mapping[str, Any]]) -> dict[tuple[str, str], li
     return groups
 
 
-def curves_source_hash(task: str, variant: str, bands: Sequence[Mapping[str, Any]]) -> str:
-    """What a curve plot is drawn from (the bands and the task's oracle), hashed: stored in the PNG's metadata."""
+def _oracle(task: str, variant: str) -> float | None:
     from brl_mujoco.oracles import oracle_cost
 
-    oracle = oracle_cost(env_id_of({"task": task, "variant": variant}))
+    return oracle_cost(env_id_of({"task": task, "variant": variant}))
+
+
+def curves_source_hash(task: str, variant: str, bands: Sequence[Mapping[str, Any]]) -> str:
+    """What a curve plot is drawn from (the bands and the task's oracle), hashed: stored in the PNG's metadata."""
+    return _source_hash(task, variant, bands, _oracle(task, variant))
+
+
+def _source_hash(task: str, variant: str, bands: Sequence[Mapping[str, Any]], oracle: float | None) -> str:
     source = json.dumps({"plot": PLOT_VERSION, "task": task, "variant": variant, "oracle": oracle, "bands": bands},
                         sort_keys=True, allow_nan=False)  # fmt: skip
     return hashlib.sha256(source.encode()).hexdigest()
@@ -299,8 +306,6 @@ def plot_curves(path: Path, task: str, variant: str, bands: Sequence[Mapping[str
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure  # no pyplot: no global backend or figure state
 
-    from brl_mujoco.oracles import oracle_cost
-
     fig = Figure(figsize=(11, 4.2), dpi=100, layout="constrained")
     FigureCanvasAgg(fig)
     cost_ax, success_ax = fig.subplots(1, 2)
@@ -313,7 +318,7 @@ def plot_curves(path: Path, task: str, variant: str, bands: Sequence[Mapping[str
                              for k in ("median", "q25", "q75"))  # fmt: skip
             (line,) = ax.plot(x, med, label=f"{band['learner']} (n={band['runs']})", lw=1.5)
             ax.fill_between(x, q25, q75, color=line.get_color(), alpha=0.2, lw=0)
-    oracle = oracle_cost(env_id_of({"task": task, "variant": variant}))
+    oracle = _oracle(task, variant)
     if oracle is not None:
         cost_ax.axhline(oracle, color="black", ls="--", lw=1, label=f"oracle ({oracle:.4g})")
     cost_ax.set_yscale("log")
@@ -326,5 +331,5 @@ def plot_curves(path: Path, task: str, variant: str, bands: Sequence[Mapping[str
     cost_ax.legend(fontsize="small")
     fig.suptitle(f"{task} ({variant})")
     with atomic_path(path) as tmp:
-        fig.savefig(tmp, format="png", metadata={"Software": None, "Source": curves_source_hash(task, variant, bands)})
+        fig.savefig(tmp, format="png", metadata={"Software": None, "Source": _source_hash(task, variant, bands, oracle)})
     return path
